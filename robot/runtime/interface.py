@@ -1,0 +1,114 @@
+"""The runtime's typed command/state interface: the only way the server reaches the robot.
+
+Commands go in, one ``RobotState`` snapshot comes out per control cycle. Everything here is a
+plain dataclass of builtins, numpy arrays and ``Pose2D`` so it pickles across the process
+boundary (``multiprocessing`` queues) between the server and the robot process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robot.geometry import Pose2D
+
+
+# --- commands ---------------------------------------------------------------------------
+@dataclass
+class SetInitialPose:
+    pose: Pose2D
+    covariance: np.ndarray | None = None  # 3x3 (x, y, yaw); None: a default small spread
+
+
+@dataclass
+class GlobalLocalization:
+    """Spread particles over the whole free map (relocalize from scratch)."""
+
+
+@dataclass
+class NavigateTo:
+    goal: Pose2D
+    xy_tolerance: float = 0.05
+    yaw_tolerance: float = 0.035
+    docking: bool = False  # final approach: straight, slow, no overshoot
+
+
+@dataclass
+class CancelNavigation:
+    pass
+
+
+@dataclass
+class PauseNavigation:
+    pass
+
+
+@dataclass
+class ResumeNavigation:
+    pass
+
+
+@dataclass
+class Teleop:
+    v: float
+    w: float
+    deadman_s: float = 0.5  # the command expires after this long without a new one
+
+
+@dataclass
+class SetLift:
+    height_m: float
+
+
+@dataclass
+class EStop:
+    pass
+
+
+@dataclass
+class Reset:
+    """Release the e-stop and clear drive faults."""
+
+
+@dataclass
+class SetMap:
+    grid_yaml_path: str  # a ROS map YAML file on disk; the robot reloads its map from it
+
+
+Command = (SetInitialPose | GlobalLocalization | NavigateTo | CancelNavigation | PauseNavigation
+           | ResumeNavigation | Teleop | SetLift | EStop | Reset | SetMap)
+
+
+# --- state ------------------------------------------------------------------------------
+@dataclass
+class RobotError:
+    code: str
+    message: str
+    level: str = "warning"  # "warning" | "fatal" (VDA 5050 error levels)
+
+
+@dataclass
+class RobotState:
+    stamp: float
+    pose: Pose2D  # map frame estimate
+    covariance: np.ndarray  # 3x3
+    localized: bool
+    localization_score: float  # 0..1
+    v: float
+    w: float
+    steering_rad: float
+    lift_height_m: float
+    drives_ok: bool
+    homed: bool
+    estop: bool
+    nav_state: str  # idle | planning | following | recovering | paused | succeeded | aborted | canceled
+    nav_reason: str = ""
+    goal: Pose2D | None = None
+    errors: list[RobotError] = field(default_factory=list)
+    global_path: np.ndarray | None = None  # (N, 4), see robot.nav.path
+    local_path: np.ndarray | None = None  # (M, 3)
+    scan_points: np.ndarray | None = None  # (K, 2) map frame
+    particles: np.ndarray | None = None  # (P, 3) subsample
+    sim_truth: Pose2D | None = None  # simulator ground truth; None on hardware
+    collision: bool = False  # simulator only: the true footprint touched the world
