@@ -29,6 +29,7 @@ class RobotParams:
     steering_switch_rad: float = math.radians(97.2)  # inductive end switches
     steering_rate_rad_s: float = math.radians(60.0)  # *assumed*
     steering_increments_per_180deg: int = 36800
+    steering_increments_per_motor_rev: float = 2048.0  # *assumed*: steering motor rpm <-> increments/s
     # Motion limits
     max_speed_mps: float = 1.0  # tested top speed
     nominal_speed_mps: float = 0.5  # navigation, *assumed*
@@ -37,6 +38,7 @@ class RobotParams:
     # Lift
     lift_stroke_m: tuple[float, float] = (0.0, 0.30)
     lift_increments_per_m: float = 100000.0  # *assumed* linear axis resolution
+    lift_speed_mps: float = 0.05  # *assumed* linear axis travel speed
     # Laser (SICK LMS100) mounted at the front
     laser_x_m: float = 0.12
     laser_fov_rad: float = math.radians(270.0)
