@@ -235,3 +235,42 @@ def test_same_seed_same_run():
 
     assert trace(42) == trace(42)
     assert trace(42) != trace(43)
+
+
+def test_direct_drive_train_converts_like_the_host():
+    from robot.sim.clock import SteppedClock
+    from robot.sim.direct import DirectDriveTrain
+
+    start = math.radians(-20.0)
+    rng = np.random.default_rng(12)
+    t, s, lift = TractionDriveModel(P, rng), SteeringDriveModel(P, rng, start), LiftDriveModel(P, rng)
+    clock = SteppedClock(0.005)
+    clock.add_listener(lambda _t, dt: [m.step(dt) for m in (t, s, lift)])
+    dt_ = DirectDriveTrain(t, s, lift, P, steering_offset_increments=s.offset_increments_true, clock=clock)
+    fb = dt_.feedback()
+    assert fb.ok and fb.homed
+    assert fb.steering_angle_rad == pytest.approx(start, abs=1e-4)
+    dt_.command(0.4, math.radians(30.0))
+    dt_.command_lift(0.1)
+    clock.sleep(3.0)
+    fb = dt_.feedback()
+    assert fb.stamp == pytest.approx(3.0)
+    assert s.angle_rad_true == pytest.approx(math.radians(30.0), abs=1e-4)
+    assert fb.steering_angle_rad == pytest.approx(math.radians(30.0), abs=1e-4)
+    assert t.wheel_speed_mps_true == pytest.approx(0.4, abs=1e-3)
+    assert fb.wheel_speed_mps == pytest.approx(0.4, abs=0.003)
+    assert fb.lift_height_m == pytest.approx(0.1, abs=1e-5)
+    with pytest.raises(ValueError, match="working range"):
+        dt_.command(0.1, math.radians(95.0))
+    with pytest.raises(ValueError, match="stroke"):
+        dt_.command_lift(0.4)
+    dt_.quick_stop()
+    dt_.command(0.5, 0.0)  # ignored until reset
+    clock.sleep(0.3)
+    assert t.wheel_speed_mps_true == 0.0
+    assert not dt_.feedback().ok
+    dt_.reset()
+    dt_.command(0.2, 0.0)
+    clock.sleep(2.0)
+    assert dt_.feedback().ok
+    assert t.wheel_speed_mps_true == pytest.approx(0.2, abs=1e-3)
