@@ -1,0 +1,412 @@
+"""The robot, one control cycle at a time: drives -> odometry -> AMCL -> navigator/teleop -> drives.
+
+``RobotStack`` wires the parts together and nothing else: every algorithm lives in its own
+module and gets time passed in. A cycle (``step``) reads the drive feedback, integrates
+odometry, feeds a new scan (if any) to AMCL, asks the navigator (or the operator's teleop, which
+expires after its deadman time) for a twist, lets the collision monitor slow or stop it, turns it
+into a wheel command within the robot's limits and sends that to the ``DriveTrain``. The e-stop
+wins over everything: it quick-stops the drives and nothing else is commanded until ``Reset``.
+
+Simulation: ``robot.runtime.simbuild`` builds the simulated forklift and hands back only what
+hardware would offer (a ``DriveTrain``, a scan source, a clock) plus a ground-truth probe used
+solely to fill ``RobotState.sim_truth``; the control path below never sees the simulator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from robot.drivetrain import DriveTrain
+from robot.geometry import Pose2D
+from robot.kinematics import twist_to_limited_wheel, wheel_to_twist
+from robot.mapfile import MapBundle, load_map
+from robot.messages import DriveFeedback, LaserScan, Odometry
+from robot.runtime import interface as ri
+from robot.runtime.config import RuntimeConfig
+from robot.sim.clock import Clock, SteppedClock
+
+ScanSource = Callable[[], "LaserScan | None"]  # the newest scan not yet returned, or None
+
+DEFAULT_INITIAL_COV = np.diag([0.05**2, 0.05**2, 0.05**2])
+MAX_ERRORS = 20
+LOCALIZED_MAX_STD_M = 0.5
+ALIGN_STOP_RAD = math.radians(30.0)
+
+
+def steering_alignment_factor(error_rad: float) -> float:
+    """Share of the wheel speed allowed while the wheel still swings towards its set point.
+
+    A wheel that rolls while pointing elsewhere moves the robot where nobody asked (a pivot
+    commanded from straight ahead would drive forward for the 1.5 s swing). Full speed within a
+    few degrees, none beyond ``ALIGN_STOP_RAD``, smooth in between (cosine-shaped).
+    """
+    c = math.cos(min(abs(error_rad), math.pi))
+    return min(max((c - math.cos(ALIGN_STOP_RAD)) / (1.0 - math.cos(ALIGN_STOP_RAD)), 0.0), 1.0)
+
+
+@dataclass
+class _Teleop:
+    v: float
+    w: float
+    deadline: float
+
+
+class RobotStack:
+    """The robot process' state machine, stepped by whoever owns the loop (process, runner, tests).
+
+    ``config``: what to build. ``drivetrain``/``scan_source``/``clock`` may be injected (hardware
+    drivers, tests); in simulation they are built from the config when omitted.
+    """
+
+    def __init__(self, config: RuntimeConfig, *, drivetrain: DriveTrain | None = None,
+                 scan_source: ScanSource | None = None, clock: Clock | None = None) -> None:
+        self.config = config
+        self.params = config.params
+        self.bundle: MapBundle = load_map(config.map_yaml)
+        self._sim: Any = None  # simulation handle (truth probe, collision flag); None on hardware
+        self.errors: list[ri.RobotError] = []
+        if config.sim and drivetrain is None:
+            from robot.runtime.simbuild import build_simulation
+
+            self._sim = build_simulation(config, self.bundle)
+            drivetrain = self._sim.drivetrain
+            scan_source = self._sim.scan_source
+            clock = self._sim.clock
+        if drivetrain is None or clock is None:
+            raise ValueError("on hardware a drivetrain and a clock must be given to RobotStack")
+        self.drivetrain = drivetrain
+        self.scan_source: ScanSource = scan_source or (lambda: None)
+        self.clock = clock
+        self._build_algorithms()
+        self._estop = False
+        self._teleop: _Teleop | None = None
+        self._cmd_v = 0.0
+        self._cmd_w = 0.0
+        self._last_scan: LaserScan | None = None
+        self._last_feedback: DriveFeedback | None = None
+        self._odom: Odometry | None = None
+        self._map_to_odom = Pose2D()
+        self._localized = False
+        self._score = 0.0
+        self._covariance = DEFAULT_INITIAL_COV.copy()
+        self._particles: np.ndarray | None = None
+        self._nav_state = "idle"
+        self._nav_reason = ""
+        self._goal: Pose2D | None = None
+        self._lift_target = 0.0
+        self.cycles = 0
+        self._step_odometry()
+        if config.sim:
+            est = config.initial_estimate or self._sim.start_pose
+            sxy, syaw = max(config.initial_sigma_xy, 1e-3), max(config.initial_sigma_yaw, 1e-3)
+            cov = np.diag([sxy**2, sxy**2, syaw**2])
+            self.handle(ri.SetInitialPose(est, cov))
+
+    # --- construction ------------------------------------------------------------------
+    def _build_algorithms(self) -> None:
+        from robot.odometry import WheelOdometry
+
+        self.odometry = WheelOdometry(self.params)
+        self.amcl = self._make_amcl()
+        self.navigator = self._make_navigator()
+        self.collision_monitor = self._make_collision_monitor()
+
+    def _make_amcl(self) -> Any:
+        try:
+            from robot.nav.amcl import Amcl
+        except ImportError:
+            return None
+        return Amcl(self.bundle.grid, params=self.params, seed=self.config.seed)
+
+    def _make_navigator(self) -> Any:
+        try:
+            from robot.nav.navigator import Navigator
+        except ImportError:
+            return None
+        return Navigator(self.bundle, planner=self.config.planner, controller=self.config.controller,
+                         params=self.params)
+
+    def _make_collision_monitor(self) -> Any:
+        try:
+            from robot.nav.collision_monitor import CollisionMonitor
+        except ImportError:
+            return None
+        return CollisionMonitor(self.params)
+
+    # --- one control cycle ---------------------------------------------------------------
+    @property
+    def now(self) -> float:
+        return self.clock.now()
+
+    def _step_odometry(self) -> Odometry:
+        fb = self.drivetrain.feedback()
+        self._last_feedback = fb
+        self._odom = self.odometry.update(fb)
+        return self._odom
+
+    @property
+    def pose(self) -> Pose2D:
+        """The robot's belief of base_link in the map frame."""
+        assert self._odom is not None
+        return self._map_to_odom.compose(self._odom.pose)
+
+    def step(self) -> None:
+        """One control cycle at ``clock.now()``; does not advance time."""
+        now = self.clock.now()
+        odom = self._step_odometry()
+        fb = self._last_feedback
+        assert fb is not None
+        scan = self.scan_source()
+        if scan is not None:
+            self._last_scan = scan
+            if self.amcl is not None:
+                self._update_amcl(odom, scan, now)
+        v, w = self._decide(now, odom, scan, fb)
+        if self.collision_monitor is not None and not self._estop:
+            v, w = self._limit_by_monitor(v, w, scan)
+        self._command(v, w, fb)
+        self.cycles += 1
+
+    def advance(self, dt: float) -> None:
+        """Let ``dt`` of robot time pass: steps a stepped (simulated) clock; real time passes by itself."""
+        if isinstance(self.clock, SteppedClock):
+            self.clock.sleep(dt)
+
+    def tick(self) -> None:
+        """``step`` then one control period of simulated time (for headless runs on a stepped clock)."""
+        self.step()
+        self.advance(self.config.control_period_s)
+
+    def _update_amcl(self, odom: Odometry, scan: LaserScan, now: float) -> None:
+        est = self.amcl.update(odom, scan, now)
+        if est is None:
+            return
+        self._map_to_odom = est.map_to_odom
+        self._covariance = np.asarray(est.covariance, dtype=float)
+        self._particles = getattr(est, "particles", None)
+        self._score = float(getattr(est, "score", 0.0))
+        # Localized while the estimate's position spread stays below LOCALIZED_MAX_STD_M (a
+        # global localization starts spread over the whole map and becomes localized as it converges).
+        self._localized = bool(math.sqrt(max(self._covariance[0, 0] + self._covariance[1, 1], 0.0))
+                               < LOCALIZED_MAX_STD_M)
+
+    def _decide(self, now: float, odom: Odometry, scan: LaserScan | None,
+                fb: DriveFeedback) -> tuple[float, float]:
+        if self._estop:
+            return 0.0, 0.0
+        if self._teleop is not None:
+            if now <= self._teleop.deadline:
+                return self._teleop.v, self._teleop.w
+            self._teleop = None
+        if self.navigator is not None and self._nav_state not in ("idle",):
+            mv, mw = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad, self.params)
+            out = self.navigator.update(now, self.pose, mv, mw, fb.steering_angle_rad, scan)
+            self._nav_state = out.state
+            self._nav_reason = out.reason
+            return out.v, out.w
+        return 0.0, 0.0
+
+    def _limit_by_monitor(self, v: float, w: float, scan: LaserScan | None) -> tuple[float, float]:
+        return self.collision_monitor.limit(v, w, scan)
+
+    def _command(self, v: float, w: float, fb: DriveFeedback) -> None:
+        if self._estop:
+            self._cmd_v = self._cmd_w = 0.0
+            return
+        cmd = twist_to_limited_wheel(v, w, self.params, fb.steering_angle_rad)
+        speed = cmd.speed_mps * steering_alignment_factor(cmd.steering_rad - fb.steering_angle_rad)
+        self._cmd_v, self._cmd_w = wheel_to_twist(speed, cmd.steering_rad, self.params)
+        self.drivetrain.command(speed, cmd.steering_rad)
+
+    # --- commands ------------------------------------------------------------------------
+    def handle(self, command: ri.Command) -> None:
+        """Apply one command from the server; bad input raises ``ValueError`` naming the problem."""
+        now = self.clock.now()
+        if isinstance(command, ri.EStop):
+            self._estop = True
+            self._teleop = None
+            self.drivetrain.quick_stop()
+            if self.navigator is not None and self._nav_state not in ("idle", "succeeded", "aborted",
+                                                                      "canceled"):
+                self.navigator.cancel()
+                self._nav_state, self._nav_reason = "canceled", "e-stop"
+        elif isinstance(command, ri.Reset):
+            self.drivetrain.reset()
+            self._estop = False
+        elif isinstance(command, ri.Teleop):
+            if not (math.isfinite(command.v) and math.isfinite(command.w)):
+                raise ValueError(f"teleop twist must be finite, got v={command.v}, w={command.w}")
+            if not command.deadman_s > 0:
+                raise ValueError(f"teleop deadman_s must be positive, got {command.deadman_s}")
+            if self._estop:
+                raise ValueError("teleop refused: e-stop is active")
+            if self._navigating:
+                raise ValueError("teleop refused: navigation is active")
+            self._teleop = _Teleop(command.v, command.w, now + command.deadman_s)
+        elif isinstance(command, ri.SetInitialPose):
+            self._set_initial_pose(command.pose, command.covariance)
+        elif isinstance(command, ri.GlobalLocalization):
+            if self.amcl is None:
+                raise ValueError("no localization available")
+            self.amcl.global_localization()
+            self._localized = False
+        elif isinstance(command, ri.NavigateTo):
+            self._navigate(command)
+        elif isinstance(command, ri.CancelNavigation):
+            if self.navigator is not None:
+                self.navigator.cancel()
+                if self._navigating:
+                    self._nav_state, self._nav_reason = "canceled", "canceled by operator"
+        elif isinstance(command, ri.PauseNavigation):
+            if self.navigator is not None and self._navigating:
+                self.navigator.pause()
+                self._nav_state = "paused"
+        elif isinstance(command, ri.ResumeNavigation):
+            if self.navigator is not None and self._nav_state == "paused":
+                self.navigator.resume()
+                self._nav_state = "planning"
+        elif isinstance(command, ri.SetLift):
+            lo, hi = self.params.lift_stroke_m
+            if not (math.isfinite(command.height_m) and lo <= command.height_m <= hi):
+                raise ValueError(f"lift height must be within [{lo}, {hi}] m, got {command.height_m}")
+            self._lift_target = command.height_m
+            self.drivetrain.command_lift(command.height_m)
+        elif isinstance(command, ri.SetMap):
+            self._set_map(command.grid_yaml_path)
+        else:
+            raise ValueError(f"unknown command {type(command).__name__}")
+
+    @property
+    def _navigating(self) -> bool:
+        return self._nav_state in ("planning", "following", "recovering", "paused")
+
+    def _set_initial_pose(self, pose: Pose2D, covariance: np.ndarray | None) -> None:
+        if not all(math.isfinite(c) for c in pose.as_tuple()):
+            raise ValueError(f"initial pose must be finite, got {pose}")
+        cov = DEFAULT_INITIAL_COV.copy() if covariance is None else np.asarray(covariance, dtype=float)
+        if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
+            raise ValueError("initial pose covariance must be a finite 3x3 matrix")
+        assert self._odom is not None
+        self._map_to_odom = pose.compose(self._odom.pose.inverse())
+        self._covariance = cov
+        if self.amcl is not None:
+            self.amcl.set_initial_pose(pose, cov)
+        self._localized = True
+        self._score = 1.0
+
+    def _navigate(self, command: ri.NavigateTo) -> None:
+        g = command.goal
+        if not all(math.isfinite(c) for c in g.as_tuple()):
+            raise ValueError(f"goal must be finite, got {g}")
+        if not (command.xy_tolerance > 0 and command.yaw_tolerance > 0):
+            raise ValueError("goal tolerances must be positive")
+        if self.navigator is None:
+            raise ValueError("navigation is not available")
+        if self._estop:
+            raise ValueError("navigation refused: e-stop is active")
+        self._teleop = None
+        self.navigator.set_goal(g, xy_tolerance=command.xy_tolerance, yaw_tolerance=command.yaw_tolerance,
+                                docking=command.docking, now=self.clock.now())
+        self._goal = g
+        self._nav_state, self._nav_reason = "planning", ""
+
+    def _set_map(self, yaml_path: str) -> None:
+        bundle = load_map(yaml_path)  # raises MapFileError (a ValueError) when invalid
+        keep = self.pose
+        self.bundle = bundle
+        if self._navigating and self.navigator is not None:
+            self.navigator.cancel()
+            self._nav_state, self._nav_reason = "canceled", "map changed"
+        self.amcl = self._make_amcl()
+        self.navigator = self._make_navigator()
+        self._set_initial_pose(keep, self._covariance)
+
+    # --- cheap read-outs (runner, tests) ----------------------------------------------------
+    @property
+    def nav_state(self) -> str:
+        return self._nav_state
+
+    @property
+    def nav_reason(self) -> str:
+        return self._nav_reason
+
+    @property
+    def estop(self) -> bool:
+        return self._estop
+
+    @property
+    def localized(self) -> bool:
+        return self._localized
+
+    @property
+    def measured_twist(self) -> tuple[float, float]:
+        """(v, w) of base_link from the latest drive feedback."""
+        fb = self._last_feedback
+        assert fb is not None
+        return wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad, self.params)
+
+    @property
+    def commanded_twist(self) -> tuple[float, float]:
+        """(v, w) actually sent to the drives in the last cycle (after monitor and limits)."""
+        return self._cmd_v, self._cmd_w
+
+    @property
+    def last_plan(self) -> Any:
+        """The navigator's current global plan (a ``robot.nav.path.Path``) or None."""
+        nav = self.navigator
+        return getattr(nav, "plan", None) if nav is not None else None
+
+    def sim_truth(self) -> Pose2D | None:
+        """Ground truth of base_link (simulation only; evaluation and ``RobotState.sim_truth``)."""
+        return self._sim.truth() if self._sim is not None else None
+
+    def sim_collision(self) -> bool:
+        """Has the true footprint touched the world at any simulator step so far (simulation only)?"""
+        return bool(self._sim.ever_collided()) if self._sim is not None else False
+
+    # --- state ----------------------------------------------------------------------------
+    def record_error(self, code: str, message: str, level: str = "warning") -> None:
+        self.errors.append(ri.RobotError(code, message, level))
+        del self.errors[:-MAX_ERRORS]
+
+    def state(self) -> ri.RobotState:
+        fb = self._last_feedback
+        assert fb is not None
+        v, w = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad, self.params)
+        errors = list(self.errors)
+        errors += [ri.RobotError("drive_fault", f, "fatal") for f in fb.faults]
+        nav = self.navigator
+        scan_pts = None
+        if self._last_scan is not None and self.config.publish_scan_points > 0:
+            pts = self.pose.transform_points(self._last_scan.points_in_base())
+            step = max(1, len(pts) // self.config.publish_scan_points)
+            scan_pts = pts[::step]
+        parts = None
+        if self._particles is not None and self.config.publish_particles > 0:
+            p = np.asarray(self._particles)
+            parts = p[:: max(1, len(p) // self.config.publish_particles), :3]
+        return ri.RobotState(
+            stamp=self.clock.now(), pose=self.pose, covariance=self._covariance.copy(),
+            localized=self._localized, localization_score=self._score, v=v, w=w,
+            steering_rad=fb.steering_angle_rad, lift_height_m=fb.lift_height_m,
+            drives_ok=fb.ok, homed=fb.homed, estop=self._estop, nav_state=self._nav_state,
+            nav_reason=self._nav_reason, goal=self._goal, errors=errors,
+            global_path=getattr(nav, "global_path", None) if nav is not None else None,
+            local_path=getattr(nav, "local_path", None) if nav is not None else None,
+            scan_points=scan_pts, particles=parts,
+            sim_truth=self._sim.truth() if self._sim is not None else None,
+            collision=bool(self._sim.in_collision()) if self._sim is not None else False,
+        )
+
+    def close(self) -> None:
+        """Stop simulation threads and release the bus."""
+        if self._sim is not None:
+            self._sim.close()
+        close = getattr(self.drivetrain, "close", None)
+        if callable(close):
+            close()

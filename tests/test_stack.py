@@ -1,0 +1,181 @@
+"""The robot stack in simulation: start-up localized, teleop with deadman, e-stop, limits, commands.
+
+Every claim is checked against the simulator's ground truth (``sim_truth``), not the robot's belief.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robot.geometry import Pose2D
+from robot.grid import OCCUPIED, OccupancyGrid
+from robot.mapfile import MapBundle, save_map
+from robot.runtime import interface as ri
+from robot.runtime.config import BoxObstacle, RuntimeConfig
+from robot.runtime.stack import RobotStack
+
+START = Pose2D(2.0, 2.0, 0.0)
+
+
+def make_room(path: Path, width: float = 10.0, height: float = 6.0) -> Path:
+    """A walled rectangular room with a ``start`` station, saved as a ROS map."""
+    grid = OccupancyGrid.empty(width, height, 0.05)
+    grid.data[:4, :] = OCCUPIED
+    grid.data[-4:, :] = OCCUPIED
+    grid.data[:, :4] = OCCUPIED
+    grid.data[:, -4:] = OCCUPIED
+    return save_map(MapBundle(grid, {"start": START}, name="room"), path / "room.yaml")
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory) -> Path:
+    return make_room(tmp_path_factory.mktemp("room"))
+
+
+def make_stack(room: Path, **kw) -> RobotStack:
+    cfg = RuntimeConfig(str(room), sim=True, backend="direct", sim_speed=None, seed=1, **kw)
+    return RobotStack(cfg)
+
+
+def run(stack: RobotStack, seconds: float, teleop: tuple[float, float] | None = None) -> None:
+    for _ in range(round(seconds * stack.config.control_rate_hz)):
+        if teleop is not None:
+            stack.handle(ri.Teleop(*teleop, deadman_s=0.3))
+        stack.tick()
+
+
+class Recorder:
+    """Passes every call on to the real drive train and keeps the wheel commands it was given."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.commands: list[tuple[float, float]] = []
+
+    def command(self, speed, angle):
+        self.commands.append((speed, angle))
+        self.inner.command(speed, angle)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def test_starts_localized_at_the_start_station(room):
+    stack = make_stack(room)
+    s = stack.state()
+    assert s.sim_truth == START
+    assert s.localized and s.pose.distance_to(START) < 1e-9
+    assert s.nav_state == "idle" and not s.estop and s.drives_ok
+    run(stack, 1.0)
+    s = stack.state()
+    assert s.sim_truth.distance_to(START) < 1e-3, "standing still must not move the robot"
+    assert s.pose.distance_to(s.sim_truth) < 0.10
+    stack.close()
+
+
+def test_teleop_drives_and_the_deadman_stops_it(room):
+    stack = make_stack(room)
+    run(stack, 3.0, teleop=(0.4, 0.0))
+    moving = stack.state()
+    assert moving.v > 0.3
+    travelled = moving.sim_truth.x - START.x
+    assert 0.7 < travelled < 1.3  # 0.4 m/s for 3 s, minus the acceleration ramp
+    assert abs(moving.sim_truth.y - START.y) < 0.05
+    assert moving.pose.distance_to(moving.sim_truth) < 0.10  # odometry/AMCL follow the truth
+    stack.handle(ri.Teleop(0.4, 0.0, deadman_s=0.3))
+    run(stack, 2.0)  # no refresh: the command expires after 0.3 s
+    s = stack.state()
+    assert abs(s.v) < 0.02
+    x_stop = s.sim_truth.x
+    run(stack, 1.0)
+    assert abs(stack.state().sim_truth.x - x_stop) < 0.005
+    assert x_stop - moving.sim_truth.x < 0.4  # stopped soon after the deadman expired
+    stack.close()
+
+
+def test_turning_teleop_rotates_the_robot(room):
+    stack = make_stack(room)
+    run(stack, 4.0, teleop=(0.0, 0.4))  # pivot about base_link: the wheel swings to 90 deg first
+    s = stack.state()
+    assert abs(abs(s.steering_rad) - math.pi / 2) < 0.05
+    assert s.sim_truth.distance_to(START) < 0.05  # base_link stays put in a pivot
+    assert s.sim_truth.yaw > 0.5
+    stack.close()
+
+
+def test_estop_wins_and_reset_releases(room):
+    stack = make_stack(room)
+    run(stack, 2.0, teleop=(0.5, 0.0))
+    assert stack.state().v > 0.3
+    stack.handle(ri.EStop())
+    with pytest.raises(ValueError, match="e-stop"):
+        stack.handle(ri.Teleop(0.5, 0.0))
+    run(stack, 0.5)
+    s = stack.state()
+    assert s.estop and abs(s.v) < 0.01
+    x = s.sim_truth.x
+    run(stack, 1.0)
+    assert abs(stack.state().sim_truth.x - x) < 1e-3
+    stack.handle(ri.Reset())
+    assert not stack.state().estop
+    run(stack, 2.0, teleop=(0.3, 0.0))
+    assert stack.state().sim_truth.x > x + 0.2
+    stack.close()
+
+
+def test_nothing_beyond_the_limits_reaches_the_drives(room):
+    stack = make_stack(room)
+    rec = Recorder(stack.drivetrain)
+    stack.drivetrain = rec
+    run(stack, 1.0, teleop=(5.0, 0.0))
+    run(stack, 1.0, teleop=(-3.0, 4.0))
+    run(stack, 1.0, teleop=(0.2, -9.0))
+    cmds = np.array(rec.commands)
+    assert len(cmds) == 60
+    p = stack.params
+    assert np.all(np.abs(cmds[:, 0]) <= p.max_speed_mps + 1e-9)
+    assert np.all(np.abs(cmds[:, 1]) <= p.steering_limit_rad + 1e-9)
+    assert np.abs(cmds[:, 0]).max() == pytest.approx(p.max_speed_mps)
+    stack.close()
+
+
+def test_bad_commands_are_refused_by_name(room):
+    stack = make_stack(room)
+    with pytest.raises(ValueError, match="finite"):
+        stack.handle(ri.Teleop(float("nan"), 0.0))
+    with pytest.raises(ValueError, match="deadman"):
+        stack.handle(ri.Teleop(0.1, 0.0, deadman_s=0.0))
+    with pytest.raises(ValueError, match="lift height"):
+        stack.handle(ri.SetLift(1.0))
+    with pytest.raises(ValueError, match="finite"):
+        stack.handle(ri.SetInitialPose(Pose2D(float("inf"), 0.0, 0.0)))
+    with pytest.raises(ValueError, match="3x3"):
+        stack.handle(ri.SetInitialPose(Pose2D(1.0, 1.0, 0.0), np.eye(2)))
+    with pytest.raises(ValueError, match="unknown command"):
+        stack.handle("go")  # type: ignore[arg-type]
+    with pytest.raises(ValueError):
+        stack.handle(ri.SetMap("/nonexistent/map.yaml"))
+    stack.close()
+
+
+def test_lift_and_initial_pose(room):
+    stack = make_stack(room)
+    stack.handle(ri.SetLift(0.2))
+    run(stack, 6.0)
+    assert stack.state().lift_height_m == pytest.approx(0.2, abs=0.005)
+    stack.handle(ri.SetInitialPose(Pose2D(2.3, 2.1, 0.1)))
+    s = stack.state()
+    assert s.pose.distance_to(Pose2D(2.3, 2.1)) < 1e-6 and s.localized
+    assert s.sim_truth.distance_to(START) < 1e-3  # the belief moved, the robot did not
+    stack.close()
+
+
+def test_driving_into_an_unknown_obstacle_is_a_collision(room):
+    stack = make_stack(room, obstacles=(BoxObstacle(3.5, 2.0, 0.4, 1.0),))
+    assert not stack.state().collision
+    run(stack, 5.0, teleop=(0.4, 0.0))
+    assert stack.sim_collision()
+    stack.close()
