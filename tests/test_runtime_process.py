@@ -1,0 +1,96 @@
+"""The robot process in a real spawned OS process: commands in, states out, clean shutdown."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import time
+
+import pytest
+
+from robot.geometry import Pose2D
+from robot.runtime import interface as ri
+from robot.runtime.config import RuntimeConfig
+from robot.runtime.process import Shutdown, run_robot_process
+from tests.test_stack import START, make_room
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    return make_room(tmp_path_factory.mktemp("proc_room"))
+
+
+def latest(states, timeout: float = 20.0) -> ri.RobotState:
+    """Block for one state, then drain to the newest."""
+    s = states.get(timeout=timeout)
+    while True:
+        try:
+            s = states.get_nowait()
+        except queue.Empty:
+            return s
+
+
+def wait_for(states, pred, timeout: float, keepalive=None) -> ri.RobotState:
+    deadline = time.monotonic() + timeout
+    s = None
+    while time.monotonic() < deadline:
+        if keepalive is not None:
+            keepalive()
+        s = latest(states)
+        if pred(s):
+            return s
+        time.sleep(0.02)
+    raise AssertionError(f"condition not met within {timeout} s; last state {s}")
+
+
+@pytest.mark.parametrize("sim_speed", [10.0, None])
+def test_process_exchanges_commands_and_states(room, sim_speed):
+    ctx = mp.get_context("spawn")
+    commands, states = ctx.Queue(), ctx.Queue(maxsize=8)
+    cfg = RuntimeConfig(str(room), sim=True, backend="direct", sim_speed=sim_speed, seed=3)
+    proc = ctx.Process(target=run_robot_process, args=(cfg, commands, states), daemon=True)
+    proc.start()
+    try:
+        s = latest(states, timeout=60.0)
+        assert s.sim_truth == START and s.localized and not s.estop
+        # teleop, refreshed faster than its deadman, moves the true robot forward
+        s = wait_for(states, lambda s: s.sim_truth.x > START.x + 0.5, timeout=30.0,
+                     keepalive=lambda: commands.put(ri.Teleop(0.5, 0.0, deadman_s=1.0)))
+        assert s.v > 0.2
+        commands.put(ri.EStop())
+        s = wait_for(states, lambda s: s.estop and abs(s.v) < 0.01, timeout=10.0)
+        x = s.sim_truth.x
+        # a refused command is reported as an error, the process keeps running
+        commands.put(ri.SetLift(5.0))
+        s = wait_for(states, lambda s: any(e.code == "command_refused" for e in s.errors), timeout=10.0)
+        assert abs(s.sim_truth.x - x) < 0.01
+        commands.put(ri.SetInitialPose(Pose2D(1.0, 1.0, 0.0)))
+        wait_for(states, lambda s: s.pose.distance_to(Pose2D(1.0, 1.0)) < 0.2, timeout=10.0)
+        commands.put(Shutdown())
+        proc.join(timeout=20.0)
+        assert proc.exitcode == 0
+    finally:
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5.0)
+
+
+def test_full_state_queue_keeps_the_newest(room):
+    """A reader that does not read does not stall the robot; it then sees a recent state."""
+    ctx = mp.get_context("spawn")
+    commands, states = ctx.Queue(), ctx.Queue(maxsize=2)
+    cfg = RuntimeConfig(str(room), sim=True, backend="direct", sim_speed=20.0, seed=4)
+    proc = ctx.Process(target=run_robot_process, args=(cfg, commands, states), daemon=True)
+    proc.start()
+    try:
+        states.get(timeout=60.0)
+        time.sleep(1.5)  # the queue fills up meanwhile: 30 s of robot time at 20x
+        s = latest(states, timeout=5.0)
+        assert s.stamp > 10.0, f"stale state from t={s.stamp}"
+        commands.put(None)
+        proc.join(timeout=20.0)
+        assert proc.exitcode == 0
+    finally:
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5.0)
