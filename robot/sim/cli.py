@@ -1,0 +1,76 @@
+"""``forklift sim square|straight``: the thesis' odometry experiments on the simulated forklift.
+
+Runs on a stepped clock with the direct drive-train backend, so a square takes a second or two.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from robot.sim.experiments import run_square, run_straight
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="forklift sim", description=__doc__)
+    sub = p.add_subparsers(dest="experiment", required=True)
+    sq = sub.add_parser("square", help="UMBmark square path driven by odometry (tables 6.1, 6.2)")
+    sq.add_argument("--side", type=float, default=4.0, help="side length (m), default 4")
+    sq.add_argument("--laps", type=int, default=1, help="laps of the square, default 1")
+    sq.add_argument("--cw", action="store_true", help="drive clockwise (default counter-clockwise)")
+    st = sub.add_parser("straight", help="drive straight by odometry, compare with the true distance")
+    st.add_argument("--distance", type=float, default=5.0, help="distance (m), default 5")
+    for sp in (sq, st):
+        sp.add_argument("--wheel-radius", type=float, default=None,
+                        help="wheel radius the robot side is configured with (m); the true one is 0.0625")
+        sp.add_argument("--steer-offset-deg", type=float, default=0.0,
+                        help="steering zero error left by homing (deg)")
+        sp.add_argument("--seed", type=int, default=0, help="random seed of the simulated world")
+        sp.add_argument("--ideal", action="store_true", help="no wheel slip or floor noise")
+        sp.add_argument("--json", action="store_true", help="print one JSON object")
+    return p
+
+
+def _print_square(r: dict) -> None:
+    print(f"square {r['side_m']} m x {r['laps']} lap(s) {r['direction']}, wheel radius configured "
+          f"{r['configured_wheel_radius_m']} m (true {r['true_wheel_radius_m']} m), steering offset "
+          f"{r['steer_offset_deg']} deg")
+    print(f"{'':14}{'x [m]':>10}{'y [m]':>10}{'yaw [rad]':>12}")
+    o, t = r["odometry_pose"], r["true_pose"]
+    print(f"{'odometry':14}{o['x']:>10.3f}{o['y']:>10.3f}{o['yaw']:>12.3f}")
+    print(f"{'ground truth':14}{t['x']:>10.3f}{t['y']:>10.3f}{t['yaw']:>12.3f}")
+    print(f"{'deviation':14}{r['deviation_x_m']:>+10.3f}{r['deviation_y_m']:>+10.3f}"
+          f"{r['deviation_yaw_rad']:>+12.3f}")
+    print(f"simulated {r['sim_time_s']:.1f} s in {r['wall_time_s']:.2f} s; collided: {r['collided']}")
+
+
+def _print_straight(r: dict) -> None:
+    laser = r["laser_distance_m"]
+    print(f"straight {r['distance_m']} m, wheel radius configured {r['configured_wheel_radius_m']} m "
+          f"(true {r['true_wheel_radius_m']} m)")
+    print(f"odometry distance {r['odometry_distance_m']:.4f} m, true distance {r['true_distance_m']:.4f} m, "
+          f"laser {'n/a' if laser is None else f'{laser:.4f} m'}; odometry error "
+          f"{100 * r['relative_error']:+.2f} %")
+    print(f"simulated {r['sim_time_s']:.1f} s in {r['wall_time_s']:.2f} s; collided: {r['collided']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.experiment == "square":
+            result = run_square(args.side, args.laps, args.wheel_radius, args.steer_offset_deg, args.seed,
+                                clockwise=args.cw, ideal=args.ideal)
+        else:
+            result = run_straight(args.distance, args.wheel_radius, args.steer_offset_deg, args.seed,
+                                  ideal=args.ideal)
+    except ValueError as exc:
+        print(f"forklift sim {args.experiment}: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+    elif args.experiment == "square":
+        _print_square(result)
+    else:
+        _print_straight(result)
+    return 0

@@ -1,0 +1,180 @@
+"""Simulated range sensors: the SICK LMS100 laser and an Xtion-like depth camera's pseudo scan.
+
+Both cast rays from the sensor's TRUE pose against the world's truth raster (exact grid
+traversal, Amanatides-Woo, compiled with numba: 541 beams cost a few tens of microseconds) and
+add their own measurement model, so what comes out is a ``robot.messages.LaserScan`` the robot
+cannot tell from a real one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from robot.geometry import Pose2D
+from robot.messages import LaserScan
+from robot.params import DEFAULT_PARAMS, RobotParams
+from robot.sim.world import World
+
+
+@njit(cache=True)
+def _cast_rays(mask: np.ndarray, res: float, ox: float, oy: float, angles: np.ndarray,
+               max_range: float, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Distance from (ox, oy) (grid frame, metres) to the first occupied cell along each angle.
+
+    ``out[i]`` is inf when nothing is hit within ``max_range``; 0 when the origin is inside a wall.
+    """
+    h, w = mask.shape
+    for i in range(angles.size):
+        dx = math.cos(angles[i])
+        dy = math.sin(angles[i])
+        cx = int(math.floor(ox / res))  # noqa: RUF046 (numba typing)
+        cy = int(math.floor(oy / res))  # noqa: RUF046 (numba typing)
+        if dx > 0.0:
+            sx = 1
+            tx = ((cx + 1) * res - ox) / dx
+            ddx = res / dx
+        elif dx < 0.0:
+            sx = -1
+            tx = (cx * res - ox) / dx
+            ddx = -res / dx
+        else:
+            sx = 0
+            tx = math.inf
+            ddx = math.inf
+        if dy > 0.0:
+            sy = 1
+            ty = ((cy + 1) * res - oy) / dy
+            ddy = res / dy
+        elif dy < 0.0:
+            sy = -1
+            ty = (cy * res - oy) / dy
+            ddy = -res / dy
+        else:
+            sy = 0
+            ty = math.inf
+            ddy = math.inf
+        t = 0.0
+        hit = math.inf
+        while t <= max_range:
+            if 0 <= cx < w and 0 <= cy < h and mask[cy, cx]:
+                hit = t
+                break
+            if tx < ty:
+                t = tx
+                tx += ddx
+                cx += sx
+            else:
+                t = ty
+                ty += ddy
+                cy += sy
+        out[i] = hit
+
+
+def cast_rays(world: World, origin_x: float, origin_y: float, angles_map: np.ndarray,
+              max_range: float) -> np.ndarray:
+    """True ranges from a map point along map-frame angles (inf where nothing is within range)."""
+    truth = world.truth
+    gx, gy = truth.world_to_grid_frame(origin_x, origin_y)
+    a = np.ascontiguousarray(np.asarray(angles_map, dtype=np.float64) - truth.origin.yaw)
+    out = np.empty(a.size, dtype=np.float64)
+    _cast_rays(world.truth_mask, float(truth.resolution), float(gx), float(gy), a, float(max_range), out)
+    return out
+
+
+class SimLaser:
+    """SICK LMS100: 270 deg field of view, 0.5 deg steps (541 beams), 25 Hz, usable 0.2 to 8 m.
+
+    Returns beyond ``range_max`` (or a dropout, probability ``dropout_prob``) read ``range_max``
+    exactly; every other return carries Gaussian range noise of ``range_noise_std`` metres.
+    """
+
+    def __init__(self, world: World, params: RobotParams = DEFAULT_PARAMS,
+                 rng: np.random.Generator | None = None, range_noise_std: float = 0.012,
+                 dropout_prob: float = 0.001, mount: Pose2D | None = None) -> None:
+        if range_noise_std < 0 or not 0.0 <= dropout_prob <= 1.0:
+            raise ValueError("range_noise_std must be >= 0 and dropout_prob in [0, 1]")
+        self.world = world
+        self.params = params
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.range_noise_std = range_noise_std
+        self.dropout_prob = dropout_prob
+        self.mount = mount or Pose2D(params.laser_x_m, 0.0, 0.0)
+        self.range_min, self.range_max = params.laser_range_m
+        self.rate_hz = params.laser_rate_hz
+        n = round(params.laser_fov_rad / params.laser_step_rad) + 1
+        self.angle_increment = params.laser_step_rad
+        self.angle_min = -params.laser_step_rad * (n - 1) / 2.0
+        self.beam_angles = self.angle_min + self.angle_increment * np.arange(n)
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def true_ranges(self, base_pose: Pose2D) -> np.ndarray:
+        """Noise-free ranges (inf: nothing within ``range_max``) from the sensor at ``base_pose``."""
+        sensor = base_pose.compose(self.mount)
+        return cast_rays(self.world, sensor.x, sensor.y, sensor.yaw + self.beam_angles, self.range_max)
+
+    def scan(self, base_pose: Pose2D, stamp: float) -> LaserScan:
+        """One scan taken with base_link at its TRUE ``base_pose``."""
+        r = self.true_ranges(base_pose)
+        hit = np.isfinite(r)
+        if self.range_noise_std > 0:
+            r = np.where(hit, r + self.rng.normal(0.0, self.range_noise_std, r.size), r)
+        r = np.maximum(r, 0.0)
+        no_return = ~hit | (r >= self.range_max)
+        if self.dropout_prob > 0:
+            no_return |= self.rng.random(r.size) < self.dropout_prob
+        r = np.where(no_return, self.range_max, r)
+        return LaserScan(stamp, self.angle_min, self.angle_increment, r, self.range_min, self.range_max,
+                         self.mount, "laser")
+
+
+class SimDepthSensor:
+    """Asus Xtion PRO LIVE as a pseudo laser scan: 58 deg, reliable from 0.7 to 4.5 m, 30 Hz.
+
+    Structured-light depth noise grows with the square of the distance; nothing is reported
+    closer than ``range_min`` (NaN, the camera sees no pattern) or beyond ``range_max`` (inf).
+    Ranges are along each beam (depth / cos(beam angle)), as depth-image-to-scan converters do.
+    """
+
+    def __init__(self, world: World, params: RobotParams = DEFAULT_PARAMS,
+                 rng: np.random.Generator | None = None, noise_a: float = 0.0012, noise_b: float = 0.0019,
+                 mount: Pose2D | None = None) -> None:
+        if noise_a < 0 or noise_b < 0:
+            raise ValueError("depth noise coefficients must be >= 0")
+        if params.depth_beams < 2:
+            raise ValueError("depth_beams must be at least 2")
+        self.world = world
+        self.params = params
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.noise_a, self.noise_b = noise_a, noise_b
+        self.mount = mount or Pose2D(params.laser_x_m, 0.0, 0.0)
+        self.range_min, self.range_max = params.depth_range_m
+        self.rate_hz = params.depth_rate_hz
+        n = params.depth_beams
+        self.angle_increment = params.depth_fov_rad / (n - 1)
+        self.angle_min = -params.depth_fov_rad / 2.0
+        self.beam_angles = self.angle_min + self.angle_increment * np.arange(n)
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def scan(self, base_pose: Pose2D, stamp: float) -> LaserScan:
+        sensor = base_pose.compose(self.mount)
+        r = cast_rays(self.world, sensor.x, sensor.y, sensor.yaw + self.beam_angles, self.range_max * 1.5)
+        cos_a = np.cos(self.beam_angles)
+        z = r * cos_a  # depth along the optical axis
+        finite = np.isfinite(z)
+        zf = np.where(finite, z, 0.0)
+        sigma = self.noise_a + self.noise_b * np.maximum(zf - 0.4, 0.0) ** 2
+        z = np.where(finite, zf + self.rng.standard_normal(r.size) * sigma, np.inf)
+        out = z / cos_a
+        out = np.where(np.isfinite(out) & (out > self.range_max), np.inf, out)
+        out = np.where(out < self.range_min, np.nan, out)
+        return LaserScan(stamp, self.angle_min, self.angle_increment, out, self.range_min, self.range_max,
+                         self.mount, "depth")
