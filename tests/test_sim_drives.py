@@ -201,11 +201,21 @@ def test_steering_mechanical_stop_raises_current_and_freezes_encoder():
     run(s, 0.2)
     assert s.position_increments == inc
     assert s.current_a == P.max_motor_current_a
-    assert s.digital_inputs & 1
+    assert s.digital_inputs == 0  # beyond the plate: out of bounds, the switch is dark
     s.set_velocity_rpm(-100.0)
     run(s, 0.2)
     assert s.current_a < P.max_motor_current_a
     assert s.position_increments < inc
+
+
+def test_encoder_rezero_on_restart():
+    s = SteeringDriveModel(P, np.random.default_rng(13), start_angle_rad=math.radians(10.0))
+    s.enabled = True
+    s.set_target_increments(round(20 * INC_PER_DEG))
+    run(s, 1.0)
+    s.rezero_encoder()
+    assert s.position_increments == 0
+    assert s.offset_increments_true == round(-30.0 * INC_PER_DEG)
 
 
 def test_lift_moves_within_stroke_at_its_speed():

@@ -33,6 +33,7 @@ SWITCH_HYSTERESIS_INC = 20.0
 SWITCH_JITTER_MIN_INC = 10.0  # half-width of the switch's detection jitter when crawling
 SWITCH_JITTER_MAX_INC = 75.0  # ... and at full steering rate (150 increments total, as the thesis)
 SWITCH_FLEX_S = 0.004  # the switch blade lags behind the encoder by rate * this (lack of stiffness)
+SWITCH_PLATE_DEG = 4.0  # the metal plate is this wide: beyond 97.2 + 4 deg the switch is dark again
 
 
 def _check_dt(dt: float) -> None:
@@ -149,7 +150,8 @@ class SteeringDriveModel:
     turns at a motor rpm. Against a mechanical stop the wheel does not move, the increments do
     not change and the current rises to the limit. The switches (0x60FD bit 0 at +97.2 deg, bit 1
     at -97.2 deg) trigger with a jitter that grows with the approach speed (about 150 increments
-    at full rate, as the thesis measured), so a slow refined search pays off.
+    at full rate, as the thesis measured), so a slow refined search pays off. They see a plate
+    ``SWITCH_PLATE_DEG`` wide: a wheel parked beyond it (out of bounds) sees no switch at all.
     """
 
     def __init__(self, params: RobotParams = DEFAULT_PARAMS, rng: np.random.Generator | None = None,
@@ -257,12 +259,18 @@ class SteeringDriveModel:
         for i, sign in enumerate((1.0, -1.0)):
             depth_inc = (sign * angle - self.params.steering_switch_rad) * self._inc_per_rad
             threshold = self._switch_u[i] * half_width
+            plate_end = SWITCH_PLATE_DEG * math.pi / 180.0 * self._inc_per_rad
             if self._switch_state[i]:
-                if depth_inc < threshold - SWITCH_HYSTERESIS_INC:
+                if depth_inc < threshold - SWITCH_HYSTERESIS_INC or depth_inc > plate_end:
                     self._switch_state[i] = False
                     self._switch_u[i] = float(self.rng.uniform(-1, 1))  # the next approach jitters anew
-            elif depth_inc >= threshold:
+            elif threshold <= depth_inc <= plate_end - SWITCH_HYSTERESIS_INC:
                 self._switch_state[i] = True
+
+    def rezero_encoder(self) -> None:
+        """A controller restart: the relative encoder counts 0 at the present angle again."""
+        self.start_angle_rad = self._model.angle_rad
+        self._target_inc = 0
 
     # --- readings ------------------------------------------------------------------------
     @property
