@@ -1,0 +1,361 @@
+"""Collision checks of the forklift's real footprint (chassis and both fork tines) on a lethal grid.
+
+Why this design: planners call the check millions of times, at any heading, and a false "free"
+means a crash, so the test must be fast and conservative over the footprint's full area.
+
+How it works
+- The footprint's three convex parts are rasterised once per heading bin (``heading_bins``, 360
+  by default, 1 deg) and per sub-cell position of base_link (``subcell`` x ``subcell``, 2x2 by
+  default) into cell-offset masks, stored as row runs ``(d_row, d_col0, d_col1)``.
+- A mask cell is set when *any* footprint point could touch that cell for *any* heading inside the
+  bin and *any* base_link position inside the sub-cell: the union over ``yaw_samples`` headings
+  per bin, each part enlarged by the largest displacement a footprint point has between two of
+  them, tested (separating axes) against the cell grown by one sub-cell. So the check never
+  reports a real overlap as free (no false negatives at the grid resolution), and it
+  over-approximates the footprint by at most ``FootprintMasks.dilation_m``: half a cell diagonal
+  (``subcell=2``) plus at most one bin of rotation at the tips (0.91 m * 1 deg = 1.6 cm) and about
+  4 mm of sample enlargement, plus ``margin_m`` (planners add half a cell to cover the motion
+  between two sampled poses of a swept primitive). At 5 cm cells that is about 5.7 cm worst case.
+- A lethal cell is the full square of the cell. Cells outside the map count as lethal unless
+  ``outside_is_lethal=False``.
+- Each run is tested in O(1) with per-row prefix sums of the lethal grid, and a distance field
+  gives two early outs: clearance beyond the circumscribed radius (plus slack) is free, clearance
+  inside the inscribed radius (minus slack) is a sure hit.
+The kernels are numba-compiled and callable from other numba code (the lattice planner's search
+loop uses ``pose_collides`` directly through ``FootprintChecker.kernel_args``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numba import njit
+from scipy import ndimage
+
+from robot.footprint import circumscribed_radius, footprint_outline, footprint_parts
+from robot.geometry import Pose2D
+from robot.grid import OccupancyGrid
+from robot.params import DEFAULT_PARAMS, RobotParams
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class FootprintMasks:
+    """Precomputed footprint masks: runs[offsets[i]:offsets[i+1]] for mask index i.
+
+    Mask index is ``(bin * subcell + sub_y) * subcell + sub_x``; bin k covers headings (in the
+    grid frame) within half a bin of ``k * 2 pi / heading_bins``.
+    """
+
+    heading_bins: int
+    subcell: int
+    resolution: float
+    dilation_m: float  # worst-case over-approximation of the footprint, metres
+    runs: np.ndarray  # (M, 3) int32: d_row, d_col0, d_col1 (inclusive)
+    offsets: np.ndarray  # (heading_bins * subcell**2 + 1,) int64
+    cells_per_mask: np.ndarray  # (heading_bins * subcell**2,) int64, for reporting
+    outer_cells: float  # largest centre distance (in cells) of any mask cell from the base cell
+    inner_cells: float  # smallest centre distance (in cells) of a cell missing from some mask
+
+
+def inscribed_radius(params: RobotParams = DEFAULT_PARAMS) -> float:
+    """Radius of the largest disc about base_link inside the footprint (0 if base_link is outside).
+
+    For the forklift this is 0.10 m: the chassis' front edge between the tines.
+    """
+    outline = footprint_outline(params)
+    a = outline
+    b = np.roll(outline, -1, axis=0)
+    ab = b - a
+    t = np.clip(-(a * ab).sum(axis=1) / (ab * ab).sum(axis=1), 0.0, 1.0)
+    closest = a + ab * t[:, None]
+    d = float(np.hypot(closest[:, 0], closest[:, 1]).min())
+    from robot.grid import points_in_polygon
+
+    inside = bool(points_in_polygon(np.zeros((1, 2)), outline)[0])
+    return d if inside else 0.0
+
+
+def _parts_as_boxes(params: RobotParams) -> list[tuple[float, float, float, float]]:
+    """Each convex footprint part as (centre x, centre y, half length, half width), all axis-aligned."""
+    out = []
+    for p in footprint_parts(params):
+        x0, y0 = p.min(axis=0)
+        x1, y1 = p.max(axis=0)
+        out.append(((x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2))
+    return out
+
+
+def _footprint_key(params: RobotParams) -> tuple:
+    return (params.chassis_x_m, params.chassis_y_m, params.tine_x_m, params.tine_width_m,
+            params.tine_centres_y_m)
+
+
+def build_masks(params: RobotParams = DEFAULT_PARAMS, resolution: float = 0.05, heading_bins: int = 360,
+                subcell: int = 2, margin_m: float = 0.0, yaw_samples: int = 2) -> FootprintMasks:
+    """Rasterise the footprint conservatively for every heading bin and sub-cell position (cached)."""
+    return _build_masks(_footprint_key(params), float(resolution), int(heading_bins), int(subcell),
+                        float(margin_m), int(yaw_samples))
+
+
+@lru_cache(maxsize=32)
+def _build_masks(key: tuple, resolution: float, heading_bins: int, subcell: int, margin_m: float,
+                 yaw_samples: int) -> FootprintMasks:
+    cx, cy, tx, tw, tc = key
+    params = RobotParams(chassis_x_m=cx, chassis_y_m=cy, tine_x_m=tx, tine_width_m=tw, tine_centres_y_m=tc)
+    if resolution <= 0:
+        raise ValueError(f"resolution must be positive, got {resolution}")
+    if heading_bins < 8:
+        raise ValueError(f"heading_bins must be at least 8, got {heading_bins}")
+    if subcell < 1 or yaw_samples < 1:
+        raise ValueError("subcell and yaw_samples must be at least 1")
+    if margin_m < 0:
+        raise ValueError(f"margin_m must be >= 0, got {margin_m}")
+    rc = circumscribed_radius(params)
+    bin_w = TWO_PI / heading_bins
+    # largest displacement of a footprint point between a heading and its nearest sample heading
+    rot_slack = 2.0 * rc * math.sin(bin_w / (4.0 * yaw_samples))
+    dil = rot_slack + margin_m
+    res = resolution
+    n = math.ceil((rc + dil) / res) + 2
+    d = np.arange(-n, n + 1)
+    dc, dr = np.meshgrid(d, d)  # [row, col] layout: dr varies along axis 0
+    boxes = _parts_as_boxes(params)
+    h = (0.5 + 0.5 / subcell) * res  # half side of a cell grown by one sub-cell
+    runs_all: list[np.ndarray] = []
+    offsets = [0]
+    counts = []
+    centre_dist = np.hypot(dc, dr)
+    outer, inner = 0.0, math.inf
+    for k in range(heading_bins):
+        yaws = k * bin_w - bin_w / 2 + (np.arange(yaw_samples) + 0.5) * bin_w / yaw_samples
+        for sy in range(subcell):
+            for sx in range(subcell):
+                qx = (dc + 0.5) * res - (2 * sx + 1) * res / (2 * subcell)
+                qy = (dr + 0.5) * res - (2 * sy + 1) * res / (2 * subcell)
+                mask = np.zeros(dc.shape, dtype=bool)
+                for psi in yaws:
+                    c, s = math.cos(psi), math.sin(psi)
+                    for bx, by, a, b in boxes:
+                        a2, b2 = a + dil, b + dil
+                        cx, cy = c * bx - s * by, s * bx + c * by
+                        ex, ey = qx - cx, qy - cy
+                        hit = (np.abs(ex) <= h + a2 * abs(c) + b2 * abs(s)) \
+                            & (np.abs(ey) <= h + a2 * abs(s) + b2 * abs(c)) \
+                            & (np.abs(ex * c + ey * s) <= a2 + h * (abs(c) + abs(s))) \
+                            & (np.abs(-ex * s + ey * c) <= b2 + h * (abs(s) + abs(c)))
+                        mask |= hit
+                counts.append(int(mask.sum()))
+                outer = max(outer, float(centre_dist[mask].max()))
+                inner = min(inner, float(centre_dist[~mask].min()))
+                runs = _mask_to_runs(mask, n)
+                runs_all.append(runs)
+                offsets.append(offsets[-1] + len(runs))
+    return FootprintMasks(
+        heading_bins=heading_bins, subcell=subcell, resolution=res,
+        dilation_m=math.sqrt(2.0) * res / subcell + 2.0 * rc * math.sin(bin_w / 2) + dil,
+        runs=np.ascontiguousarray(np.vstack(runs_all).astype(np.int32)),
+        offsets=np.asarray(offsets, dtype=np.int64), cells_per_mask=np.asarray(counts, dtype=np.int64),
+        outer_cells=outer, inner_cells=inner,
+    )
+
+
+def _mask_to_runs(mask: np.ndarray, n: int) -> np.ndarray:
+    out = []
+    for i in range(mask.shape[0]):
+        row = mask[i]
+        if not row.any():
+            continue
+        padded = np.concatenate([[False], row, [False]])
+        edges = np.flatnonzero(padded[1:] != padded[:-1])
+        for a, b in zip(edges[0::2], edges[1::2], strict=True):
+            out.append((i - n, a - n, b - 1 - n))
+    return np.asarray(out, dtype=np.int32).reshape(-1, 3)
+
+
+@njit(cache=True, nogil=True)
+def pose_collides(prefix, dist, gx, gy, gyaw, inv_res, bins, subcell, runs, offsets,
+                  free_d, hit_d, outside_lethal):
+    """True when the footprint at grid-frame pose (gx, gy, gyaw) may touch a lethal cell."""
+    h = dist.shape[0]
+    w = dist.shape[1]
+    fx = gx * inv_res
+    fy = gy * inv_res
+    col = math.floor(fx)
+    row = math.floor(fy)
+    inside = 0 <= col < w and 0 <= row < h
+    if inside:
+        d = dist[row, col]
+        if d > free_d:
+            return False
+        if d < hit_d:
+            return True
+    elif outside_lethal:
+        return True
+    k = math.floor(gyaw * bins / (2.0 * math.pi) + 0.5) % bins
+    sx = min(int((fx - col) * subcell), subcell - 1)
+    sy = min(int((fy - row) * subcell), subcell - 1)
+    idx = (k * subcell + sy) * subcell + sx
+    for i in range(offsets[idx], offsets[idx + 1]):
+        r = row + runs[i, 0]
+        c0 = col + runs[i, 1]
+        c1 = col + runs[i, 2]
+        if r < 0 or r >= h:
+            if outside_lethal:
+                return True
+            continue
+        if c0 < 0:
+            if outside_lethal:
+                return True
+            c0 = 0
+        if c1 >= w:
+            if outside_lethal:
+                return True
+            c1 = w - 1
+        if c0 > c1:
+            continue
+        if prefix[r, c1 + 1] - prefix[r, c0] > 0:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _collides_many(prefix, dist, poses, ox, oy, oyaw, inv_res, bins, subcell, runs, offsets,
+                   free_d, hit_d, outside_lethal, stop_at_first):
+    n = poses.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    c = math.cos(oyaw)
+    s = math.sin(oyaw)
+    for i in range(n):
+        dx = poses[i, 0] - ox
+        dy = poses[i, 1] - oy
+        gx = c * dx + s * dy
+        gy = -s * dx + c * dy
+        if pose_collides(prefix, dist, gx, gy, poses[i, 2] - oyaw, inv_res, bins, subcell, runs, offsets,
+                         free_d, hit_d, outside_lethal):
+            out[i] = True
+            if stop_at_first:
+                return out
+    return out
+
+
+def lethal_from_grid(grid: OccupancyGrid, threshold: int = 65, unknown_is_lethal: bool = True) -> np.ndarray:
+    """Lethal cells of an occupancy grid: occupied at ``threshold`` or above, and (by default) unknown."""
+    return grid.occupied_mask(threshold, unknown_is_occupied=unknown_is_lethal)
+
+
+class FootprintChecker:
+    """Conservative, fast collision test of the forklift's real footprint against a lethal grid.
+
+    ``lethal[row, col]`` is True for cells the robot must not touch; ``origin`` is the map pose of
+    cell (0, 0)'s outer corner, as in ``robot.grid.OccupancyGrid``. Poses are map-frame (x, y, yaw).
+    """
+
+    def __init__(self, lethal: np.ndarray, resolution: float, origin: Pose2D | None = None,
+                 params: RobotParams = DEFAULT_PARAMS, heading_bins: int = 360, subcell: int = 2,
+                 margin_m: float = 0.0, outside_is_lethal: bool = True) -> None:
+        lethal = np.asarray(lethal)
+        if lethal.ndim != 2 or lethal.size == 0:
+            raise ValueError(f"lethal must be a non-empty 2-D array, got shape {lethal.shape}")
+        if lethal.dtype != np.bool_:
+            raise ValueError(f"lethal must be a bool array, got dtype {lethal.dtype}")
+        if not (resolution > 0 and math.isfinite(resolution)):
+            raise ValueError(f"resolution must be positive, got {resolution}")
+        self.lethal = lethal
+        self.resolution = float(resolution)
+        self.origin = origin or Pose2D()
+        self.params = params
+        self.outside_is_lethal = bool(outside_is_lethal)
+        self.masks = build_masks(params, self.resolution, heading_bins, subcell, float(margin_m))
+        self.margin_m = float(margin_m)
+        self.circumscribed_m = circumscribed_radius(params)
+        self.inscribed_m = inscribed_radius(params)
+        row_sums = np.zeros((lethal.shape[0], lethal.shape[1] + 1), dtype=np.int32)
+        np.cumsum(lethal, axis=1, dtype=np.int32, out=row_sums[:, 1:])
+        self.prefix = row_sums
+        self.clearance = self._distance_field(lethal)
+        res = self.resolution
+        # Early outs that agree exactly with the masks (distances are between cell centres): beyond
+        # the farthest mask cell nothing can be hit; a lethal cell nearer than the nearest cell
+        # missing from any mask is in every mask.
+        self._free_d = self.masks.outer_cells * res * (1.0 + 1e-9)
+        self._hit_d = self.masks.inner_cells * res * (1.0 - 1e-9)
+
+    def _distance_field(self, lethal: np.ndarray) -> np.ndarray:
+        """Metres from each cell centre to the nearest lethal cell centre (map border lethal if asked)."""
+        if self.outside_is_lethal:
+            padded = np.zeros((lethal.shape[0] + 2, lethal.shape[1] + 2), dtype=bool)
+            padded[1:-1, 1:-1] = ~lethal
+            d = ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
+        elif lethal.any():
+            d = ndimage.distance_transform_edt(~lethal)
+        else:
+            return np.full(lethal.shape, np.inf)
+        return np.ascontiguousarray(d * self.resolution)
+
+    # --- construction helpers ---------------------------------------------------------------
+    @classmethod
+    def from_grid(cls, grid: OccupancyGrid, params: RobotParams = DEFAULT_PARAMS, threshold: int = 65,
+                  unknown_is_lethal: bool = True, **kw) -> FootprintChecker:
+        return cls(lethal_from_grid(grid, threshold, unknown_is_lethal), grid.resolution, grid.origin,
+                   params, **kw)
+
+    @classmethod
+    def from_costmap(cls, costmap, params: RobotParams = DEFAULT_PARAMS, **kw) -> FootprintChecker:
+        """From any object with ``lethal_mask()``, ``resolution`` and ``origin`` (robot.nav.costmap)."""
+        return cls(np.asarray(costmap.lethal_mask(), dtype=bool), costmap.resolution, costmap.origin,
+                   params, **kw)
+
+    # --- queries -----------------------------------------------------------------------------
+    @property
+    def kernel_args(self) -> tuple:
+        """Arguments after (gx, gy, gyaw) for ``pose_collides``, with prefix and dist first."""
+        m = self.masks
+        return (self.prefix, self.clearance, 1.0 / self.resolution, m.heading_bins, m.subcell, m.runs,
+                m.offsets, self._free_d, self._hit_d, self.outside_is_lethal)
+
+    def collides(self, x: float, y: float, yaw: float) -> bool:
+        return bool(self.collides_many(np.array([[x, y, yaw]], dtype=float))[0])
+
+    def collides_many(self, poses: np.ndarray) -> np.ndarray:
+        """(N,) bool for (N, 3+) map-frame poses (extra columns, e.g. a path's direction, are ignored)."""
+        p = self._poses(poses)
+        return self._run(p, False)
+
+    def any_collision(self, poses: np.ndarray) -> bool:
+        """True as soon as one pose collides (for swept checks of a primitive or a path)."""
+        p = self._poses(poses)
+        return bool(len(p) and self._run(p, True).any())
+
+    def _poses(self, poses: np.ndarray) -> np.ndarray:
+        p = np.asarray(poses, dtype=float)
+        if p.ndim != 2 or p.shape[1] < 3:
+            raise ValueError(f"poses must be (N, 3) or wider, got shape {p.shape}")
+        if not np.isfinite(p[:, :3]).all():
+            raise ValueError("poses contain non-finite values")
+        return np.ascontiguousarray(p[:, :3])
+
+    def _run(self, p: np.ndarray, stop: bool) -> np.ndarray:
+        m = self.masks
+        o = self.origin
+        return _collides_many(self.prefix, self.clearance, p, o.x, o.y, o.yaw, 1.0 / self.resolution,
+                              m.heading_bins, m.subcell, m.runs, m.offsets, self._free_d, self._hit_d,
+                              self.outside_is_lethal, stop)
+
+    def clearance_at(self, x: float, y: float) -> float:
+        """Metres from the point to the nearest lethal cell centre (0 outside the map if lethal)."""
+        col, row = OccupancyGrid(np.zeros((1, 1)), self.resolution, self.origin).world_to_cell(x, y)
+        h, w = self.lethal.shape
+        if not (0 <= col < w and 0 <= row < h):
+            return 0.0 if self.outside_is_lethal else math.inf
+        return float(self.clearance[row, col])
+
+    def to_grid_frame(self, x: float, y: float, yaw: float) -> tuple[float, float, float]:
+        o = self.origin
+        c, s = math.cos(o.yaw), math.sin(o.yaw)
+        dx, dy = x - o.x, y - o.y
+        return c * dx + s * dy, -s * dx + c * dy, yaw - o.yaw
