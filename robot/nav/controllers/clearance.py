@@ -1,0 +1,154 @@
+"""Footprint clearance of many poses against the lethal cells of a (local) costmap.
+
+The controllers need two answers per rollout: does the real footprint (chassis and both fork
+tines, not a circle) touch a lethal cell, and how far is it from the nearest one. A Euclidean
+distance field is computed once per cycle on a crop around the robot; each pose then looks up the
+field at points spaced along the footprint outline. Rollouts start from the current
+(collision-free) pose and move less than a cell per step, so an obstacle can only enter the
+footprint by crossing its outline: checking the outline is enough and about 3x cheaper than
+covering the whole area. The current pose itself is checked over its full area.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+from robot.footprint import footprint_outline, sample_footprint_points
+from robot.geometry import Pose2D
+from robot.grid import OccupancyGrid
+from robot.params import RobotParams
+
+CLEARANCE_CAP_M = 0.6
+"""Distances beyond this are reported as this (the crop is sized so values below it are exact)."""
+
+
+def outline_points(params: RobotParams, spacing_m: float = 0.03) -> np.ndarray:
+    """Points along the footprint outline, at most ``spacing_m`` apart, (M, 2) in base_link."""
+    poly = footprint_outline(params)
+    pts = []
+    for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+        n = max(1, math.ceil(float(np.hypot(*(b - a))) / spacing_m))
+        t = np.arange(n)[:, None] / n
+        pts.append(a + t * (b - a))
+    return np.vstack(pts)
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _clearance(poses: np.ndarray, pts: np.ndarray, field: np.ndarray, res: float, c0: int, r0: int,
+               ox: float, oy: float, oc: float, osn: float, cap: float) -> np.ndarray:
+    n = poses.shape[0]
+    m = pts.shape[0]
+    h, w = field.shape
+    out = np.empty(n)
+    for i in range(n):
+        px, py, pyaw = poses[i, 0], poses[i, 1], poses[i, 2]
+        c, s = math.cos(pyaw), math.sin(pyaw)
+        best = cap
+        for j in range(m):
+            wx = px + c * pts[j, 0] - s * pts[j, 1] - ox
+            wy = py + s * pts[j, 0] + c * pts[j, 1] - oy
+            gx = oc * wx + osn * wy
+            gy = -osn * wx + oc * wy
+            col = math.floor(gx / res) - c0
+            row = math.floor(gy / res) - r0
+            if 0 <= col < w and 0 <= row < h:
+                d = field[row, col]
+                if d < best:
+                    best = d
+        out[i] = best
+    return out
+
+
+@dataclass
+class LocalField:
+    """A clearance field (metres, capped) on a crop of the grid; see ``ObstacleField.local``."""
+
+    field: np.ndarray  # (h, w) float64: distance to the nearest lethal cell minus half a cell
+    resolution: float
+    col0: int
+    row0: int
+    origin: Pose2D
+
+    def clearance(self, poses: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """Minimum clearance of points ``pts`` (M, 2, base_link) at each of ``poses`` (N, >=3)."""
+        poses = np.ascontiguousarray(np.asarray(poses, dtype=float).reshape(-1, poses.shape[-1])[:, :3])
+        o = self.origin
+        return _clearance(poses, np.ascontiguousarray(pts, dtype=float), self.field, self.resolution,
+                          self.col0, self.row0, o.x, o.y, math.cos(o.yaw), math.sin(o.yaw),
+                          CLEARANCE_CAP_M)
+
+
+class ObstacleField:
+    """Lethal cells of a grid with its geometry: the controllers' view of the costmap."""
+
+    def __init__(self, lethal: np.ndarray, resolution: float, origin: Pose2D | None = None) -> None:
+        lethal = np.asarray(lethal, dtype=bool)
+        if lethal.ndim != 2:
+            raise ValueError(f"lethal mask must be 2-D, got shape {lethal.shape}")
+        if not resolution > 0:
+            raise ValueError("resolution must be positive")
+        self.lethal = lethal
+        self.resolution = float(resolution)
+        self.origin = origin or Pose2D()
+
+    @classmethod
+    def from_any(cls, obj: object) -> ObstacleField | None:
+        """Accept a costmap (``lethal_mask()`` plus a grid), an ``OccupancyGrid``, an ObstacleField,
+        a ``(lethal, resolution, origin)`` tuple, or None (no obstacles known)."""
+        if obj is None or isinstance(obj, ObstacleField):
+            return obj
+        if isinstance(obj, OccupancyGrid):
+            return cls(obj.occupied_mask(), obj.resolution, obj.origin)
+        if isinstance(obj, tuple) and len(obj) == 3:
+            return cls(obj[0], obj[1], obj[2])
+        mask_fn = getattr(obj, "lethal_mask", None)
+        if callable(mask_fn):
+            geom = obj
+            if not hasattr(obj, "resolution"):
+                geom = getattr(obj, "grid", None) or getattr(obj, "static", None)
+            res = getattr(geom, "resolution", None)
+            origin = getattr(geom, "origin", None)
+            if res is None:
+                raise ValueError(f"costmap {type(obj).__name__} has lethal_mask() but no resolution/origin")
+            return cls(mask_fn(), res, origin)
+        raise ValueError(f"cannot read obstacles from a {type(obj).__name__}: "
+                         "pass a costmap, an OccupancyGrid, (lethal, resolution, origin) or None")
+
+    def local(self, x: float, y: float, radius: float) -> LocalField:
+        """The clearance field on a square crop of half-size ``radius`` (+ the cap) around (x, y)."""
+        res = self.resolution
+        o = self.origin
+        dx, dy = x - o.x, y - o.y
+        c, s = math.cos(o.yaw), math.sin(o.yaw)
+        gx, gy = c * dx + s * dy, -s * dx + c * dy
+        half = math.ceil((radius + CLEARANCE_CAP_M) / res)
+        cc, rc = math.floor(gx / res), math.floor(gy / res)
+        h, w = self.lethal.shape
+        c0, c1 = max(cc - half, 0), min(cc + half + 1, w)
+        r0, r1 = max(rc - half, 0), min(rc + half + 1, h)
+        if c0 >= c1 or r0 >= r1:
+            return LocalField(np.full((1, 1), CLEARANCE_CAP_M), res, -(10**9), -(10**9), o)
+        crop = self.lethal[r0:r1, c0:c1]
+        if not crop.any():
+            field = np.full(crop.shape, CLEARANCE_CAP_M)
+        else:
+            field = distance_transform_edt(~crop, sampling=res) - 0.5 * res
+            np.minimum(field, CLEARANCE_CAP_M, out=field)
+        return LocalField(np.ascontiguousarray(field, dtype=float), res, c0, r0, o)
+
+    def footprint_collides(self, pose: Pose2D, params: RobotParams, spacing_m: float | None = None) -> bool:
+        """Full-area footprint test of one pose (area points at about half a cell)."""
+        spacing = spacing_m or max(0.5 * self.resolution, 0.01)
+        pts = sample_footprint_points(params, spacing)
+        world = pose.transform_points(pts)
+        grid = OccupancyGrid(np.zeros((1, 1), np.int8), self.resolution, self.origin)
+        col, row = grid.world_to_cell(world[:, 0], world[:, 1])
+        h, w = self.lethal.shape
+        ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        return bool(self.lethal[row[ok], col[ok]].any())
+

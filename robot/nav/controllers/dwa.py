@@ -1,0 +1,107 @@
+"""The dynamic window approach adapted to the rear-steered forklift.
+
+Classic DWA (Fox, Burgard, Thrun 1997) samples the twists reachable within one acceleration
+window. For this robot the binding limit is not the acceleration but the steering: the wheel moves
+at most 60 deg/s, so the window is a box in wheel coordinates: base_link speeds reachable within
+the acceleration limit times ``window_s``, and wheel angles within the steering rate times
+``window_s`` of the present angle (and the working range). Each candidate is the wheel set point
+``(s, phi)`` for a twist ``(v, w)`` (``robot.kinematics``), held over the horizon and rolled out
+with the lagging tricycle model, so the rollout shows what the robot will really do while the
+wheel swings. Candidates whose real footprint hits a lethal cell are discarded; the rest are
+scored on distance to the path, heading error, progress along the leg, distance to the leg's end
+when it is in reach, clearance, and steering effort.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+
+from robot.geometry import wrap_angles
+from robot.nav.controllers.base import Controller, DriveContext, register
+from robot.nav.controllers.model import rollout
+from robot.nav.controllers.tracking import project_many
+
+
+@register
+class DynamicWindow(Controller):
+    name: ClassVar[str] = "dwa"
+    extra_defaults: ClassVar[dict[str, float]] = {
+        "window_s": 0.5,
+        "horizon_s": 2.0,
+        "dt_s": 0.1,
+        "n_speed": 6,
+        "n_steer": 25,
+        "phi_drive_max_rad": math.radians(80.0),
+        "w_path": 12.0,
+        "w_heading": 2.0,
+        "w_progress": 3.0,
+        "w_goal": 6.0,
+        "w_clear": 1.0,
+        "w_steer": 0.2,
+        "clear_safe_m": 0.3,
+    }
+
+    def _drive(self, ctx: DriveContext) -> tuple[float, float, bool, dict[str, Any]]:
+        c = self.cfg
+        prm = self.params
+        tw = c["window_s"]
+        v_now = abs(ctx.s) * math.cos(ctx.phi)
+        v_lo = max(0.0, v_now - prm.max_accel_mps2 * tw)
+        v_hi = max(min(ctx.v_ref, v_now + prm.max_accel_mps2 * tw), min(ctx.v_ref, c["v_creep"]))
+        v_lo = min(v_lo, v_hi)
+        speeds = np.unique(np.concatenate([np.linspace(v_lo, v_hi, int(c["n_speed"])), [0.0]]))
+        pmax = c["phi_drive_max_rad"]
+        reach = prm.steering_rate_rad_s * tw
+        p_lo, p_hi = max(ctx.phi - reach, -pmax), min(ctx.phi + reach, pmax)
+        if p_lo > p_hi:  # wheel outside the driving range (e.g. after a pivot): come back into it
+            p_lo = p_hi = min(max(ctx.phi, -pmax), pmax)
+        steers = np.linspace(p_lo, p_hi, int(c["n_steer"]))
+        vv, pp = np.meshgrid(speeds, steers, indexing="ij")
+        vv, pp = vv.ravel(), pp.ravel()
+        ss = ctx.leg.direction * vv / np.maximum(np.cos(pp), 1e-3)
+        ss = np.clip(ss, -c["wheel_speed_max"], c["wheel_speed_max"])
+        steps = max(2, round(c["horizon_s"] / c["dt_s"]))
+        p = ctx.pose
+        traj = rollout((p.x, p.y, p.yaw, ctx.phi, ctx.s), np.repeat(ss[:, None], steps, axis=1), pp[:, None],
+                       c["dt_s"], prm)
+        k = len(ss)
+        if ctx.field is not None:
+            clr = ctx.field.clearance(traj.reshape(-1, 5), self.outline).reshape(k, steps).min(axis=1)
+        else:
+            clr = np.full(k, 1.0)
+        valid = clr >= c["safety_margin_m"]
+        moving = np.abs(ss) > 1e-9
+        n_ok = int(np.count_nonzero(valid & moving))
+        info: dict[str, Any] = {"mode": "dwa", "candidates": k, "valid": n_ok}
+        if not np.any(valid & moving):
+            info["reason"] = "no collision-free candidate"
+            return 0.0, ctx.phi, True, info
+        # path terms at the end point and halfway
+        s0 = ctx.proj.s
+        reach_m = max(ctx.v_ref, v_now) * c["horizon_s"] + 0.3
+        ends = traj[:, -1, :]
+        mids = traj[:, steps // 2, :]
+        s_end, d_end, yaw_end = project_many(ctx.leg, ends[:, :2], s0 - 0.3, s0 + reach_m)
+        _, d_mid, _ = project_many(ctx.leg, mids[:, :2], s0 - 0.3, s0 + reach_m)
+        heading = np.abs(wrap_angles(ends[:, 2] - yaw_end))
+        rem_arc = max(ctx.leg.length - s0, 0.0)
+        progress = np.clip(s_end - s0, -1.0, rem_arc) / max(ctx.v_ref * c["horizon_s"], 0.05)
+        cost = (c["w_path"] * (d_end + 0.5 * d_mid) + c["w_heading"] * heading - c["w_progress"] * progress
+                + c["w_clear"] * np.maximum(0.0, c["clear_safe_m"] - clr) / c["clear_safe_m"]
+                + c["w_steer"] * np.abs(pp - ctx.phi) / max(reach, 1e-6))
+        if ctx.remaining < reach_m:
+            e = ctx.leg.end
+            dg = np.hypot(traj[:, :, 0] - e[0], traj[:, :, 1] - e[1])
+            j = np.argmin(dg, axis=1)
+            rows = np.arange(k)
+            cost += c["w_goal"] * (dg[rows, j] + 0.3 * np.abs(wrap_angles(traj[rows, j, 2] - e[2])))
+        cost[~valid] = np.inf
+        if ctx.v_ref > 0.0:
+            cost[~moving] = np.inf  # standing still makes no progress; blocked is reported above
+        best = int(np.argmin(cost))
+        self._local_plan = traj[best, :, :3]
+        info.update({"clearance_m": float(clr[best]), "cost": float(cost[best])})
+        return float(ss[best]), float(pp[best]), False, info
