@@ -96,7 +96,7 @@ def test_s_curve_is_tracked_closely(name: str) -> None:
 
 
 def cusp_path() -> np.ndarray:
-    """2 m forward, then a reverse quarter circle (r = 1 m) ending heading +x, 1 m to the left."""
+    """2 m forward, then a reverse quarter circle (r = 1 m) to (1, 1), ending heading -y."""
     fw = line(0, 0, 2, 0, +1)
     th = np.linspace(0.0, np.pi / 2, 40)
     rv = np.column_stack([2.0 - np.sin(th), 1.0 - np.cos(th), -th, -np.ones_like(th)])
@@ -188,7 +188,7 @@ def test_outline_clearance_matches_geometry() -> None:
 def test_legs_split_at_cusps_and_pivots() -> None:
     """Forward, reverse (a cusp), then a +90 deg pivot at the end: three legs in that order."""
     end = cusp_path()[-1]
-    piv = np.array([[end[0], end[1], math.pi / 4, 0.0], [end[0], end[1], math.pi / 2, 0.0]])
+    piv = np.array([[end[0], end[1], -math.pi / 4, 0.0], [end[0], end[1], 0.0, 0.0]])
     legs = split_legs(np.vstack([cusp_path(), piv]))
     assert [lg.kind for lg in legs] == ["drive", "drive", "pivot"]
     assert legs[0].direction == 1.0 and legs[1].direction == -1.0
