@@ -1,0 +1,58 @@
+"""FastAPI dependencies: the station object and bearer-token access control by role."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from server.auth import Principal
+from server.station import Station
+
+bearer = HTTPBearer(auto_error=False, description="a token from FORKLIFT_ADMIN_TOKEN or POST /api/tokens")
+
+
+def get_station(request: Request) -> Station:
+    return request.app.state.station
+
+
+def principal(
+    request: Request, creds: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+) -> Principal:
+    if creds is None or creds.scheme.lower() != "bearer":
+        raise HTTPException(
+            401,
+            "missing bearer token (Authorization: Bearer <token>)",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    who = get_station(request).tokens.authenticate(creds.credentials)
+    if who is None:
+        raise HTTPException(401, "unknown or revoked token", headers={"WWW-Authenticate": "Bearer"})
+    return who
+
+
+def require(role: str) -> Callable[..., Principal]:
+    """A dependency that admits callers with ``role`` or a higher one."""
+
+    def dep(who: Annotated[Principal, Depends(principal)]) -> Principal:
+        if not who.has(role):
+            raise HTTPException(403, f"this needs the {role} role; token {who.name!r} is a {who.role}")
+        return who
+
+    dep.__name__ = f"require_{role}"
+    return dep
+
+
+viewer = require("viewer")
+operator = require("operator")
+admin = require("admin")
+
+
+# Annotated parameter types for the routes (``who: Operator`` admits operators and admins).
+StationDep = Annotated[Station, Depends(get_station)]
+Anyone = Annotated[Principal, Depends(principal)]
+Viewer = Annotated[Principal, Depends(viewer)]
+Operator = Annotated[Principal, Depends(operator)]
+Admin = Annotated[Principal, Depends(admin)]

@@ -1,0 +1,399 @@
+"""Maps in the database: ROS map files with their stations and zones, every change a new version.
+
+A version is immutable: an upload, an edit or a restore appends version N+1 and moves the map's
+head to it, so nothing is ever lost and "undo" is "restore version N-1". The YAML text and image
+bytes of an upload are kept exactly as uploaded, so a download gives back the same files.
+Validation is ``robot.mapfile``'s: an upload or edit that does not make a valid map is refused
+whole (``MapFileError``) and nothing is stored. Activating a version writes its files under the
+data directory and returns the YAML path the robot is told to load.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+import re
+import threading
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot.geometry import Pose2D
+from robot.grid import FREE, OCCUPIED, UNKNOWN
+from robot.mapfile import (
+    MapBundle,
+    MapFileError,
+    Zone,
+    encode_map,
+    load_map,
+    load_map_bytes,
+    side_file_text,
+)
+from server.db import Store, utcnow
+
+CELL_VALUES = {"occupied": OCCUPIED, "free": FREE, "unknown": UNKNOWN}
+NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
+ACTIVE_KEY = "active_map_version_id"
+MAX_EDIT_CELLS = 2_000_000
+
+
+class MapNotFound(KeyError):
+    def __str__(self) -> str:  # KeyError quotes its message otherwise
+        return str(self.args[0])
+
+
+def check_name(name: str) -> str:
+    if not NAME_RE.match(name or ""):
+        raise MapFileError(f"map name {name!r} is not allowed: use letters, digits, '_', '-', '.' (max 64)")
+    return name
+
+
+def _stations_json(stations: dict[str, Pose2D]) -> str:
+    return json.dumps({k: {"x": p.x, "y": p.y, "yaw": p.yaw} for k, p in stations.items()})
+
+
+def _zones_json(zones: list[Zone]) -> str:
+    return json.dumps(
+        [
+            {
+                "name": z.name,
+                "kind": z.kind,
+                "polygon": np.asarray(z.polygon).tolist(),
+                "max_speed_mps": z.max_speed_mps,
+            }
+            for z in zones
+        ]
+    )
+
+
+class MapStore:
+    def __init__(self, store: Store, files_dir: Path) -> None:
+        self.store = store
+        self.files_dir = Path(files_dir)
+        self._cache: dict[int, MapBundle] = {}
+        self._lock = threading.RLock()
+
+    # --- reading -----------------------------------------------------------------------
+    def list(self) -> list[dict[str, Any]]:
+        active = self.active_version_id()
+        rows = self.store.query(
+            "select m.id, m.name, m.created_at, m.created_by, m.head_version_id, v.version as head_version, "
+            "v.created_at as updated_at, v.created_by as updated_by from maps m "
+            "join map_versions v on v.id = m.head_version_id order by m.name"
+        )
+        for r in rows:
+            r["active_version_id"] = active if self._map_of_version(active) == r["id"] else None
+            r["active"] = r["active_version_id"] is not None
+        return rows
+
+    def map_row(self, name: str) -> dict[str, Any]:
+        rows = self.store.query("select * from maps where name = ?", [name])
+        if not rows:
+            raise MapNotFound(f"map {name!r} does not exist")
+        return rows[0]
+
+    def versions(self, name: str) -> list[dict[str, Any]]:
+        m = self.map_row(name)
+        return self.store.query(
+            "select id, version, parent_version_id, note, created_at, created_by from map_versions "
+            "where map_id = ? order by version",
+            [m["id"]],
+        )
+
+    def version_row(self, name: str, version: int | None = None) -> dict[str, Any]:
+        m = self.map_row(name)
+        if version is None:
+            rows = self.store.query("select * from map_versions where id = ?", [m["head_version_id"]])
+        else:
+            rows = self.store.query(
+                "select * from map_versions where map_id = ? and version = ?", [m["id"], version]
+            )
+        if not rows:
+            raise MapNotFound(f"map {name!r} has no version {version}")
+        return rows[0]
+
+    def bundle_of(self, version_id: int) -> MapBundle:
+        """The parsed map of a version (cached: versions never change)."""
+        with self._lock:
+            if version_id in self._cache:
+                return self._cache[version_id]
+        rows = self.store.query(
+            "select v.*, m.name from map_versions v join maps m on m.id = v.map_id where v.id = ?",
+            [version_id],
+        )
+        if not rows:
+            raise MapNotFound(f"map version id {version_id} does not exist")
+        r = rows[0]
+        bundle = load_map_bytes(r["yaml_text"], r["image"], None, name=r["name"])
+        bundle.stations = {
+            k: Pose2D(v["x"], v["y"], v["yaw"]) for k, v in json.loads(r["stations_json"]).items()
+        }
+        bundle.zones = [
+            Zone(
+                kind=z["kind"],
+                polygon=np.asarray(z["polygon"], dtype=float),
+                name=z["name"],
+                max_speed_mps=z["max_speed_mps"],
+            )
+            for z in json.loads(r["zones_json"])
+        ]
+        with self._lock:
+            self._cache[version_id] = bundle
+        return bundle
+
+    def bundle(self, name: str, version: int | None = None) -> tuple[dict[str, Any], MapBundle]:
+        row = self.version_row(name, version)
+        return row, self.bundle_of(row["id"])
+
+    # --- writing -----------------------------------------------------------------------
+    def _add_version(
+        self,
+        name: str,
+        yaml_text: str,
+        image_name: str,
+        image: bytes,
+        bundle: MapBundle,
+        who: str,
+        note: str,
+        create: bool,
+    ) -> dict[str, Any]:
+        with self.store.tx() as db:
+            rows = list(db.query("select * from maps where name = ?", [name]))
+            if rows:
+                m = rows[0]
+                head = list(db.query("select version from map_versions where id = ?", [m["head_version_id"]]))
+                number, parent = int(head[0]["version"]) + 1, m["head_version_id"]
+                map_id = m["id"]
+            elif create:
+                map_id = int(
+                    db["maps"]
+                    .insert(
+                        {"name": name, "head_version_id": None, "created_at": utcnow(), "created_by": who}
+                    )
+                    .last_pk
+                )
+                number, parent = 1, None
+            else:
+                raise MapNotFound(f"map {name!r} does not exist")
+            vid = int(
+                db["map_versions"]
+                .insert(
+                    {
+                        "map_id": map_id,
+                        "version": number,
+                        "parent_version_id": parent,
+                        "yaml_text": yaml_text,
+                        "image_name": image_name,
+                        "image": image,
+                        "stations_json": _stations_json(bundle.stations),
+                        "zones_json": _zones_json(bundle.zones),
+                        "note": note,
+                        "created_at": utcnow(),
+                        "created_by": who,
+                    }
+                )
+                .last_pk
+            )
+            db["maps"].update(map_id, {"head_version_id": vid})
+        return {"map": name, "version": number, "version_id": vid}
+
+    def upload(
+        self,
+        name: str,
+        yaml_text: str | bytes,
+        image: bytes,
+        stations_text: str | bytes | None,
+        who: str,
+        note: str = "uploaded",
+    ) -> dict[str, Any]:
+        """Store uploaded ROS map files (validated whole first) as a new map or a new version."""
+        check_name(name)
+        bundle = load_map_bytes(yaml_text, image, stations_text, name=name)
+        encode_map(bundle, f"{name}.pgm")  # must also be savable (stations inside, values in range)
+        text = yaml_text.decode() if isinstance(yaml_text, bytes) else yaml_text
+        return self._add_version(name, text, bundle.meta.image, image, bundle, who, note, create=True)
+
+    def upload_zip(self, name: str, data: bytes, who: str) -> dict[str, Any]:
+        """A zip holding one ``*.yaml`` map file, its image and optionally ``*.stations.yaml``."""
+        try:
+            zf = zipfile.ZipFile(io.BytesIO(data))
+        except zipfile.BadZipFile as exc:
+            raise MapFileError(f"upload is not a zip file ({exc})") from exc
+        with zf:
+            names = [n for n in zf.namelist() if not n.endswith("/")]
+            sides = [n for n in names if n.endswith(".stations.yaml")]
+            yamls = [n for n in names if n.endswith((".yaml", ".yml")) and n not in sides]
+            if len(yamls) != 1:
+                raise MapFileError(f"the zip must hold exactly one map YAML file, found {yamls}")
+            yaml_text = zf.read(yamls[0])
+            from robot.mapfile import parse_map_yaml  # the image name comes from the YAML
+
+            meta, _, _ = parse_map_yaml(yaml_text.decode("utf-8", "replace"), where=yamls[0])
+            base = str(Path(yamls[0]).parent)
+            image_path = str(Path(base) / meta.image) if base not in ("", ".") else meta.image
+            if image_path not in names:
+                raise MapFileError(f"the zip has no image {meta.image!r} named by {yamls[0]}")
+            side = zf.read(sides[0]) if sides else None
+            return self.upload(name, yaml_text, zf.read(image_path), side, who)
+
+    def import_file(self, name: str, yaml_path: Path, who: str) -> dict[str, Any]:
+        """Import a map from disk (the default map at first start)."""
+        bundle = load_map(yaml_path)
+        side = side_file_text(bundle)
+        meta_img = Path(yaml_path).parent / bundle.meta.image
+        return self.upload(
+            name, Path(yaml_path).read_text(), meta_img.read_bytes(), side, who, note="imported"
+        )
+
+    def edit(self, name: str, ops: list[dict[str, Any]], who: str, note: str = "") -> dict[str, Any]:
+        """Apply edit operations to the head version; the result is stored as a new version."""
+        row, head = self.bundle(name)
+        bundle = MapBundle(
+            grid=head.grid.copy(),
+            stations=dict(head.stations),
+            zones=list(head.zones),
+            meta=copy.copy(head.meta),
+            name=name,
+        )
+        for i, op in enumerate(ops):
+            try:
+                apply_edit(bundle, op)
+            except MapFileError as exc:
+                raise MapFileError(f"edit {i} ({op.get('op')}): {exc}") from exc
+        image_name = (
+            row["image_name"] if row["image_name"].lower().endswith((".pgm", ".png")) else f"{name}.pgm"
+        )
+        yaml_text, image, _ = encode_map(bundle, image_name)
+        return self._add_version(
+            name, yaml_text, image_name, image, bundle, who, note or f"{len(ops)} edit(s)", create=False
+        )
+
+    def restore(self, name: str, version: int, who: str) -> dict[str, Any]:
+        """A new head version with the contents of ``version``."""
+        row = self.version_row(name, version)
+        bundle = self.bundle_of(row["id"])
+        return self._add_version(
+            name,
+            row["yaml_text"],
+            row["image_name"],
+            row["image"],
+            bundle,
+            who,
+            f"restored version {version}",
+            create=False,
+        )
+
+    # --- files and activation -------------------------------------------------------------
+    def files(self, name: str, version: int | None = None) -> dict[str, bytes]:
+        """The version's files by name: ``<name>.yaml``, its image, ``<name>.stations.yaml``."""
+        row, bundle = self.bundle(name, version)
+        return {
+            f"{name}.yaml": row["yaml_text"].encode(),
+            row["image_name"]: row["image"],
+            f"{name}.stations.yaml": side_file_text(bundle).encode(),
+        }
+
+    def zip_bytes(self, name: str, version: int | None = None) -> bytes:
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+            for fname, data in self.files(name, version).items():
+                zf.writestr(fname, data)
+        return buf.getvalue()
+
+    def write_files(self, name: str, version: int | None = None) -> Path:
+        """Write the version's files into ``files_dir/<name>-v<N>/`` and return the YAML path."""
+        row = self.version_row(name, version)
+        folder = self.files_dir / f"{name}-v{row['version']}"
+        folder.mkdir(parents=True, exist_ok=True)
+        for fname, data in self.files(name, row["version"]).items():
+            (folder / fname).write_bytes(data)
+        return folder / f"{name}.yaml"
+
+    def set_active(self, version_id: int) -> None:
+        self.store.kv_set(ACTIVE_KEY, str(version_id))
+
+    def active_version_id(self) -> int | None:
+        v = self.store.kv_get(ACTIVE_KEY)
+        return int(v) if v else None
+
+    def active(self) -> tuple[dict[str, Any], MapBundle] | None:
+        vid = self.active_version_id()
+        if vid is None:
+            return None
+        rows = self.store.query(
+            "select v.id, v.version, v.map_id, m.name from map_versions v "
+            "join maps m on m.id = v.map_id where v.id = ?",
+            [vid],
+        )
+        return (rows[0], self.bundle_of(vid)) if rows else None
+
+    def _map_of_version(self, version_id: int | None) -> int | None:
+        if version_id is None:
+            return None
+        rows = self.store.query("select map_id from map_versions where id = ?", [version_id])
+        return rows[0]["map_id"] if rows else None
+
+
+def apply_edit(bundle: MapBundle, op: dict[str, Any]) -> None:
+    """One edit operation on ``bundle`` in place; ``MapFileError`` names what is wrong."""
+    kind = op.get("op")
+    grid = bundle.grid
+    if kind in ("cells", "polygon"):
+        value = CELL_VALUES.get(op.get("value", ""))
+        if value is None:
+            raise MapFileError(f"value must be one of {sorted(CELL_VALUES)}, got {op.get('value')!r}")
+        if kind == "cells":
+            cells = np.asarray(op.get("cells", []), dtype=np.int64).reshape(-1, 2)
+            if len(cells) > MAX_EDIT_CELLS:
+                raise MapFileError(f"too many cells in one edit ({len(cells)} > {MAX_EDIT_CELLS})")
+            cols, rows = cells[:, 0], cells[:, 1]
+            bad = ~grid.in_bounds(cols, rows)
+            if np.any(bad):
+                c, r = cells[np.argmax(bad)]
+                raise MapFileError(
+                    f"cell (col {c}, row {r}) is outside the {grid.width} x {grid.height} grid"
+                )
+            grid.data[rows, cols] = value
+        else:
+            poly = np.asarray(op.get("polygon", []), dtype=float)
+            if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3 or not np.all(np.isfinite(poly)):
+                raise MapFileError("polygon must be at least 3 finite [x, y] points")
+            grid.fill_polygon(poly, value)
+    elif kind == "set_station":
+        name = str(op.get("name", "")).strip()
+        if not name:
+            raise MapFileError("a station needs a name")
+        p = op.get("pose") or {}
+        pose = Pose2D(float(p["x"]), float(p["y"]), float(p.get("yaw", 0.0)))
+        col, row = grid.world_to_cell(pose.x, pose.y)
+        if not grid.in_bounds(col, row):
+            raise MapFileError(f"station {name!r} at ({pose.x:.2f}, {pose.y:.2f}) lies outside the map")
+        bundle.stations[name] = pose
+    elif kind == "remove_station":
+        name = str(op.get("name", ""))
+        if name not in bundle.stations:
+            raise MapFileError(f"there is no station {name!r}")
+        if name == "start":
+            raise MapFileError("the 'start' station cannot be removed (move it instead)")
+        del bundle.stations[name]
+    elif kind == "set_zone":
+        z = op.get("zone") or {}
+        zone = Zone(
+            kind=z.get("kind", ""),
+            polygon=np.asarray(z.get("polygon", []), dtype=float),
+            name=str(z.get("name", "")),
+            max_speed_mps=z.get("max_speed_mps"),
+        )
+        if not zone.name:
+            raise MapFileError("a zone needs a name")
+        bundle.zones = [q for q in bundle.zones if q.name != zone.name] + [zone]
+    elif kind == "remove_zone":
+        name = str(op.get("name", ""))
+        if not any(z.name == name for z in bundle.zones):
+            raise MapFileError(f"there is no zone {name!r}")
+        bundle.zones = [z for z in bundle.zones if z.name != name]
+    else:
+        raise MapFileError(f"unknown edit op {kind!r}")

@@ -1,0 +1,419 @@
+"""The mission queue: missions run one after the other, step by step, driven by robot states.
+
+A mission is an ordered list of resolved steps (VDA 5050 would call them nodes with actions):
+``navigate`` and ``dock`` send ``NavigateTo`` and wait for the navigator to report the outcome
+*for that goal*; ``lift`` sends ``SetLift`` and waits until the forks are there; ``wait`` waits on
+the robot's clock (so a fast simulation waits fast too). Pause, resume and cancel are instant
+actions. Time comes only from the robot states' stamps; the executor has no clock of its own.
+
+Statuses: queued, running, paused, succeeded, failed, canceled (terminal: the last three).
+Everything is persisted at each transition; the run recorder appends the trajectory as it goes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from robot.geometry import Pose2D
+from robot.runtime.interface import (
+    CancelNavigation,
+    Command,
+    NavigateTo,
+    PauseNavigation,
+    ResumeNavigation,
+    RobotState,
+    SetLift,
+)
+from server.db import Store, utcnow
+from server.runs import RunRecorder
+
+log = logging.getLogger("forklift.missions")
+
+TERMINAL = ("succeeded", "failed", "canceled")
+ACTIVE = ("running", "paused")
+NAV_TERMINAL = ("succeeded", "aborted", "canceled")
+LIFT_TOLERANCE_M = 0.005
+
+
+class MissionError(ValueError):
+    """A mission request that cannot be honoured (unknown id, wrong status); message says why."""
+
+
+class MissionNotFound(MissionError):
+    pass
+
+
+@dataclass
+class _Active:
+    mission_id: int
+    steps: list[dict[str, Any]]
+    step_ids: list[int]
+    index: int = -1
+    step_started_t: float = 0.0
+    paused_since: float | None = None
+    paused_total: float = 0.0
+    goal: Pose2D | None = None
+    seen_goal: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def step_timeout_s(step: dict[str, Any]) -> float:
+    """Robot-clock seconds a step may take before it fails."""
+    if step["type"] in ("navigate", "dock"):
+        return float(step.get("timeout_s") or 600.0)
+    if step["type"] == "lift":
+        return float(step.get("timeout_s") or 60.0)
+    return float(step["seconds"]) + 60.0
+
+
+def _same_pose(a: Pose2D | None, b: Pose2D | None) -> bool:
+    return (
+        a is not None
+        and b is not None
+        and abs(a.x - b.x) < 1e-6
+        and abs(a.y - b.y) < 1e-6
+        and abs(math.remainder(a.yaw - b.yaw, 2 * math.pi)) < 1e-6
+    )
+
+
+class MissionExecutor:
+    """Feed it every ``RobotState`` (``on_state``); call the instant actions from any thread."""
+
+    def __init__(
+        self,
+        store: Store,
+        send: Callable[[Command], None],
+        recorder: RunRecorder,
+        map_version: Callable[[], int | None] = lambda: None,
+    ) -> None:
+        self.store = store
+        self.send = send
+        self.recorder = recorder
+        self.map_version = map_version
+        self._lock = threading.RLock()
+        self._active: _Active | None = None
+        self._last_state: RobotState | None = None
+        self.listeners: list[Callable[[int], None]] = []  # called with a mission id on every change
+        self._recover_after_restart()
+
+    # --- queries -----------------------------------------------------------------------
+    def get(self, mission_id: int) -> dict[str, Any]:
+        m = self.store.get("missions", mission_id)
+        if m is None:
+            raise MissionNotFound(f"mission {mission_id} does not exist")
+        steps = self.store.query(
+            "select idx, type, params_json, status, reason, started_at, ended_at "
+            "from mission_steps where mission_id = ? order by idx",
+            [mission_id],
+        )
+        m["steps"] = [
+            {
+                "index": s["idx"],
+                "type": s["type"],
+                **json.loads(s["params_json"]),
+                "status": s["status"],
+                "reason": s["reason"],
+                "started_at": s["started_at"],
+                "ended_at": s["ended_at"],
+            }
+            for s in steps
+        ]
+        return m
+
+    def list(self, status: str | None = None, limit: int = 100) -> list[dict[str, Any]]:
+        if status:
+            ids = self.store.query(
+                "select id from missions where status = ? order by id desc limit ?", [status, limit]
+            )
+        else:
+            ids = self.store.query("select id from missions order by id desc limit ?", [limit])
+        return [self.get(r["id"]) for r in ids]
+
+    @property
+    def active_id(self) -> int | None:
+        a = self._active
+        return a.mission_id if a else None
+
+    def active_step(self) -> tuple[int, int] | None:
+        a = self._active
+        return (a.mission_id, a.index) if a and a.index >= 0 else None
+
+    def busy(self) -> bool:
+        """True while a mission is running or paused, or one is queued and about to start."""
+        if self._active is not None:
+            return True
+        return bool(self.store.query("select id from missions where status = 'queued' limit 1"))
+
+    # --- submission and instant actions ------------------------------------------------------
+    def submit(self, steps: list[dict[str, Any]], who: str, name: str = "") -> int:
+        """Queue a mission of already validated and resolved steps; returns its id."""
+        if not steps:
+            raise MissionError("a mission needs at least one step")
+        with self.store.tx() as db:
+            mid = int(
+                db["missions"]
+                .insert(
+                    {
+                        "name": name,
+                        "status": "queued",
+                        "current_step": None,
+                        "reason": "",
+                        "run_id": None,
+                        "created_at": utcnow(),
+                        "created_by": who,
+                        "started_at": None,
+                        "ended_at": None,
+                    }
+                )
+                .last_pk
+            )
+            for i, s in enumerate(steps):
+                params = {k: v for k, v in s.items() if k != "type"}
+                db["mission_steps"].insert(
+                    {
+                        "mission_id": mid,
+                        "idx": i,
+                        "type": s["type"],
+                        "params_json": json.dumps(params),
+                        "status": "pending",
+                        "reason": "",
+                        "started_at": None,
+                        "ended_at": None,
+                    }
+                )
+        self._notify(mid)
+        return mid
+
+    def pause(self, mission_id: int) -> None:
+        with self._lock:
+            a = self._require_active(mission_id, "paused", ("running",))
+            if a.index >= 0 and a.steps[a.index]["type"] in ("navigate", "dock"):
+                self.send(PauseNavigation())
+            a.paused_since = self._last_state.stamp if self._last_state else 0.0
+            self._set_status(mission_id, "paused")
+            self.recorder.event("paused", "mission paused", a.paused_since)
+
+    def resume(self, mission_id: int) -> None:
+        with self._lock:
+            a = self._require_active(mission_id, "resumed", ("paused",))
+            now = self._last_state.stamp if self._last_state else 0.0
+            if a.paused_since is not None:
+                a.paused_total += max(0.0, now - a.paused_since)
+            a.paused_since = None
+            if a.index >= 0 and a.steps[a.index]["type"] in ("navigate", "dock"):
+                self.send(ResumeNavigation())
+            self._set_status(mission_id, "running")
+            self.recorder.event("resumed", "mission resumed", now)
+
+    def cancel(self, mission_id: int, reason: str = "canceled by request") -> None:
+        with self._lock:
+            m = self.store.get("missions", mission_id)
+            if m is None:
+                raise MissionNotFound(f"mission {mission_id} does not exist")
+            if m["status"] in TERMINAL:
+                raise MissionError(f"mission {mission_id} is already {m['status']}")
+            if self._active is not None and self._active.mission_id == mission_id:
+                a = self._active
+                if a.index >= 0 and a.steps[a.index]["type"] in ("navigate", "dock"):
+                    try:
+                        self.send(CancelNavigation())
+                    except Exception as exc:  # robot down: the mission ends anyway
+                        log.warning("cancel: could not reach the robot: %s", exc)
+                self._finish("canceled", reason)
+            else:
+                self._end_pending_steps(mission_id, "canceled")
+                self.store.update(
+                    "missions", mission_id, {"status": "canceled", "reason": reason, "ended_at": utcnow()}
+                )
+                self._notify(mission_id)
+
+    def robot_died(self, reason: str) -> None:
+        """The robot process died: the running mission fails with that reason."""
+        with self._lock:
+            if self._active is not None:
+                self.recorder.event(
+                    "robot_died", reason, self._last_state.stamp if self._last_state else None
+                )
+                self._finish("failed", reason)
+
+    def estop(self) -> None:
+        with self._lock:
+            if self._active is not None:
+                self._finish("failed", "e-stop pressed")
+
+    # --- the loop ------------------------------------------------------------------------
+    def on_state(self, state: RobotState) -> None:
+        with self._lock:
+            self._last_state = state
+            if self._active is None:
+                self._maybe_start(state)
+                if self._active is None:
+                    return
+            a = self._active
+            self.recorder.sample(state)
+            if state.estop:
+                self._finish("failed", "e-stop is active")
+                return
+            if a.paused_since is not None:
+                return
+            if a.index < 0:
+                self._start_step(0, state)
+                return
+            self._progress(a, state)
+
+    def _maybe_start(self, state: RobotState) -> None:
+        rows = self.store.query("select id from missions where status = 'queued' order by id limit 1")
+        if not rows:
+            return
+        mid = int(rows[0]["id"])
+        m = self.get(mid)
+        steps = [
+            {k: v for k, v in s.items() if k not in ("index", "status", "reason", "started_at", "ended_at")}
+            for s in m["steps"]
+        ]
+        step_ids = [
+            r["id"]
+            for r in self.store.query("select id from mission_steps where mission_id = ? order by idx", [mid])
+        ]
+        run_id = self.recorder.open(mid, self.map_version(), state)
+        self.store.update("missions", mid, {"status": "running", "started_at": utcnow(), "run_id": run_id})
+        self._active = _Active(mid, steps, step_ids)
+        self.recorder.event("start", f"mission {mid} started with {len(steps)} step(s)", state.stamp)
+        self._notify(mid)
+        if not state.localized:
+            self._finish("failed", "robot is not localized: set the initial pose first")
+        elif state.estop:
+            self._finish("failed", "e-stop is active")
+
+    def _start_step(self, index: int, state: RobotState) -> None:
+        a = self._active
+        assert a is not None
+        if index >= len(a.steps):
+            self._finish("succeeded", "")
+            return
+        a.index, a.step_started_t, a.paused_total = index, state.stamp, 0.0
+        a.goal, a.seen_goal, a.extra = None, False, {}
+        step = a.steps[index]
+        self.store.update("mission_steps", a.step_ids[index], {"status": "running", "started_at": utcnow()})
+        self.store.update("missions", a.mission_id, {"current_step": index})
+        self.recorder.event("step", f"step {index}: {step['type']}", state.stamp, step)
+        if step["type"] in ("navigate", "dock"):
+            g = step["goal"]
+            a.goal = Pose2D(float(g["x"]), float(g["y"]), float(g["yaw"]))
+            self.send(
+                NavigateTo(
+                    a.goal,
+                    xy_tolerance=float(step["xy_tolerance"]),
+                    yaw_tolerance=float(step["yaw_tolerance"]),
+                    docking=step["type"] == "dock",
+                )
+            )
+        elif step["type"] == "lift":
+            self.send(SetLift(float(step["height"])))
+        self._notify(a.mission_id)
+
+    def _progress(self, a: _Active, state: RobotState) -> None:
+        step = a.steps[a.index]
+        elapsed = state.stamp - a.step_started_t - a.paused_total
+        done, failure = False, ""
+        if step["type"] in ("navigate", "dock"):
+            if _same_pose(state.goal, a.goal):
+                if state.nav_state == "succeeded":
+                    done = True
+                elif state.nav_state == "aborted":
+                    failure = f"navigation aborted: {state.nav_reason or 'no reason given'}"
+                elif state.nav_state == "canceled":
+                    failure = f"navigation canceled by the robot: {state.nav_reason or 'no reason given'}"
+        elif step["type"] == "lift":
+            done = abs(state.lift_height_m - float(step["height"])) <= LIFT_TOLERANCE_M
+        elif step["type"] == "wait":
+            done = elapsed >= float(step["seconds"])
+        if not done and not failure and elapsed > step_timeout_s(step):
+            failure = f"step {a.index} ({step['type']}) timed out after {elapsed:.0f} s"
+        if failure:
+            self._finish("failed", failure)
+        elif done:
+            self.store.update(
+                "mission_steps", a.step_ids[a.index], {"status": "succeeded", "ended_at": utcnow()}
+            )
+            self._start_step(a.index + 1, state)
+
+    # --- helpers -----------------------------------------------------------------------
+    def _finish(self, status: str, reason: str) -> None:
+        a = self._active
+        if a is None:
+            return
+        if 0 <= a.index < len(a.step_ids):
+            step_status = "succeeded" if status == "succeeded" else status
+            self.store.update(
+                "mission_steps",
+                a.step_ids[a.index],
+                {"status": step_status, "reason": reason, "ended_at": utcnow()},
+            )
+        self._end_pending_steps(a.mission_id, "canceled" if status != "succeeded" else "succeeded")
+        self.recorder.close(status, reason, self._last_state)
+        self.store.update(
+            "missions", a.mission_id, {"status": status, "reason": reason, "ended_at": utcnow()}
+        )
+        self._active = None
+        log.info("mission %s %s%s", a.mission_id, status, f": {reason}" if reason else "")
+        self._notify(a.mission_id)
+
+    def _end_pending_steps(self, mission_id: int, status: str) -> None:
+        with self.store.lock:
+            self.store.db.execute(
+                "update mission_steps set status = ? where mission_id = ? and status = 'pending'",
+                [status, mission_id],
+            )
+            self.store.db.conn.commit()
+
+    def _require_active(self, mission_id: int, verb: str, allowed: tuple[str, ...]) -> _Active:
+        m = self.store.get("missions", mission_id)
+        if m is None:
+            raise MissionNotFound(f"mission {mission_id} does not exist")
+        if m["status"] not in allowed or self._active is None or self._active.mission_id != mission_id:
+            raise MissionError(
+                f"mission {mission_id} is {m['status']}: only a {' or '.join(allowed)} mission can be {verb}"
+            )
+        return self._active
+
+    def _set_status(self, mission_id: int, status: str) -> None:
+        self.store.update("missions", mission_id, {"status": status})
+        self._notify(mission_id)
+
+    def _recover_after_restart(self) -> None:
+        """Missions left running by a server that died are failed (their robot state is unknown)."""
+        for r in self.store.query("select id from missions where status in ('running', 'paused')"):
+            self._end_pending_steps(r["id"], "canceled")
+            self.store.update(
+                "missions",
+                r["id"],
+                {
+                    "status": "failed",
+                    "ended_at": utcnow(),
+                    "reason": "server restarted while the mission ran",
+                },
+            )
+        for r in self.store.query("select id from runs where outcome is null"):
+            self.store.update(
+                "runs",
+                r["id"],
+                {
+                    "outcome": "failed",
+                    "ended_at": utcnow(),
+                    "reason": "server restarted while the run was open",
+                },
+            )
+
+    def _notify(self, mission_id: int) -> None:
+        for cb in list(self.listeners):
+            try:
+                cb(mission_id)
+            except Exception:
+                log.exception("mission listener failed")

@@ -1,0 +1,183 @@
+"""Request and response bodies of the REST API (pydantic), so bad input is a 422 naming the field.
+
+Every request model forbids unknown fields: a typo (``"hieght"``) is an error, not a silent default.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class PoseIn(Strict):
+    x: Finite
+    y: Finite
+    yaw: Finite = 0.0
+
+
+class InitialPoseIn(Strict):
+    x: Finite
+    y: Finite
+    yaw: Finite = 0.0
+    covariance: list[list[Finite]] | None = Field(
+        None, description="3x3 covariance of (x, y, yaw), symmetric positive semi-definite"
+    )
+
+    @field_validator("covariance")
+    @classmethod
+    def _cov(cls, c: list[list[float]] | None) -> list[list[float]] | None:
+        if c is None:
+            return c
+        if len(c) != 3 or any(len(r) != 3 for r in c):
+            raise ValueError("covariance must be a 3x3 matrix")
+        for i in range(3):
+            if c[i][i] < 0:
+                raise ValueError("covariance diagonal must not be negative")
+            for j in range(3):
+                if abs(c[i][j] - c[j][i]) > 1e-9 * max(1.0, abs(c[i][j])):
+                    raise ValueError("covariance must be symmetric")
+        import numpy as np
+
+        if np.linalg.eigvalsh(np.asarray(c)).min() < -1e-12:
+            raise ValueError("covariance must be positive semi-definite")
+        return c
+
+
+class TeleopIn(Strict):
+    v: Finite = Field(..., ge=-1.0, le=1.0, description="forward speed of base_link, m/s")
+    w: Finite = Field(..., ge=-1.5, le=1.5, description="yaw rate, rad/s")
+
+
+class GoalIn(Strict):
+    """A goal for the robot: a station of the active map or a pose (runs as a one-step mission)."""
+
+    station: str | None = None
+    pose: PoseIn | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> GoalIn:
+        if (self.station is None) == (self.pose is None):
+            raise ValueError("give exactly one of 'station' or 'pose'")
+        return self
+
+
+# --- mission steps --------------------------------------------------------------------------
+class NavigateStep(Strict):
+    type: Literal["navigate"]
+    station: str | None = None
+    pose: PoseIn | None = None
+    xy_tolerance: float = Field(0.05, gt=0, le=1.0)
+    yaw_tolerance: float = Field(0.035, gt=0, le=math.pi)
+    timeout_s: float | None = Field(None, gt=0, le=36000)
+
+    @model_validator(mode="after")
+    def _one(self) -> NavigateStep:
+        if (self.station is None) == (self.pose is None):
+            raise ValueError("a navigate step needs exactly one of 'station' or 'pose'")
+        return self
+
+
+class DockStep(Strict):
+    type: Literal["dock"]
+    station: str
+    xy_tolerance: float = Field(0.02, gt=0, le=0.5)
+    yaw_tolerance: float = Field(0.02, gt=0, le=1.0)
+    timeout_s: float | None = Field(None, gt=0, le=36000)
+
+
+class LiftStep(Strict):
+    type: Literal["lift"]
+    height: float = Field(..., ge=0.0, le=0.30, description="fork height, m (stroke 0 to 0.30 m)")
+    timeout_s: float | None = Field(None, gt=0, le=3600)
+
+
+class WaitStep(Strict):
+    type: Literal["wait"]
+    seconds: float = Field(..., ge=0.0, le=3600.0)
+
+
+Step = Annotated[NavigateStep | DockStep | LiftStep | WaitStep, Field(discriminator="type")]
+
+
+class MissionIn(Strict):
+    name: str = Field("", max_length=200)
+    steps: list[Step] = Field(..., min_length=1, max_length=200)
+
+
+# --- maps ---------------------------------------------------------------------------------
+class MapUploadIn(Strict):
+    name: str = Field(..., description="map name (letters, digits, _ - .)")
+    yaml: str = Field(..., description="the ROS map_server YAML text")
+    image_base64: str = Field(..., description="the image file (PGM or PNG) named by the YAML, base64")
+    stations: str | None = Field(None, description="optional <map>.stations.yaml side file text")
+
+
+class ZoneIn(Strict):
+    name: str = Field(..., min_length=1, max_length=100)
+    kind: Literal["keepout", "speed"]
+    polygon: list[tuple[Finite, Finite]] = Field(..., min_length=3)
+    max_speed_mps: float | None = Field(None, gt=0, le=2.0)
+
+
+class CellsEdit(Strict):
+    op: Literal["cells"]
+    cells: list[tuple[int, int]] = Field(
+        ..., min_length=1, description="[col, row] pairs, row 0 at the origin"
+    )
+    value: Literal["occupied", "free", "unknown"]
+
+
+class PolygonEdit(Strict):
+    op: Literal["polygon"]
+    polygon: list[tuple[Finite, Finite]] = Field(..., min_length=3, description="[x, y] map frame")
+    value: Literal["occupied", "free", "unknown"]
+
+
+class SetStationEdit(Strict):
+    op: Literal["set_station"]
+    name: str = Field(..., min_length=1, max_length=100)
+    pose: PoseIn
+
+
+class RemoveStationEdit(Strict):
+    op: Literal["remove_station"]
+    name: str
+
+
+class SetZoneEdit(Strict):
+    op: Literal["set_zone"]
+    zone: ZoneIn
+
+
+class RemoveZoneEdit(Strict):
+    op: Literal["remove_zone"]
+    name: str
+
+
+Edit = Annotated[
+    CellsEdit | PolygonEdit | SetStationEdit | RemoveStationEdit | SetZoneEdit | RemoveZoneEdit,
+    Field(discriminator="op"),
+]
+
+
+class MapEditIn(Strict):
+    ops: list[Edit] = Field(..., min_length=1, max_length=10000)
+    note: str = Field("", max_length=500)
+
+
+class ActivateIn(Strict):
+    version: int | None = Field(None, ge=1, description="default: the newest version")
+
+
+# --- tokens -------------------------------------------------------------------------------
+class TokenIn(Strict):
+    name: str = Field(..., min_length=1, max_length=100)
+    role: Literal["viewer", "operator", "admin"]

@@ -1,0 +1,110 @@
+"""REST: the robot (state, initial pose, e-stop/reset, teleop, goal), stations, health."""
+
+from __future__ import annotations
+
+import numpy as np
+from fastapi import APIRouter, HTTPException
+
+from robot.geometry import Pose2D
+from robot.runtime.interface import EStop, Reset, SetInitialPose, Teleop
+from server.deps import Anyone, Operator, StationDep, Viewer
+from server.models import GoalIn, InitialPoseIn, TeleopIn
+from server.station import Station
+
+router = APIRouter(prefix="/api")
+
+
+def check_in_map(station: Station, x: float, y: float, what: str) -> None:
+    active = station.maps.active()
+    if active is None:
+        raise HTTPException(409, "no active map")
+    grid = active[1].grid
+    col, row = grid.world_to_cell(x, y)
+    if not grid.in_bounds(col, row):
+        w, h = grid.size_m
+        raise HTTPException(
+            422,
+            f"{what} ({x:.2f}, {y:.2f}) lies outside the active map "
+            f"({w:.1f} m x {h:.1f} m from origin ({grid.origin.x:.2f}, {grid.origin.y:.2f}))",
+        )
+
+
+@router.get("/health", tags=["station"])
+def health(*, station: StationDep) -> dict:
+    sup = station.supervisor
+    age = sup.state_age_s()
+    ok = sup.alive and age < 5.0
+    return {
+        "status": "ok" if ok else "degraded",
+        "robot_alive": sup.alive,
+        "restarts": sup.restarts,
+        "state_age_s": None if age == float("inf") else round(age, 3),
+        "sim": station.settings.sim,
+        "sim_speed": station.settings.sim_speed,
+        "viser_port": station.settings.viser_port or None,
+    }
+
+
+@router.get("/robot/state", tags=["robot"])
+def robot_state(*, full: bool = False, station: StationDep, _: Viewer) -> dict:
+    """Pose and covariance, localization, velocity, drives, navigation, mission, errors, e-stop;
+    ``sim_truth`` in simulation; with ``full=true`` also scan, paths and particles."""
+    return station.state_dict(full=full)
+
+
+@router.post("/robot/initial-pose", tags=["robot"])
+def initial_pose(*, body: InitialPoseIn, station: StationDep, who: Operator) -> dict:
+    check_in_map(station, body.x, body.y, "initial pose")
+    if station.missions.active_id is not None:
+        raise HTTPException(409, f"mission {station.missions.active_id} is running: pause or cancel it first")
+    cov = None if body.covariance is None else np.asarray(body.covariance, dtype=float)
+    station.supervisor.send(SetInitialPose(Pose2D(body.x, body.y, body.yaw), cov))
+    station.store.audit(who.name, who.role, "initial_pose", "robot", body.model_dump())
+    return {"ok": True}
+
+
+@router.post("/robot/estop", tags=["robot"])
+def estop(*, station: StationDep, who: Anyone) -> dict:
+    """Emergency stop: allowed for every role."""
+    station.supervisor.send(EStop())
+    station.missions.estop()
+    station.store.audit(who.name, who.role, "estop", "robot")
+    return {"ok": True}
+
+
+@router.post("/robot/reset", tags=["robot"])
+def reset(*, station: StationDep, who: Operator) -> dict:
+    """Release the e-stop and clear drive faults."""
+    station.supervisor.send(Reset())
+    station.store.audit(who.name, who.role, "reset", "robot")
+    return {"ok": True}
+
+
+@router.post("/robot/teleop", tags=["robot"])
+def teleop(*, body: TeleopIn, station: StationDep, who: Operator) -> dict:
+    """Drive by hand; the command expires after the deadman time, so keep sending it."""
+    if station.missions.busy():
+        raise HTTPException(409, "teleop is refused while a mission is queued or running")
+    s = station.supervisor.latest()
+    if s is not None and s.estop:
+        raise HTTPException(409, "the e-stop is active: reset it first")
+    station.supervisor.send(Teleop(body.v, body.w, deadman_s=station.settings.teleop_deadman_s))
+    return {"ok": True, "deadman_s": station.settings.teleop_deadman_s}
+
+
+@router.post("/robot/goal", tags=["robot"], status_code=201)
+def goal(*, body: GoalIn, station: StationDep, who: Operator) -> dict:
+    """Send the robot to a station or pose: queued as a one-step navigate mission (so it is recorded)."""
+    from server.routes_missions import submit_steps
+
+    step = {"type": "navigate"}
+    if body.station is not None:
+        step["station"] = body.station
+    else:
+        step["pose"] = body.pose.model_dump()
+    return submit_steps(station, who, [step], name="goal")
+
+
+@router.get("/stations", tags=["maps"])
+def stations(*, station: StationDep, _: Viewer) -> list[dict]:
+    return [{"name": k, "x": p.x, "y": p.y, "yaw": p.yaw} for k, p in sorted(station.stations().items())]

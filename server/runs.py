@@ -1,0 +1,157 @@
+"""Run history: one run per executed mission, its events and trajectories, written as they happen.
+
+Every event and every trajectory sample is its own committed insert, so a crash of the server
+loses at most the sample being written. Trajectories are downsampled in robot time (one sample
+every ``period_s`` of the robot's clock), holding the estimate and, in simulation, the ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+from robot.runtime.interface import RobotState
+from server.db import Store, utcnow
+
+
+class RunRecorder:
+    """Records the one run that is open at a time (missions run one after the other)."""
+
+    def __init__(self, store: Store, period_s: float = 0.2) -> None:
+        if not period_s > 0:
+            raise ValueError("trajectory period must be positive")
+        self.store = store
+        self.period_s = period_s
+        self.run_id: int | None = None
+        self._last_t = -math.inf
+        self._last_xy: tuple[float, float] | None = None
+        self._distance = 0.0
+        self._max_err: float | None = None
+        self._last_err: float | None = None
+
+    def open(self, mission_id: int | None, map_version_id: int | None, state: RobotState | None) -> int:
+        if self.run_id is not None:
+            raise RuntimeError("a run is already open")
+        self.run_id = self.store.insert(
+            "runs",
+            {
+                "mission_id": mission_id,
+                "map_version_id": map_version_id,
+                "started_at": utcnow(),
+                "ended_at": None,
+                "robot_t0": state.stamp if state else None,
+                "robot_t1": None,
+                "outcome": None,
+                "reason": "",
+                "distance_m": 0.0,
+                "final_error_m": None,
+                "max_error_m": None,
+            },
+        )
+        self._last_t, self._last_xy, self._distance = -math.inf, None, 0.0
+        self._max_err = self._last_err = None
+        if state is not None:
+            self.sample(state, force=True)
+        return self.run_id
+
+    def event(self, kind: str, message: str, robot_t: float | None = None, data: Any = None) -> None:
+        if self.run_id is None:
+            return
+        self.store.insert(
+            "run_events",
+            {
+                "run_id": self.run_id,
+                "at": utcnow(),
+                "robot_t": robot_t,
+                "kind": kind,
+                "message": message,
+                "data_json": json.dumps(data or {}),
+            },
+        )
+
+    def sample(self, state: RobotState, force: bool = False) -> None:
+        """Append a trajectory sample if ``period_s`` of robot time passed since the last one."""
+        if self.run_id is None:
+            return
+        p = state.pose
+        if self._last_xy is not None:
+            self._distance += math.hypot(p.x - self._last_xy[0], p.y - self._last_xy[1])
+        self._last_xy = (p.x, p.y)
+        truth = state.sim_truth
+        if truth is not None:
+            err = math.hypot(p.x - truth.x, p.y - truth.y)
+            self._last_err = err
+            self._max_err = err if self._max_err is None else max(self._max_err, err)
+        if not force and state.stamp - self._last_t < self.period_s:
+            return
+        self._last_t = state.stamp
+        self.store.insert(
+            "trajectory",
+            {
+                "run_id": self.run_id,
+                "t": state.stamp,
+                "x": p.x,
+                "y": p.y,
+                "yaw": p.yaw,
+                "true_x": truth.x if truth else None,
+                "true_y": truth.y if truth else None,
+                "true_yaw": truth.yaw if truth else None,
+            },
+        )
+
+    def close(self, outcome: str, reason: str, state: RobotState | None) -> int | None:
+        run_id = self.run_id
+        if run_id is None:
+            return None
+        if state is not None:
+            self.sample(state, force=True)
+        self.event(
+            "end", f"run {outcome}" + (f": {reason}" if reason else ""), state.stamp if state else None
+        )
+        self.store.update(
+            "runs",
+            run_id,
+            {
+                "ended_at": utcnow(),
+                "robot_t1": state.stamp if state else None,
+                "outcome": outcome,
+                "reason": reason,
+                "distance_m": round(self._distance, 4),
+                "final_error_m": self._last_err,
+                "max_error_m": self._max_err,
+            },
+        )
+        self.run_id = None
+        return run_id
+
+
+def list_runs(store: Store, limit: int = 100, offset: int = 0) -> list[dict[str, Any]]:
+    rows = store.query("select * from runs order by id desc limit ? offset ?", [limit, offset])
+    for r in rows:
+        t0, t1 = r.get("robot_t0"), r.get("robot_t1")
+        r["duration_s"] = (t1 - t0) if (t0 is not None and t1 is not None) else None
+    return rows
+
+
+def get_run(store: Store, run_id: int) -> dict[str, Any] | None:
+    run = store.get("runs", run_id)
+    if run is None:
+        return None
+    t0, t1 = run.get("robot_t0"), run.get("robot_t1")
+    run["duration_s"] = (t1 - t0) if (t0 is not None and t1 is not None) else None
+    events = store.query(
+        "select at, robot_t, kind, message, data_json from run_events where run_id = ? order by id", [run_id]
+    )
+    for e in events:
+        e["data"] = json.loads(e.pop("data_json") or "{}")
+    traj = store.query(
+        "select t, x, y, yaw, true_x, true_y, true_yaw from trajectory where run_id = ? order by id", [run_id]
+    )
+    run["events"] = events
+    run["trajectory"] = {
+        "t": [s["t"] for s in traj],
+        "estimate": [[s["x"], s["y"], s["yaw"]] for s in traj],
+        "truth": [[s["true_x"], s["true_y"], s["true_yaw"]] for s in traj if s["true_x"] is not None],
+    }
+    return run

@@ -1,0 +1,111 @@
+"""Server settings: defaults, then an optional YAML settings file, then ``FORKLIFT_*`` environment.
+
+One flat ``Settings`` object (pydantic-settings) so that every knob has one name in three places:
+the environment (``FORKLIFT_PORT=8080``), the settings file (``port: 8080``) and the command line
+(``forklift serve --port 8080``). The CAN keys match the ones the ``forklift can`` commands take,
+so switching from the virtual bus to ``socketcan``/``pcan`` is configuration alone.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, field_validator
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    YamlConfigSettingsSource,
+)
+
+SETTINGS_FILE_ENV = "FORKLIFT_SETTINGS_FILE"
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+class Settings(BaseSettings):
+    """Everything ``forklift serve`` needs to know; see the README's Server section."""
+
+    model_config = SettingsConfigDict(env_prefix="FORKLIFT_", extra="forbid")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    data_dir: Path = Path("data")
+    map: Path = REPO_ROOT / "maps" / "service_station.yaml"
+    # python-can bus of the drives
+    can_interface: str = "virtual"
+    can_channel: str = "forklift"
+    can_bitrate: int = Field(500_000, gt=0)
+    # simulation
+    sim: bool = True
+    sim_speed: float = Field(1.0, gt=0)
+    # the live 3-D view (viser) on its own port; 0 disables it
+    viser_port: int = Field(8001, ge=0, le=65535)
+    viser_rate_hz: float = Field(10.0, gt=0)
+    # the first admin token; empty: generate one once and print it
+    admin_token: str = ""
+    # robot process supervision
+    restart_delay_s: float = Field(1.0, ge=0)
+    # runs: trajectory downsampling (robot-clock seconds between samples)
+    trajectory_period_s: float = Field(0.2, gt=0)
+    # teleop deadman (seconds without a new command before the robot stops)
+    teleop_deadman_s: float = Field(0.5, gt=0, le=5.0)
+    # static console directory
+    web_dir: Path = REPO_ROOT / "web"
+    log_level: str = "info"
+
+    @field_validator("sim_speed")
+    @classmethod
+    def _finite(cls, v: float) -> float:
+        if not math.isfinite(v):
+            raise ValueError("sim_speed must be a finite positive number")
+        return v
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        path = os.environ.get(SETTINGS_FILE_ENV, "")
+        if path:
+            if not Path(path).is_file():
+                raise ValueError(f"{SETTINGS_FILE_ENV}={path!r} is not a file")
+            sources.append(YamlConfigSettingsSource(settings_cls, yaml_file=path))
+        return tuple(sources)
+
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "forklift.sqlite"
+
+    def public_dict(self) -> dict[str, Any]:
+        """The settings without the secret (for logs and ``/api/health``)."""
+        d = self.model_dump(mode="json")
+        d.pop("admin_token", None)
+        return d
+
+
+def load_settings(settings_file: str | None = None, **overrides: Any) -> Settings:
+    """Settings from (highest first) ``overrides``, the environment, then ``settings_file``.
+
+    ``settings_file`` defaults to ``$FORKLIFT_SETTINGS_FILE``; ``None`` values in ``overrides``
+    are ignored so a command-line parser can pass every option through.
+    """
+    clean = {k: v for k, v in overrides.items() if v is not None}
+    if settings_file:
+        old = os.environ.get(SETTINGS_FILE_ENV)
+        os.environ[SETTINGS_FILE_ENV] = str(settings_file)
+        try:
+            return Settings(**clean)
+        finally:
+            if old is None:
+                os.environ.pop(SETTINGS_FILE_ENV, None)
+            else:
+                os.environ[SETTINGS_FILE_ENV] = old
+    return Settings(**clean)

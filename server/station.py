@@ -1,0 +1,189 @@
+"""The composition root: database, tokens, maps, robot supervisor, missions, run recorder, 3-D view.
+
+``Station`` is built from ``Settings`` and owns the long-lived parts; the FastAPI app and the viser
+view only talk to it. Tests build one with a different robot process target (the test-only fake)
+or the real one, and a temporary data directory.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot.geometry import Pose2D
+from robot.runtime.config import CanBusConfig, RuntimeConfig
+from robot.runtime.interface import RobotState
+from server.auth import TokenStore
+from server.db import Store
+from server.maps import MapStore
+from server.missions import MissionExecutor
+from server.runs import RunRecorder
+from server.settings import Settings
+from server.supervisor import DEFAULT_TARGET, RobotSupervisor
+
+log = logging.getLogger("forklift.station")
+
+
+def _pose(p: Pose2D | None) -> dict[str, float] | None:
+    return None if p is None else {"x": float(p.x), "y": float(p.y), "yaw": float(p.yaw)}
+
+
+def _arr(a: np.ndarray | None, decimals: int = 3) -> list | None:
+    return None if a is None else np.round(np.asarray(a, dtype=float), decimals).tolist()
+
+
+class Station:
+    def __init__(
+        self,
+        settings: Settings,
+        robot_target: Any = DEFAULT_TARGET,
+        runtime_overrides: dict[str, Any] | None = None,
+    ) -> None:
+        self.settings = settings
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        self.store = Store(settings.db_path)
+        self.tokens = TokenStore(self.store)
+        self.generated_admin_token = self.tokens.bootstrap_admin(settings.admin_token)
+        self.maps = MapStore(self.store, settings.data_dir / "maps")
+        self._ensure_map()
+        active = self.maps.active()
+        assert active is not None
+        row, _ = active
+        yaml_path = self.maps.write_files(row["name"], row["version"])
+        config = RuntimeConfig(
+            map_yaml=str(yaml_path),
+            sim=settings.sim,
+            can=CanBusConfig(settings.can_interface, settings.can_channel, settings.can_bitrate),
+            sim_speed=settings.sim_speed,
+            **(runtime_overrides or {}),
+        )
+        self.supervisor = RobotSupervisor(config, robot_target, restart_delay_s=settings.restart_delay_s)
+        self.recorder = RunRecorder(self.store, settings.trajectory_period_s)
+        self.missions = MissionExecutor(
+            self.store, self.supervisor.send, self.recorder, map_version=self.maps.active_version_id
+        )
+        self.supervisor.state_listeners.append(self.missions.on_state)
+        self.supervisor.event_listeners.append(self._on_robot_event)
+        self.robot_events: list[dict[str, Any]] = []
+        self.view3d = None
+        self._started = False
+        self._lock = threading.Lock()
+
+    def _ensure_map(self) -> None:
+        if self.maps.active() is not None:
+            return
+        existing = self.maps.list()
+        if existing:
+            self.maps.set_active(existing[0]["head_version_id"])
+            return
+        path = Path(self.settings.map)
+        if not path.is_file():
+            raise ValueError(f"the default map {path} does not exist (set FORKLIFT_MAP)")
+        info = self.maps.import_file(path.stem, path, who="bootstrap")
+        self.maps.set_active(info["version_id"])
+
+    # --- lifecycle ------------------------------------------------------------------------
+    def start(self) -> None:
+        with self._lock:
+            if self._started:
+                return
+            self._started = True
+        self.supervisor.start()
+        if self.settings.viser_port:
+            from server.view3d import View3D
+
+            self.view3d = View3D(
+                self,
+                host=self.settings.host,
+                port=self.settings.viser_port,
+                rate_hz=self.settings.viser_rate_hz,
+            )
+            self.view3d.start()
+
+    def stop(self) -> None:
+        if self.view3d is not None:
+            self.view3d.stop()
+        self.supervisor.stop()
+        self.store.close()
+
+    def _on_robot_event(self, kind: str, message: str) -> None:
+        self.robot_events.append({"kind": kind, "message": message})
+        del self.robot_events[:-50]
+        if kind == "died":
+            self.missions.robot_died(message)
+            self.store.audit("robot", "system", "robot_process_died", "robot", {"reason": message})
+        elif kind == "restarted":
+            self.store.audit("robot", "system", "robot_process_restarted", "robot", {"message": message})
+
+    # --- state as JSON ----------------------------------------------------------------------
+    def state_dict(self, full: bool = False) -> dict[str, Any]:
+        """The robot state in VDA 5050 terms (pose, localization, velocity, drives, errors, ...)."""
+        s: RobotState | None = self.supervisor.latest()
+        sup = self.supervisor
+        process = {
+            "alive": sup.alive,
+            "pid": sup.pid,
+            "restarts": sup.restarts,
+            "state_age_s": None if math.isinf(sup.state_age_s()) else round(sup.state_age_s(), 3),
+            "last_death": sup.deaths[-1]["reason"] if sup.deaths else None,
+        }
+        active = self.missions.active_step()
+        mission = None
+        if active is not None:
+            mid, idx = active
+            m = self.store.get("missions", mid)
+            mission = {"id": mid, "step": idx, "status": m["status"] if m else None}
+        if s is None:
+            return {
+                "available": False,
+                "process": process,
+                "mission": mission,
+                "localized": False,
+                "errors": [
+                    {"code": "no_state", "message": "no state from the robot yet", "level": "warning"}
+                ],
+            }
+        d: dict[str, Any] = {
+            "available": sup.alive,
+            "stamp": s.stamp,
+            "pose": _pose(s.pose),
+            "covariance": _arr(s.covariance, 6),
+            "localized": bool(s.localized),
+            "localization_score": float(s.localization_score),
+            "velocity": {"v": float(s.v), "w": float(s.w)},
+            "steering_rad": float(s.steering_rad),
+            "lift_height_m": float(s.lift_height_m),
+            "drives_ok": bool(s.drives_ok),
+            "homed": bool(s.homed),
+            "estop": bool(s.estop),
+            "navigation": {"state": s.nav_state, "reason": s.nav_reason, "goal": _pose(s.goal)},
+            "mission": mission,
+            "errors": [{"code": e.code, "message": e.message, "level": e.level} for e in s.errors],
+            "collision": bool(s.collision),
+            "process": process,
+        }
+        if not sup.alive:
+            d["errors"].append(
+                {
+                    "code": "robot_process_down",
+                    "level": "fatal",
+                    "message": process["last_death"] or "robot process is not running",
+                }
+            )
+        if s.sim_truth is not None:
+            d["sim_truth"] = _pose(s.sim_truth)
+        if full:
+            d["scan_points"] = _arr(s.scan_points)
+            d["global_path"] = _arr(s.global_path)
+            d["local_path"] = _arr(s.local_path)
+            d["particles"] = _arr(s.particles)
+        return d
+
+    def stations(self) -> dict[str, Pose2D]:
+        active = self.maps.active()
+        return dict(active[1].stations) if active else {}

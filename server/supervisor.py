@@ -1,0 +1,265 @@
+"""The server's side of the robot process: start it, talk to it, notice its death, restart it.
+
+The robot runs in its own OS process (``multiprocessing``, spawn start method) so web load cannot
+stall the control loop and a crash of either side leaves the other running. Commands go down one
+queue, ``RobotState`` snapshots come up another; a monitor thread drains the state queue, keeps
+the latest snapshot and hands every snapshot to the listeners (mission executor, run recorder).
+
+When the process dies the supervisor tells the listeners why (exit code or signal, plus the last
+fatal error the robot reported), starts a fresh process with the last map it was given, and
+reports the robot as not localized until someone sets a pose: the new process's localization
+starts from a guess, and a guess must not be shown as knowledge.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import importlib
+import logging
+import multiprocessing as mp
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from robot.runtime.interface import Command, RobotError, RobotState, SetInitialPose, SetMap
+
+log = logging.getLogger("forklift.supervisor")
+
+DEFAULT_TARGET = "robot.runtime.process:run_robot_process"
+StateListener = Callable[[RobotState], None]
+EventListener = Callable[[str, str], None]  # (kind, message): "died", "restarted", "started"
+
+
+class RobotUnavailable(RuntimeError):
+    """The robot process is not running (starting, restarting or stopped)."""
+
+
+def resolve_target(target: str | Callable[..., Any]) -> Callable[..., Any]:
+    """``"package.module:function"`` to the function (it must be importable in the child too)."""
+    if callable(target):
+        return target
+    if ":" not in target:
+        raise ValueError(f"robot process target must look like 'module:function', got {target!r}")
+    module_name, func_name = target.split(":", 1)
+    return getattr(importlib.import_module(module_name), func_name)
+
+
+def describe_exit(exitcode: int | None) -> str:
+    if exitcode is None:
+        return "still running"
+    if exitcode < 0:
+        try:
+            return f"killed by signal {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"killed by signal {-exitcode}"
+    return f"exited with code {exitcode}"
+
+
+class RobotSupervisor:
+    """Owns one robot process at a time; thread-safe ``send`` / ``latest``."""
+
+    def __init__(
+        self,
+        config: Any,
+        target: str | Callable[..., Any] = DEFAULT_TARGET,
+        restart_delay_s: float = 1.0,
+        poll_s: float = 0.02,
+    ) -> None:
+        self.config = config  # a robot.runtime.config.RuntimeConfig (anything with .map_yaml/.with_)
+        self.target = resolve_target(target)
+        self.restart_delay_s = restart_delay_s
+        self.poll_s = poll_s
+        self._ctx = mp.get_context("spawn")
+        self._lock = threading.RLock()
+        self._proc: mp.process.BaseProcess | None = None
+        self._cmd_q: Any = None
+        self._state_q: Any = None
+        self._latest: RobotState | None = None
+        self._latest_wall = 0.0
+        self._needs_pose = False
+        self._stopping = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.state_listeners: list[StateListener] = []
+        self.event_listeners: list[EventListener] = []
+        self.restarts = 0
+        self.deaths: list[dict[str, Any]] = []
+        self.states_received = 0
+
+    # --- lifecycle ----------------------------------------------------------------------
+    def start(self) -> None:
+        with self._lock:
+            if self._thread is not None:
+                raise RuntimeError("supervisor already started")
+            self._spawn()
+            self._thread = threading.Thread(target=self._monitor, name="robot-supervisor", daemon=True)
+            self._thread.start()
+        self._emit("started", f"robot process started (pid {self.pid})")
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stopping.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        with self._lock:
+            self._terminate(timeout)
+
+    def _spawn(self) -> None:
+        self._cmd_q = self._ctx.Queue()
+        self._state_q = self._ctx.Queue()
+        proc = self._ctx.Process(
+            target=self.target,
+            args=(self.config, self._cmd_q, self._state_q),
+            name="forklift-robot",
+            daemon=True,
+        )
+        proc.start()
+        self._proc = proc
+        log.info("robot process started, pid %s, map %s", proc.pid, getattr(self.config, "map_yaml", "?"))
+
+    def _terminate(self, timeout: float) -> None:
+        proc = self._proc
+        if proc is None:
+            return
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(timeout)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout)
+        for q in (self._cmd_q, self._state_q):
+            if q is not None:
+                q.cancel_join_thread()
+                q.close()
+
+    @property
+    def pid(self) -> int | None:
+        proc = self._proc
+        return proc.pid if proc is not None else None
+
+    @property
+    def alive(self) -> bool:
+        proc = self._proc
+        return proc is not None and proc.is_alive()
+
+    # --- commands -----------------------------------------------------------------------
+    def send(self, command: Command) -> None:
+        """Queue ``command`` for the robot; raises ``RobotUnavailable`` while it is down."""
+        with self._lock:
+            if not self.alive:
+                raise RobotUnavailable("the robot process is not running (it is being restarted)")
+            if isinstance(command, SetMap):
+                self.config = self.config.with_(map_yaml=command.grid_yaml_path)
+            if isinstance(command, SetInitialPose):
+                self._needs_pose = False
+            self._cmd_q.put(command)
+
+    # --- state --------------------------------------------------------------------------
+    def latest(self) -> RobotState | None:
+        with self._lock:
+            return self._latest
+
+    def state_age_s(self) -> float:
+        """Wall seconds since the last snapshot arrived (inf before the first)."""
+        with self._lock:
+            return time.monotonic() - self._latest_wall if self._latest is not None else float("inf")
+
+    @property
+    def needs_pose(self) -> bool:
+        return self._needs_pose
+
+    def wait_for_state(
+        self, predicate: Callable[[RobotState], bool] = lambda s: True, timeout: float = 30.0
+    ) -> RobotState:
+        """Block until a snapshot satisfies ``predicate`` (for start-up and tests)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            s = self.latest()
+            if s is not None and predicate(s):
+                return s
+            time.sleep(0.01)
+        raise TimeoutError(f"no robot state satisfying the condition within {timeout} s")
+
+    def _adjust(self, state: RobotState) -> RobotState:
+        if not self._needs_pose:
+            return state
+        errors = [
+            *state.errors,
+            RobotError("not_localized", "robot process restarted: set the initial pose", "warning"),
+        ]
+        return dataclasses.replace(state, localized=False, localization_score=0.0, errors=errors)
+
+    # --- monitor thread -------------------------------------------------------------------
+    def _monitor(self) -> None:
+        while not self._stopping.is_set():
+            got_any = self._drain()
+            proc = self._proc
+            if proc is not None and not proc.is_alive() and not self._stopping.is_set():
+                self._drain()
+                self._handle_death(proc)
+                continue
+            if not got_any:
+                time.sleep(self.poll_s)
+
+    def _drain(self) -> bool:
+        q = self._state_q
+        got = False
+        while True:
+            try:
+                state = q.get_nowait()
+            except queue.Empty:
+                return got
+            except (OSError, ValueError, EOFError):
+                return got
+            got = True
+            adjusted = self._adjust(state)
+            with self._lock:
+                self._latest = adjusted
+                self._latest_wall = time.monotonic()
+                self.states_received += 1
+            for listener in list(self.state_listeners):
+                try:
+                    listener(adjusted)
+                except Exception:  # a listener's bug must not stop supervision
+                    log.exception("state listener failed")
+
+    def _handle_death(self, proc: mp.process.BaseProcess) -> None:
+        last = self.latest()
+        reason = f"robot process {describe_exit(proc.exitcode)}"
+        fatal = [e for e in (last.errors if last else []) if e.level == "fatal"]
+        if fatal:
+            reason += f" (last fatal error: {fatal[-1].code}: {fatal[-1].message})"
+        self.deaths.append({"at": time.time(), "exitcode": proc.exitcode, "reason": reason})
+        log.error(
+            "%s; restarting in %.1f s with map %s",
+            reason,
+            self.restart_delay_s,
+            getattr(self.config, "map_yaml", "?"),
+        )
+        with self._lock:
+            self._needs_pose = True
+            if self._latest is not None:
+                self._latest = self._adjust(self._latest)
+            for q in (self._cmd_q, self._state_q):
+                with contextlib.suppress(Exception):
+                    q.cancel_join_thread()
+                    q.close()
+            self._proc = None
+        self._emit("died", reason)
+        if self._stopping.wait(self.restart_delay_s):
+            return
+        with self._lock:
+            self._spawn()
+            self.restarts += 1
+        self._emit(
+            "restarted", f"robot process restarted (pid {self.pid}); not localized until a pose is set"
+        )
+
+    def _emit(self, kind: str, message: str) -> None:
+        for listener in list(self.event_listeners):
+            try:
+                listener(kind, message)
+            except Exception:
+                log.exception("event listener failed")

@@ -1,0 +1,135 @@
+"""TEST-ONLY stand-in for the robot process (``robot.runtime.process.run_robot_process``).
+
+It speaks the real command/state interface over the real multiprocessing queues, but its world
+is trivial: the pose moves straight toward a NavigateTo goal at a fixed speed (times the sim
+speed), then turns to the goal heading and reports ``succeeded``. The supervisor, the mission
+queue and the kill/restart paths are tested against it where the real stack adds nothing but
+run time. A goal with ``x > 1000`` is refused (``aborted``) to test failures.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import time
+
+import numpy as np
+
+from robot.geometry import Pose2D, wrap_angle
+from robot.runtime import interface as I
+
+SPEED_MPS = 0.5
+TURN_RAD_S = 1.0
+LIFT_MPS = 0.05
+RATE_HZ = 50.0
+
+
+def run_fake_robot(config, commands, states) -> None:
+    speed = float(config.sim_speed or 20.0)
+    pose = config.start_pose or Pose2D(0.0, 0.0, 0.0)
+    t = 0.0
+    localized = True
+    goal: Pose2D | None = None
+    tol = (0.05, 0.035)
+    nav_state, nav_reason = "idle", ""
+    lift, lift_target = 0.0, 0.0
+    estop = False
+    teleop = (0.0, 0.0)
+    teleop_until = -1.0
+    dt = 1.0 / RATE_HZ
+    while True:
+        t0 = time.monotonic()
+        while True:
+            try:
+                cmd = commands.get_nowait()
+            except queue.Empty:
+                break
+            if isinstance(cmd, I.SetInitialPose):
+                pose, localized = cmd.pose, True
+            elif isinstance(cmd, I.NavigateTo):
+                if estop:
+                    nav_state, nav_reason = "aborted", "e-stop is active"
+                    goal = cmd.goal
+                elif cmd.goal.x > 1000:
+                    goal, nav_state, nav_reason = cmd.goal, "aborted", "no path to the goal"
+                else:
+                    goal, tol = cmd.goal, (cmd.xy_tolerance, cmd.yaw_tolerance)
+                    nav_state, nav_reason = "following", ""
+            elif isinstance(cmd, I.CancelNavigation):
+                if nav_state in ("following", "paused", "planning"):
+                    nav_state, nav_reason = "canceled", "canceled by request"
+            elif isinstance(cmd, I.PauseNavigation):
+                if nav_state == "following":
+                    nav_state = "paused"
+            elif isinstance(cmd, I.ResumeNavigation):
+                if nav_state == "paused":
+                    nav_state = "following"
+            elif isinstance(cmd, I.Teleop):
+                teleop, teleop_until = (cmd.v, cmd.w), t + cmd.deadman_s
+            elif isinstance(cmd, I.SetLift):
+                lift_target = min(max(cmd.height_m, 0.0), 0.30)
+            elif isinstance(cmd, I.EStop):
+                estop = True
+                if nav_state in ("following", "paused"):
+                    nav_state, nav_reason = "aborted", "e-stop"
+            elif isinstance(cmd, I.Reset):
+                estop = False
+            elif isinstance(cmd, I.SetMap):
+                pass  # the fake has no map
+        step = dt * speed
+        v = w = 0.0
+        if not estop:
+            if nav_state == "following" and goal is not None:
+                d = pose.distance_to(goal)
+                if d > tol[0] * 0.5:
+                    heading = math.atan2(goal.y - pose.y, goal.x - pose.x)
+                    move = min(d, SPEED_MPS * step)
+                    pose = Pose2D(
+                        pose.x + move * math.cos(heading), pose.y + move * math.sin(heading), heading
+                    )
+                    v = SPEED_MPS
+                else:
+                    err = wrap_angle(goal.yaw - pose.yaw)
+                    if abs(err) > tol[1] * 0.5:
+                        turn = math.copysign(min(abs(err), TURN_RAD_S * step), err)
+                        pose = Pose2D(pose.x, pose.y, wrap_angle(pose.yaw + turn))
+                        w = TURN_RAD_S
+                    else:
+                        nav_state = "succeeded"
+            elif t < teleop_until:
+                v, w = teleop
+                pose = Pose2D(
+                    pose.x + v * step * math.cos(pose.yaw),
+                    pose.y + v * step * math.sin(pose.yaw),
+                    wrap_angle(pose.yaw + w * step),
+                )
+            if lift != lift_target:
+                lift += math.copysign(min(abs(lift_target - lift), LIFT_MPS * step), lift_target - lift)
+        t += step
+        truth = Pose2D(pose.x + 0.01, pose.y - 0.01, pose.yaw)
+        states.put(
+            I.RobotState(
+                stamp=t,
+                pose=pose,
+                covariance=np.eye(3) * 1e-3,
+                localized=localized,
+                localization_score=0.9 if localized else 0.0,
+                v=v,
+                w=w,
+                steering_rad=0.0,
+                lift_height_m=lift,
+                drives_ok=True,
+                homed=True,
+                estop=estop,
+                nav_state=nav_state,
+                nav_reason=nav_reason,
+                goal=goal,
+                scan_points=np.array([[pose.x + 1.0, pose.y], [pose.x, pose.y + 1.0]]),
+                particles=np.array([[pose.x, pose.y, pose.yaw]] * 5),
+                global_path=None
+                if goal is None
+                else np.array([[pose.x, pose.y, pose.yaw, 1.0], [goal.x, goal.y, goal.yaw, 1.0]]),
+                sim_truth=truth,
+            )
+        )
+        time.sleep(max(0.0, dt - (time.monotonic() - t0)))

@@ -1,0 +1,53 @@
+"""Test helpers for the server tests: a small station map on disk and a started station + app."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from robot.geometry import Pose2D
+from robot.grid import OCCUPIED, OccupancyGrid
+from robot.mapfile import MapBundle, save_map
+
+ADMIN = "test-admin-token-0123456789"
+FAKE_TARGET = "fake_robot:run_fake_robot"
+
+
+def make_map(folder: Path, name: str = "test_station") -> Path:
+    """A 10 m x 8 m walled room with stations start, bay_1, bay_2 (a real ROS map on disk)."""
+    grid = OccupancyGrid.empty(10.0, 8.0, 0.05)
+    grid.data[:2, :] = OCCUPIED
+    grid.data[-2:, :] = OCCUPIED
+    grid.data[:, :2] = OCCUPIED
+    grid.data[:, -2:] = OCCUPIED
+    bundle = MapBundle(
+        grid=grid,
+        name=name,
+        stations={
+            "start": Pose2D(2.0, 2.0, 0.0),
+            "bay_1": Pose2D(5.0, 2.0, 0.0),
+            "bay_2": Pose2D(5.0, 5.0, math.pi / 2),
+        },
+    )
+    return save_map(bundle, folder / f"{name}.yaml")
+
+
+def wait_until(predicate, timeout: float = 30.0, period: float = 0.05, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        last = predicate()
+        if last:
+            return last
+        time.sleep(period)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what} (last value {last!r})")
+
+
+def auth(token: str = ADMIN) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+__all__ = ["ADMIN", "FAKE_TARGET", "auth", "make_map", "np", "wait_until"]
