@@ -1,0 +1,375 @@
+"""The evaluation suite: every scenario x planner x controller x sensor, N seeded trials each.
+
+Results are written as the thesis' tables 6.3 to 6.7 are laid out (sensor, global planner,
+local planner, positive attempts, collision, goal not reached), extended by timeout, accuracy
+(final error against ground truth, localization RMSE, the estimate's error covariance as the
+thesis' eq. 6.1 to 6.3) and timing (planning time, simulated duration, wall time) columns, as
+JSON (every trial) and Markdown, plus one picture per scenario and combination. The report in
+``docs/evaluation.md`` is generated here, beside the thesis' own figures (``robot.scenario.thesis``),
+never typed by hand.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import os
+import platform
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot.scenario.scenario import Scenario, load_scenario
+from robot.scenario.thesis import CONTROLLER_NAMES, PLANNER_NAMES, THESIS_COVARIANCES, THESIS_TABLES
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_SUITE = REPO_ROOT / "maps" / "scenarios"
+DEFAULT_DOC = REPO_ROOT / "docs" / "evaluation.md"
+PLANNERS = ("navfn", "lattice")
+SENSORS = ("laser", "depth")
+
+
+def default_controllers() -> tuple[str, ...]:
+    try:
+        from robot.nav.controllers import available_controllers
+    except ImportError:
+        return ("dwa", "rpp")
+    return tuple(sorted(available_controllers()))
+
+
+@dataclass(frozen=True)
+class Job:
+    scenario_path: str
+    planner: str
+    controller: str
+    sensor: str
+    seed: int
+    plot_path: str | None = None
+
+
+def _run_job(job: Job) -> dict[str, Any]:
+    """Worker: one trial (in a pool process); a crash of the stack is reported, not raised."""
+    from robot.scenario.runner import run_trial
+
+    scenario = load_scenario(job.scenario_path)
+    try:
+        record = run_trial(scenario, planner=job.planner, controller=job.controller, sensor=job.sensor,
+                           seed=job.seed)
+    except Exception as exc:  # a bug in a part must show in the table, not kill the suite
+        return {"scenario": scenario.name, "planner": job.planner, "controller": job.controller,
+                "sensor": job.sensor, "seed": job.seed, "outcome": "error",
+                "reason": f"{type(exc).__name__}: {exc}", "thesis": scenario.thesis}
+    out = record.result.to_json()
+    out["thesis"] = scenario.thesis
+    if job.plot_path:
+        from robot.scenario.plots import plot_trial
+
+        plot_trial(record, job.plot_path)
+        out["plot"] = job.plot_path
+    return out
+
+
+def make_jobs(scenarios: Sequence[tuple[Path, Scenario]], planners: Iterable[str], controllers: Iterable[str],
+              sensors: Iterable[str], trials: int, seed0: int, plot_dir: Path | None) -> list[Job]:
+    jobs = []
+    for path, sc in scenarios:
+        for sensor in sensors:
+            for planner in planners:
+                for controller in controllers:
+                    for k in range(trials):
+                        plot = None
+                        if plot_dir is not None and k == 0:
+                            plot = str(plot_dir / f"{sc.name}__{sensor}_{planner}_{controller}.png")
+                        jobs.append(Job(str(path), planner, controller, sensor, seed0 + k, plot))
+    return jobs
+
+
+def run_jobs(jobs: list[Job], n_jobs: int = 1, progress: bool = True) -> list[dict[str, Any]]:
+    """Run every job (in ``n_jobs`` spawned worker processes when > 1) with a tqdm progress bar."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), unit="trial", disable=not progress, dynamic_ncols=True)
+    results: list[dict[str, Any]] = []
+    try:
+        if n_jobs <= 1:
+            for job in jobs:
+                results.append(_run_job(job))
+                bar.set_postfix_str(f"{job.planner}+{job.controller} {results[-1]['outcome']}", refresh=False)
+                bar.update()
+        else:
+            with mp.get_context("spawn").Pool(n_jobs) as pool:
+                for r in pool.imap_unordered(_run_job, jobs):
+                    results.append(r)
+                    bar.update()
+    finally:
+        bar.close()
+    key = {(j.scenario_path, j.planner, j.controller, j.sensor, j.seed): i for i, j in enumerate(jobs)}
+    names = {j.scenario_path: load_scenario(j.scenario_path).name for j in jobs}
+    inv = {(names[k[0]], *k[1:]): v for k, v in key.items()}
+    results.sort(key=lambda r: inv.get((r["scenario"], r["planner"], r["controller"], r["sensor"],
+                                        r["seed"]), 0))
+    return results
+
+
+# --- aggregation ------------------------------------------------------------------------
+def _finite(values: Iterable[Any]) -> list[float]:
+    return [float(v) for v in values if v is not None and isinstance(v, int | float) and math.isfinite(v)]
+
+
+def _median(values: Iterable[Any]) -> float | None:
+    v = _finite(values)
+    return float(np.median(v)) if v else None
+
+
+def _mean(values: Iterable[Any]) -> float | None:
+    v = _finite(values)
+    return float(np.mean(v)) if v else None
+
+
+def aggregate(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (scenario, sensor, planner, controller), in the order first seen."""
+    groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = {}
+    for r in results:
+        groups.setdefault((r["scenario"], r["sensor"], r["planner"], r["controller"]), []).append(r)
+    rows = []
+    for (scenario, sensor, planner, controller), rs in groups.items():
+        ok = [r for r in rs if r["outcome"] == "succeeded"]
+        covs = [np.asarray(r["error_covariance_m2"], dtype=float) for r in rs
+                if r.get("error_covariance_m2") is not None
+                and np.all(np.isfinite(np.asarray(r["error_covariance_m2"], dtype=float)))]
+        plan_times = [t for r in rs for t in (r.get("plan_time_ms") or [])]
+        rows.append({
+            "scenario": scenario, "thesis": rs[0].get("thesis", ""), "sensor": sensor, "planner": planner,
+            "controller": controller, "trials": len(rs), "positive": len(ok),
+            "collision": sum(r["outcome"] == "collision" for r in rs),
+            "goal_not_reached": sum(r["outcome"] == "goal_not_reached" for r in rs),
+            "timeout": sum(r["outcome"] == "timeout" for r in rs),
+            "error": sum(r["outcome"] == "error" for r in rs),
+            "success_rate": len(ok) / len(rs) if rs else 0.0,
+            "final_error_xy_m_median_ok": _median(r.get("final_error_xy_m") for r in ok),
+            "final_error_xy_m_max_ok": max(_finite(r.get("final_error_xy_m") for r in ok), default=None),
+            "final_error_yaw_rad_median_ok": _median(r.get("final_error_yaw_rad") for r in ok),
+            "localization_rmse_m_mean": _mean(r.get("localization_rmse_m") for r in rs),
+            "error_covariance_m2_mean": np.mean(covs, axis=0).tolist() if covs else None,
+            "plan_time_ms_median": _median(plan_times),
+            "plan_time_ms_max": max(_finite(plan_times), default=None),
+            "duration_s_median": _median(r.get("duration_s") for r in rs),
+            "path_length_m_median": _median(r.get("path_length_m") for r in rs),
+            "reversals_median": _median(r.get("reversals") for r in rs),
+            "wall_time_s_median": _median(r.get("wall_time_s") for r in rs),
+            "plot": next((r["plot"] for r in rs if r.get("plot")), None),
+        })
+    return rows
+
+
+# --- markdown ---------------------------------------------------------------------------
+def _f(v: Any, scale: float = 1.0, digits: int = 1) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v * scale:.{digits}f}"
+
+
+TABLE_HEAD = ("| Sensor | Global planner | Local planner | Positive attempts | Collision | Goal not reached "
+              "| Timeout | Final error median / max [cm] | Final yaw error median [deg] "
+              "| Localization RMSE [cm] "
+              "| Plan time median / max [ms] | Duration median [s] | Reversals median |")
+TABLE_RULE = "|" + "---|" * 13
+
+
+def _sensor_name(s: str) -> str:
+    return {"laser": "Laser scanner (LMS100)", "depth": "Depth camera (Xtion)"}.get(s, s)
+
+
+def markdown_rows(rows: list[dict[str, Any]]) -> list[str]:
+    out = [TABLE_HEAD, TABLE_RULE]
+    for r in rows:
+        out.append(
+            f"| {_sensor_name(r['sensor'])} | {r['planner']} | {r['controller']} "
+            f"| {r['positive']}/{r['trials']} "
+            f"| {r['collision']} | {r['goal_not_reached']} | {r['timeout']}"
+            + (f" (+{r['error']} errors)" if r.get("error") else "")
+            + f" | {_f(r['final_error_xy_m_median_ok'], 100)} / {_f(r['final_error_xy_m_max_ok'], 100)} "
+            f"| {_f(r['final_error_yaw_rad_median_ok'], 180 / math.pi, 2)} "
+            f"| {_f(r['localization_rmse_m_mean'], 100)} "
+            f"| {_f(r['plan_time_ms_median'])} / {_f(r['plan_time_ms_max'])} "
+            f"| {_f(r['duration_s_median'])} | {_f(r['reversals_median'], 1, 0)} |")
+    return out
+
+
+def thesis_rows(section: str) -> list[str]:
+    if section not in THESIS_TABLES:
+        return []
+    name, rows = THESIS_TABLES[section]
+    out = [f"The thesis' {name} (real robot, trials counted by an observer, no ground truth):", "",
+           "| Sensor | Global planner | Local planner | Positive attempts | Collision | Goal not reached |",
+           "|---|---|---|---|---|---|"]
+    for t in rows:
+        out.append(f"| {_sensor_name(t.sensor)} | {t.global_planner} | {t.local_planner} "
+                   f"| {t.positive}/{t.trials} | {t.collision} | {t.goal_not_reached} |")
+    return out
+
+
+def _cov_text(c: Any) -> str:
+    if c is None:
+        return "-"
+    a = np.asarray(c, dtype=float)
+    return f"[[{a[0, 0]:.6f}, {a[0, 1]:.6f}], [{a[1, 0]:.6f}, {a[1, 1]:.6f}]]"
+
+
+def covariance_rows(section: str, rows: list[dict[str, Any]]) -> list[str]:
+    out = ["Covariance of the estimated (x, y) about the ground truth over a run (thesis eq. 6.1 to "
+           "6.3; ours in m^2, mean over the trials):", "", "| Source | Configuration | Covariance |",
+           "|---|---|---|"]
+    for eq, conf, cov in THESIS_COVARIANCES.get(section, []):
+        out.append(f"| thesis {eq} | {conf} | {_cov_text(cov)} |")
+    for r in rows:
+        out.append(f"| this project | {r['sensor']}, {r['planner']}, {r['controller']} "
+                   f"| {_cov_text(r['error_covariance_m2_mean'])} |")
+    return out
+
+
+def render_markdown(results: list[dict[str, Any]], rows: list[dict[str, Any]], scenarios: list[Scenario],
+                    meta: dict[str, Any], image_base: Path | None, doc_dir: Path) -> str:
+    lines = [
+        "# Evaluation: the thesis' experiments in simulation",
+        "",
+        "<!-- GENERATED by `forklift eval`; do not edit by hand. -->",
+        "",
+        f"Generated by `{meta['command']}` on {meta['date']} ({meta['machine']}); "
+        f"{meta['trials_total']} trials in {meta['wall_time_s'] / 60:.1f} min wall time with {meta['jobs']} "
+        f"worker process(es).",
+        "",
+        "Every trial runs the whole robot stack (simulated drives with slip and noise, simulated "
+        "sensor, odometry, AMCL, global planner, local controller, navigator, collision monitor) "
+        "headless on a stepped clock, and is judged by the simulator's ground truth: **collision** = the "
+        "true footprint touched a wall or an obstacle; **goal not reached** = the navigator gave up, or "
+        "claimed success while the true pose was outside the goal tolerance; **timeout** = the "
+        "scenario's time limit ran out. Trials differ by seed (sensor noise, wheel slip, AMCL sampling, "
+        "initial estimate drawn from the scenario's sigma). The thesis' numbers come from the real "
+        "robot, counted by an observer without ground truth (tables 6.3 to 6.7), and from a Vicon "
+        "system (eq. 6.1 to 6.3); they are quoted from the thesis (Kaltner 2015, chapter 6) beside "
+        "ours. The thesis' SBPL-Lattice and Navfn correspond to `lattice` and `navfn`; its "
+        "TrajectoryPlannerROS has no counterpart here, its DWA corresponds to `dwa`.",
+        "",
+        "Planners: " + ", ".join(f"`{p}` ({PLANNER_NAMES.get(p, p)})" for p in meta["planners"])
+        + ". Controllers: " + ", ".join(f"`{c}` ({CONTROLLER_NAMES.get(c, c)})" for c in meta["controllers"])
+        + ". Sensors: " + ", ".join(meta["sensors"]) + ".",
+        "",
+        "## Summary",
+        "",
+        "| Scenario | Thesis | Best configuration | Its success | Worst configuration | Its success |",
+        "|---|---|---|---|---|---|",
+    ]
+    by_sc: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_sc.setdefault(r["scenario"], []).append(r)
+    for sc in scenarios:
+        rs = by_sc.get(sc.name, [])
+        if not rs:
+            continue
+        best = max(rs, key=lambda r: (r["success_rate"], -(r["final_error_xy_m_median_ok"] or 9)))
+        worst = min(rs, key=lambda r: r["success_rate"])
+        lines.append(f"| {sc.name} | {sc.thesis} | {best['sensor']}, {best['planner']}, {best['controller']} "
+                     f"| {best['positive']}/{best['trials']} | {worst['sensor']}, {worst['planner']}, "
+                     f"{worst['controller']} | {worst['positive']}/{worst['trials']} |")
+    for sc in scenarios:
+        rs = by_sc.get(sc.name, [])
+        if not rs:
+            continue
+        title = f"{sc.thesis} " if sc.thesis and sc.thesis[0].isdigit() else ""
+        lines += ["", f"## {title}{sc.name}", "", sc.description + ".", "",
+                  f"Scenario file: `{_rel(sc.source, REPO_ROOT)}`; map `{_rel(sc.map_path, REPO_ROOT)}`; "
+                  f"time limit {sc.time_limit_s:g} s; goal tolerance "
+                  + ", ".join(f"{g.xy_tolerance * 100:g} cm / {math.degrees(g.yaw_tolerance):.1f} deg"
+                              for g in sc.goals) + ".", ""]
+        lines += markdown_rows(rs)
+        t = thesis_rows(sc.thesis)
+        if t:
+            lines += ["", *t]
+        if sc.thesis in THESIS_COVARIANCES:
+            lines += ["", *covariance_rows(sc.thesis, [r for r in rs if r["sensor"] == "laser"])]
+        pics = [r for r in rs if r.get("plot")]
+        if pics and image_base is not None:
+            lines += ["", "Pictures (first seed of each configuration; red: ground truth, blue: AMCL "
+                      "estimate, dashed: global plans, orange: obstacles not on the map):", ""]
+            for r in pics:
+                p = Path(r["plot"])
+                lines.append(f"- [{r['sensor']}, {r['planner']}, {r['controller']}]"
+                             f"({_rel(image_base / p.name, doc_dir)})")
+    fails = [r for r in results if r["outcome"] != "succeeded"]
+    if fails:
+        lines += ["", "## Why trials failed", "", "| Scenario | Configuration | Seed | Outcome | Reason |",
+                  "|---|---|---|---|---|"]
+        for r in fails:
+            reason = str(r.get("reason", "")).replace("|", "/")
+            lines.append(f"| {r['scenario']} | {r['sensor']}, {r['planner']}, {r['controller']} "
+                         f"| {r['seed']} | {r['outcome']} | {reason} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _rel(p: Path | str | None, base: Path) -> str:
+    if p is None:
+        return "-"
+    try:
+        return os.path.relpath(Path(p).resolve(), base.resolve())
+    except ValueError:
+        return str(p)
+
+
+def discover(suite: Path | str = DEFAULT_SUITE) -> list[tuple[Path, Scenario]]:
+    suite = Path(suite)
+    files = sorted(suite.glob("*.yaml")) if suite.is_dir() else [suite]
+    if not files:
+        raise ValueError(f"no scenario files in {suite}")
+    return [(f, load_scenario(f)) for f in files]
+
+
+def run_eval(*, trials: int, out_dir: Path, n_jobs: int = 1, suite: Path | str = DEFAULT_SUITE,
+             planners: Sequence[str] = PLANNERS, controllers: Sequence[str] | None = None,
+             sensors: Sequence[str] = SENSORS, seed0: int = 0, doc_path: Path | None = DEFAULT_DOC,
+             command: str = "forklift eval", progress: bool = True,
+             scenario_filter: Sequence[str] = ()) -> dict[str, Any]:
+    """Run the suite; write ``out_dir/results.json``, ``results.md`` and ``doc_path``; return the data."""
+    if trials < 1:
+        raise ValueError(f"--trials must be at least 1, got {trials}")
+    controllers = tuple(controllers or default_controllers())
+    scenarios = discover(suite)
+    if scenario_filter:
+        scenarios = [(p, s) for p, s in scenarios if s.name in scenario_filter or p.stem in scenario_filter]
+        if not scenarios:
+            raise ValueError(f"no scenario matches {list(scenario_filter)}")
+    out_dir = Path(out_dir)
+    img_dir = out_dir / "images"
+    img_dir.mkdir(parents=True, exist_ok=True)
+    jobs = make_jobs(scenarios, planners, controllers, sensors, trials, seed0, img_dir)
+    t0 = time.perf_counter()
+    results = run_jobs(jobs, n_jobs, progress)
+    wall = time.perf_counter() - t0
+    rows = aggregate(results)
+    meta = {"command": command, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "machine": f"{platform.machine()}, {os.cpu_count()} CPU(s), Python {platform.python_version()}",
+            "trials_total": len(results), "trials_per_configuration": trials, "wall_time_s": wall,
+            "jobs": n_jobs, "planners": list(planners), "controllers": list(controllers),
+            "sensors": list(sensors)}
+    data = {"meta": meta, "rows": rows, "trials": results,
+            "thesis_tables": {k: {"table": v[0], "rows": [t.__dict__ for t in v[1]]}
+                              for k, v in THESIS_TABLES.items()},
+            "thesis_covariances": THESIS_COVARIANCES}
+    (out_dir / "results.json").write_text(json.dumps(data, indent=1))
+    sc_list = [s for _, s in scenarios]
+    (out_dir / "results.md").write_text(render_markdown(results, rows, sc_list, meta, img_dir, out_dir))
+    if doc_path is not None:
+        doc_path = Path(doc_path)
+        doc_img = doc_path.parent / "evaluation"
+        doc_img.mkdir(parents=True, exist_ok=True)
+        for r in rows:
+            if r.get("plot") and Path(r["plot"]).is_file():
+                (doc_img / Path(r["plot"]).name).write_bytes(Path(r["plot"]).read_bytes())
+        doc_path.write_text(render_markdown(results, rows, sc_list, meta, doc_img, doc_path.parent))
+    return data
