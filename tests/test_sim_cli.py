@@ -1,0 +1,65 @@
+"""``forklift sim square|straight`` through the real command dispatch, against the simulator's truth."""
+
+import json
+import math
+
+import pytest
+
+from server.cli import main
+
+
+def run_json(capsys, *args):
+    assert main(["sim", *args, "--json"]) == 0
+    out = capsys.readouterr().out.strip()
+    return json.loads(out)
+
+
+def test_square_with_good_calibration_closes(capsys):
+    r = run_json(capsys, "square", "--side", "4", "--laps", "1", "--seed", "1")
+    assert {"deviation_x_m", "deviation_y_m", "deviation_yaw_rad"} <= set(r)
+    # closed loop on odometry: the odometry believes it is home ...
+    assert math.hypot(r["odometry_pose"]["x"], r["odometry_pose"]["y"]) < 0.02
+    # ... and with the right wheel radius and homing it nearly is (slip and noise only)
+    assert math.hypot(r["deviation_x_m"], r["deviation_y_m"]) < 0.2
+    assert abs(r["deviation_yaw_rad"]) < 0.06
+    assert r["deviation_x_m"] == pytest.approx(r["odometry_pose"]["x"] - r["true_pose"]["x"])
+    assert not r["collided"]
+
+
+def test_square_with_a_two_degree_steering_offset_deviates_a_lot(capsys):
+    good = run_json(capsys, "square", "--side", "4", "--laps", "1", "--seed", "1")
+    bad = run_json(capsys, "square", "--side", "4", "--laps", "1", "--seed", "1", "--steer-offset-deg", "2")
+    good_xy = math.hypot(good["deviation_x_m"], good["deviation_y_m"])
+    bad_xy = math.hypot(bad["deviation_x_m"], bad["deviation_y_m"])
+    assert bad_xy > 1.0 and bad_xy > 10 * good_xy
+    # the wheel points 2 deg left of where the robot thinks: base_link curves clockwise on every leg
+    assert abs(bad["deviation_yaw_rad"]) > 0.4
+    assert bad["true_pose"]["yaw"] < 0
+
+
+def test_square_with_the_wrong_wheel_radius_over_turns(capsys):
+    """0.060 m configured, 0.0625 m true: every pivot turns 4 % too far (about 0.26 rad a lap)."""
+    r = run_json(capsys, "square", "--side", "3", "--wheel-radius", "0.060", "--ideal")
+    assert r["true_pose"]["yaw"] == pytest.approx(4 * (math.pi / 2) * (0.0625 / 0.060 - 1), rel=0.1)
+
+
+def test_straight_shows_the_four_percent_wheel_radius_error(capsys):
+    r = run_json(capsys, "straight", "--distance", "5", "--wheel-radius", "0.060", "--seed", "2")
+    assert r["odometry_distance_m"] == pytest.approx(5.0, abs=0.02)
+    ratio = r["true_distance_m"] / r["odometry_distance_m"]
+    assert ratio == pytest.approx(0.0625 / 0.060, abs=0.006)  # 4.2 % (less the floor's slip)
+    assert r["laser_distance_m"] == pytest.approx(r["true_distance_m"], abs=0.05)  # the thesis' way
+    good = run_json(capsys, "straight", "--distance", "5", "--seed", "2")
+    assert abs(good["relative_error"]) < 0.01
+
+
+def test_text_output_and_bad_input(capsys):
+    assert main(["sim", "square", "--side", "2", "--ideal"]) == 0
+    out = capsys.readouterr().out
+    assert "deviation" in out and "ground truth" in out
+    assert main(["sim", "square", "--side", "50"]) == 2
+    assert "side" in capsys.readouterr().err
+    assert main(["sim", "straight", "--distance", "3", "--wheel-radius", "-1"]) == 2
+    assert "wheel radius" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["sim", "circle"])
