@@ -162,7 +162,8 @@ def test_circle_between_the_fork_tines_is_free():
     assert not World(g, [Circle(0.5, 0.0, 0.12)]).in_collision(Pose2D())
     assert World(g, [Circle(0.5, 0.0, 0.16)]).in_collision(Pose2D())
     assert World(g, [Circle(0.5, 0.0, 0.12)]).in_collision(Pose2D(0.0, 0.06, 0.0))
-    assert World(g, [Circle(0.5, 0.0, 0.12)]).colliding_obstacles(Pose2D(0.0, 0.06, 0.0)) == [Circle(0.5, 0.0, 0.12)]
+    c = Circle(0.5, 0.0, 0.12)
+    assert World(g, [c]).colliding_obstacles(Pose2D(0.0, 0.06, 0.0)) == [c]
 
 
 @pytest.mark.parametrize("origin", [Pose2D(-2.0, -4.0, 0.0), Pose2D(-1.0, -5.0, 0.3)])
