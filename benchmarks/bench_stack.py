@@ -1,0 +1,85 @@
+"""Benchmark the robot stack: one full control cycle (median), and a scenario run's speed-up.
+
+1. Control cycle: ``RobotStack.step`` (drive feedback, odometry, AMCL on new scans, navigator or
+   teleop, collision monitor, kinematics, drive command), timed alone (without the simulator's
+   stepping between cycles), while navigating to a goal on the institute floor with the laser.
+   Reported: median and 95th percentile, over several runs; the budget at 20 Hz is 50 ms.
+2. Speed-up: a whole scenario (stack + simulator, headless, stepped clock) -- simulated seconds per
+   wall second, median over several runs.
+
+Run: ``python3 benchmarks/bench_stack.py [--runs N] [--scenario FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from robot.runtime import interface as ri  # noqa: E402
+from robot.runtime.stack import RobotStack  # noqa: E402
+from robot.scenario.runner import make_config, run_trial  # noqa: E402
+from robot.scenario.scenario import load_scenario  # noqa: E402
+
+
+def cycle_times(scenario_path: Path, cycles: int, planner: str, controller: str, seed: int) -> np.ndarray:
+    sc = load_scenario(scenario_path)
+    from robot.mapfile import load_map
+
+    stations = load_map(sc.map_path).stations
+    cfg = make_config(sc, planner=planner, controller=controller, sensor=sc.sensor, seed=seed,
+                      stations=stations)
+    stack = RobotStack(cfg)
+    goal = sc.goals[0]
+    stack.handle(ri.NavigateTo(goal.target.resolve(stations), goal.xy_tolerance, goal.yaw_tolerance))
+    times = []
+    try:
+        for _ in range(cycles):
+            t0 = time.perf_counter()
+            stack.step()
+            times.append(time.perf_counter() - t0)
+            stack.advance(cfg.control_period_s)
+            if stack.nav_state in ("succeeded", "aborted", "canceled"):
+                break
+    finally:
+        stack.close()
+    return np.asarray(times)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--cycles", type=int, default=600)
+    ap.add_argument("--scenario", default=str(ROOT / "maps/scenarios/thesis_6_2_1_2_door_challenge.yaml"))
+    ap.add_argument("--planner", default="lattice")
+    ap.add_argument("--controller", default="rpp")
+    args = ap.parse_args()
+    path = Path(args.scenario)
+    cycle_runs = [cycle_times(path, args.cycles, args.planner, args.controller, seed)
+                  for seed in range(args.runs)]
+    all_t = np.concatenate(cycle_runs) * 1000.0
+    meds = [float(np.median(t) * 1000.0) for t in cycle_runs]
+    print(f"control cycle ({path.stem}, {args.planner}+{args.controller}, laser): median "
+          f"{statistics.median(meds):.2f} ms (runs: {', '.join(f'{m:.2f}' for m in meds)}), "
+          f"p95 {np.percentile(all_t, 95):.2f} ms, max {all_t.max():.1f} ms over {len(all_t)} cycles; "
+          f"budget at 20 Hz: 50 ms")
+    sc = load_scenario(path)
+    speedups, outcomes = [], []
+    for seed in range(args.runs):
+        rec = run_trial(sc, planner=args.planner, controller=args.controller, seed=seed)
+        speedups.append(rec.result.duration_s / rec.result.wall_time_s)
+        outcomes.append(rec.result.outcome)
+    print(f"scenario speed-up ({path.stem}): median {statistics.median(speedups):.1f}x real time "
+          f"(runs: {', '.join(f'{s:.1f}x' for s in speedups)}; outcomes {outcomes})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
