@@ -59,7 +59,10 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse({"detail": _validation_message(exc), "errors": exc.errors()}, status_code=422)
+        errors = [
+            {"loc": list(e.get("loc", ())), "msg": e.get("msg"), "type": e.get("type")} for e in exc.errors()
+        ]
+        return JSONResponse({"detail": _validation_message(exc), "errors": errors}, status_code=422)
 
     def handler(status: int):
         async def h(request: Request, exc: Exception) -> JSONResponse:

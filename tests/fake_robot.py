@@ -4,7 +4,7 @@ It speaks the real command/state interface over the real multiprocessing queues,
 is trivial: the pose moves straight toward a NavigateTo goal at a fixed speed (times the sim
 speed), then turns to the goal heading and reports ``succeeded``. The supervisor, the mission
 queue and the kill/restart paths are tested against it where the real stack adds nothing but
-run time. A goal with ``x > 1000`` is refused (``aborted``) to test failures.
+run time. A goal with x or y below 0.3 m (the test map's walls) is refused (``aborted``).
 """
 
 from __future__ import annotations
@@ -50,8 +50,8 @@ def run_fake_robot(config, commands, states) -> None:
                 if estop:
                     nav_state, nav_reason = "aborted", "e-stop is active"
                     goal = cmd.goal
-                elif cmd.goal.x > 1000:
-                    goal, nav_state, nav_reason = cmd.goal, "aborted", "no path to the goal"
+                elif cmd.goal.x < 0.3 or cmd.goal.y < 0.3:
+                    goal, nav_state, nav_reason = cmd.goal, "aborted", "goal lies in an obstacle"
                 else:
                     goal, tol = cmd.goal, (cmd.xy_tolerance, cmd.yaw_tolerance)
                     nav_state, nav_reason = "following", ""

@@ -50,4 +50,34 @@ def auth(token: str = ADMIN) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
 
 
-__all__ = ["ADMIN", "FAKE_TARGET", "auth", "make_map", "np", "wait_until"]
+__all__ = ["ADMIN", "FAKE_TARGET", "SyncASGIClient", "auth", "make_map", "np", "wait_until"]
+
+
+class SyncASGIClient:
+    """httpx's ASGI transport (in-process, no sockets) behind a synchronous facade for plain tests."""
+
+    def __init__(self, app, token: str | None = ADMIN) -> None:
+        import asyncio
+
+        import httpx
+
+        self._loop = asyncio.new_event_loop()
+        headers = auth(token) if token else {}
+        self._client = httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://station",
+                                         headers=headers, timeout=30.0)
+
+    def request(self, method: str, url: str, **kw):
+        return self._loop.run_until_complete(self._client.request(method, url, **kw))
+
+    def get(self, url: str, **kw):
+        return self.request("GET", url, **kw)
+
+    def post(self, url: str, **kw):
+        return self.request("POST", url, **kw)
+
+    def delete(self, url: str, **kw):
+        return self.request("DELETE", url, **kw)
+
+    def close(self) -> None:
+        self._loop.run_until_complete(self._client.aclose())
+        self._loop.close()
