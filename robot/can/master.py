@@ -104,6 +104,7 @@ class DriveMaster:
         self._boot_events: dict[int, threading.Event] = {}
         self._hb_next = 0.0
         self._hb_enabled = False
+        self.last_heartbeat_t: float | None = None  # clock time of the last host heartbeat sent
         self._cond = threading.Condition()
         self._lock = threading.RLock()  # one user of the bus at a time (control loop vs. heartbeat thread)
         self._thread: threading.Thread | None = None
@@ -156,7 +157,8 @@ class DriveMaster:
         self._wait_boot(list(self.drives.values()))
         for drive in self.drives.values():
             self._configure(drive)
-        self.network.nmt.send_command(0x01)  # start remote nodes, broadcast
+        for drive in self.drives.values():
+            drive.node.nmt.state = "OPERATIONAL"  # NMT start, node by node (keeps the host's view)
         self._start_heartbeat()
         for drive in self.drives.values():
             self.enable(drive)
@@ -222,6 +224,7 @@ class DriveMaster:
         if now + 1e-9 >= self._hb_next:
             with self._lock:
                 self.network.send_message(0x700 + self.config.host_node_id, bytes([5]))
+            self.last_heartbeat_t = now
             self._hb_next = max(self._hb_next + self.config.heartbeat_period_s, now)
 
     def stop_heartbeat(self) -> None:
@@ -335,7 +338,7 @@ class DriveMaster:
         drive.node.nmt.send_command(0x82)
         self._wait_boot([drive])
         self._configure(drive)
-        drive.node.nmt.send_command(0x01)
+        drive.node.nmt.state = "OPERATIONAL"
         self.enable(drive)
 
     def quick_stop(self) -> None:

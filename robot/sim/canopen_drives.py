@@ -615,3 +615,36 @@ def start_simulated_drives(channel: str, clock: Clock, start_angle_rad: float = 
         sim._threads.append(th)
         th.start()
     return sim
+
+
+def start_simulated_can_drivetrain(channel: str, clock: Clock, start_angle_rad: float = 0.0,
+                                   params: RobotParams = DEFAULT_PARAMS, seed: int = 0, home: bool = True,
+                                   background: bool | None = None, config: Any = None,
+                                   ) -> tuple[Any, SimulatedDrives]:
+    """Simulated drives plus a started (and homed) ``CanDriveTrain`` on one virtual channel.
+
+    Returns ``(drivetrain, sim)``; close both with ``drivetrain.close(); sim.stop()``. The host
+    heartbeat runs in a thread when ``background`` (default: when the clock cannot be stepped,
+    i.e. real time); with a ``SteppedClock`` it is served by every drive-train call.
+    """
+    from robot.can.bus import CanBusConfig
+    from robot.can.drivetrain import CanDriveTrain
+    from robot.can.master import DriveMaster, MasterConfig
+
+    if background is None:
+        background = getattr(clock, "add_listener", None) is None
+    cfg = config or MasterConfig(bus=CanBusConfig(channel=channel))
+    if cfg.bus.channel != channel or not cfg.bus.is_virtual:
+        raise ValueError("the master's bus must be the virtual channel the simulated drives are on")
+    sim = start_simulated_drives(channel, clock, start_angle_rad, params, seed)
+    master = DriveMaster(cfg, clock, params, background=background)
+    try:
+        master.start()
+        dt = CanDriveTrain(master)
+        if home:
+            dt.home()
+    except Exception:
+        master.close()
+        sim.stop()
+        raise
+    return dt, sim

@@ -176,6 +176,7 @@ class SteeringDriveModel:
         self._rate = 0.0  # rad/s of the wheel
         self._current = 0.0
         self._switch_state = [False, False]
+        self.switches_working = [True, True]  # a test can break a switch (cable, misalignment)
         self._switch_u = [float(self.rng.uniform(-1, 1)), float(self.rng.uniform(-1, 1))]
         self._update_switches()
 
@@ -292,7 +293,9 @@ class SteeringDriveModel:
 
     @property
     def digital_inputs(self) -> int:
-        return (1 if self._switch_state[0] else 0) | (2 if self._switch_state[1] else 0)
+        plus = self._switch_state[0] and self.switches_working[0]
+        minus = self._switch_state[1] and self.switches_working[1]
+        return (1 if plus else 0) | (2 if minus else 0)
 
     @property
     def current_a(self) -> float:
