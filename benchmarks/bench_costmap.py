@@ -27,7 +27,8 @@ from robot.params import DEFAULT_PARAMS
 MAP = Path(__file__).resolve().parents[1] / "maps" / "service_station.yaml"
 
 
-def cast_scan(occupied: np.ndarray, grid, sensor: Pose2D, beams: int = 541) -> LaserScan:
+def cast_scan(occupied: np.ndarray, grid, sensor: Pose2D, beams: int = 541, noise_m: float = 0.0,
+              seed: int = 0) -> LaserScan:
     """A 270 deg, 0.5 deg scan by marching each ray in 1 cm steps (setup only, not timed)."""
     p = DEFAULT_PARAMS
     angle_min = -p.laser_fov_rad / 2
@@ -42,6 +43,7 @@ def cast_scan(occupied: np.ndarray, grid, sensor: Pose2D, beams: int = 541) -> L
     hit[inb] = occupied[row[inb], col[inb]]
     first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
     ranges = np.where(first >= 0, t[np.maximum(first, 0)], np.inf)
+    ranges = ranges + np.random.default_rng(seed).normal(0.0, noise_m, beams) if noise_m else ranges
     return LaserScan(0.0, angle_min, inc, ranges, p.laser_range_m[0], p.laser_range_m[1])
 
 
@@ -58,20 +60,25 @@ def main(runs: int = 60) -> None:
     corners = np.array([[2.5, -0.4], [3.1, -0.4], [3.1, 0.4], [2.5, 0.4]])
     box.fill_polygon(sensor.transform_points(corners), 100)
     with_box |= box.data >= 65
-    scans = [cast_scan(with_box, bundle.grid, sensor), cast_scan(walls, bundle.grid, sensor)]
-    assert np.isfinite(scans[0].ranges).sum() > 100 and len(scans[0].ranges) == 541
-    times = []
-    for i in range(runs + 5):
-        t = time.perf_counter()
-        cm.update_from_scan(scans[i % 2], sensor, now=i * 0.04)
-        if i >= 5:  # warm-up
-            times.append((time.perf_counter() - t) * 1e3)
-    times.sort()
-    p90 = times[math.floor(0.9 * (len(times) - 1))]
     g = bundle.grid
-    print(f"costmap update, 541-beam scan, service_station {g.width}x{g.height} cells @ {g.resolution} m: "
-          f"median {statistics.median(times):.2f} ms, p90 {p90:.2f} ms over {len(times)} runs "
-          f"(build {build_ms:.1f} ms)")
+    print(f"service_station {g.width}x{g.height} cells @ {g.resolution} m; costmap build {build_ms:.1f} ms")
+    # Noisy scans (3 cm range noise, 10 scans each scene) put returns in free cells next to the walls
+    # all around the hall, as a real laser and a slightly wrong pose do; clean ones hit walls exactly.
+    for label, noise in (("noisy scans (3 cm)", 0.03), ("exact scans", 0.0)):
+        scans = [cast_scan(scene, g, sensor, noise_m=noise, seed=k) for k in range(10)
+                 for scene in (with_box, walls)]
+        assert len(scans[0].ranges) == 541 and np.isfinite(scans[0].ranges).sum() > 100
+        cm.clear_obstacles()
+        times = []
+        for i in range(runs + 5):
+            t = time.perf_counter()
+            cm.update_from_scan(scans[i % len(scans)], sensor, now=i * 0.04)
+            if i >= 5:  # warm-up
+                times.append((time.perf_counter() - t) * 1e3)
+        times.sort()
+        p90 = times[math.floor(0.9 * (len(times) - 1))]
+        print(f"costmap update from a 541-beam scan, {label}: median {statistics.median(times):.2f} ms, "
+              f"p90 {p90:.2f} ms over {len(times)} runs ({int(cm.obstacles.sum())} marked cells)")
 
 
 if __name__ == "__main__":

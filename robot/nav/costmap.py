@@ -114,50 +114,76 @@ def zone_mask(grid: OccupancyGrid, zones: list[Zone], kind: str = "keepout") -> 
     return probe.data == 1
 
 
-def beam_cells(grid: OccupancyGrid, scan: LaserScan, sensor_pose_map: Pose2D, config: CostmapConfig):
-    """Cells to clear and to mark for one scan (vectorised ray tracing).
+def _slab(o: float, d: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ray parameter interval [t0, t1] where ``o + t d`` lies in [lo, hi] (per ray)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta = (lo - o) / d
+        tb = (hi - o) / d
+    t0 = np.where(d == 0, np.where((o >= lo) & (o <= hi), -np.inf, np.inf), np.minimum(ta, tb))
+    t1 = np.where(d == 0, np.where((o >= lo) & (o <= hi), np.inf, -np.inf), np.maximum(ta, tb))
+    return t0, t1
 
-    Returns ``(clear_cols, clear_rows, mark_cols, mark_rows)``, in-bounds only. Every beam clears
-    the cells it passes through (sampled at half a cell) up to its return, or, without a return,
-    up to ``min(range_max, raytrace range)``; a return within ``obstacle_max_range`` marks its cell,
-    and its own cell is never cleared by its own beam.
+
+def beam_cells(grid: OccupancyGrid, scan: LaserScan, sensor_pose_map: Pose2D, config: CostmapConfig,
+               clear_box: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Flat cell indices (``row * width + col``) to clear and to mark for one scan.
+
+    Every beam clears the cells it passes through (sampled every half cell) up to its return,
+    or, without a return, up to ``min(range_max, raytrace range)``; a return within
+    ``obstacle_max_range`` marks its cell, and a beam never clears its own return's cell.
+    ``clear_box`` = (row0, row1, col0, col1), exclusive ends: only cells inside it can need
+    clearing (where marks are), so rays are clipped to it - the result is the same, faster.
+    Vectorised over beams and samples; no Python loop over beams.
     """
+    h, w = grid.data.shape
+    res = grid.resolution
     r = np.asarray(scan.ranges, dtype=np.float64)
-    ang = sensor_pose_map.yaw + scan.angles
     finite = np.isfinite(r)
     hit = finite & (r >= scan.range_min) & (r < scan.range_max)
     no_return = (~finite & ~np.isnan(r)) | (finite & (r >= scan.range_max))
+    # Work in the grid's own frame, in cell units.
+    gx, gy = grid.world_to_grid_frame(sensor_pose_map.x, sensor_pose_map.y)
+    ox, oy = float(gx) / res, float(gy) / res
+    ang = sensor_pose_map.yaw - grid.origin.yaw + scan.angles
+    c, s = np.cos(ang), np.sin(ang)
+    # Marks.
+    mark = hit & (r <= config.obstacle_max_range_m)
+    mc = np.floor(ox + r[mark] / res * c[mark]).astype(np.int64)
+    mr = np.floor(oy + r[mark] / res * s[mark]).astype(np.int64)
+    inb = (mc >= 0) & (mc < w) & (mr >= 0) & (mr < h)
+    marks = mr[inb] * w + mc[inb]
+    if clear_box is None:
+        return np.zeros(0, dtype=np.int64), marks
+    # Clearing: each ray's stretch [0, length) clipped to the box (slab method), in cells.
     reach = min(scan.range_max, config.raytrace_max_range_m)
     length = np.where(hit, np.minimum(r, config.raytrace_max_range_m), 0.0)
     if config.clear_on_no_return:
         length = np.where(no_return, reach, length)
-    c, s = np.cos(ang), np.sin(ang)
-    # Samples along every beam: variable counts per beam, built without a Python loop.
-    step = grid.resolution * 0.5
-    counts = np.floor(length / step).astype(np.int64)
+    r0, r1, c0, c1 = clear_box
+    tx0, tx1 = _slab(ox, c, c0, c1)
+    ty0, ty1 = _slab(oy, s, r0, r1)
+    t0 = np.maximum(np.maximum(tx0, ty0), 0.0)
+    t1 = np.minimum(np.minimum(tx1, ty1), length / res)
+    step = 0.5
+    k0 = np.ceil(t0 / step)
+    counts = np.where(t1 > t0, np.floor((t1 - 1e-9) / step) - k0 + 1, 0).astype(np.int64)
+    counts = np.maximum(counts, 0)
     total = int(counts.sum())
-    mark = hit & (r <= config.obstacle_max_range_m)
-    ex = sensor_pose_map.x + r[mark] * c[mark]
-    ey = sensor_pose_map.y + r[mark] * s[mark]
-    mcol, mrow = grid.world_to_cell(ex, ey)
-    inb = grid.in_bounds(mcol, mrow)
-    if total:
-        beam = np.repeat(np.arange(len(r)), counts)
-        first = np.cumsum(counts) - counts
-        k = np.arange(total) - np.repeat(first, counts)
-        t = k * step
-        px = sensor_pose_map.x + t * c[beam]
-        py = sensor_pose_map.y + t * s[beam]
-        ccol, crow = grid.world_to_cell(px, py)
-        # Never clear a hit's own cell with its own beam.
-        hx = sensor_pose_map.x + np.where(hit, r, 0.0) * c
-        hy = sensor_pose_map.y + np.where(hit, r, 0.0) * s
-        hcol, hrow = grid.world_to_cell(hx, hy)
-        keep = grid.in_bounds(ccol, crow) & ~(hit[beam] & (ccol == hcol[beam]) & (crow == hrow[beam]))
-        ccol, crow = ccol[keep], crow[keep]
-    else:
-        ccol = crow = np.zeros(0, dtype=np.int64)
-    return ccol, crow, mcol[inb], mrow[inb]
+    if total == 0:
+        return np.zeros(0, dtype=np.int64), marks
+    beam = np.repeat(np.arange(len(r)), counts)
+    first = np.cumsum(counts) - counts
+    t = (np.arange(total) - np.repeat(first - k0.astype(np.int64), counts)) * step
+    col = np.floor(ox + t * c[beam]).astype(np.int64)
+    row = np.floor(oy + t * s[beam]).astype(np.int64)
+    np.clip(col, c0, c1 - 1, out=col)
+    np.clip(row, r0, r1 - 1, out=row)
+    lin = row * w + col
+    # A beam never clears its own return's cell.
+    hc = np.floor(ox + np.where(hit, r, 0.0) / res * c).astype(np.int64)
+    hr = np.floor(oy + np.where(hit, r, 0.0) / res * s).astype(np.int64)
+    own = np.where(hit, hr * w + hc, -1)
+    return lin[lin != own[beam]], marks
 
 
 @dataclass
@@ -172,6 +198,11 @@ class CostWindow:
     resolution: float
     origin: Pose2D
     unknown_is_lethal: bool = False
+
+    @property
+    def geometry(self) -> OccupancyGrid:
+        """The map grid's geometry (resolution, origin, shape); its data is all zeros, not costs."""
+        return self._geometry
 
     @property
     def grid(self) -> OccupancyGrid:
@@ -213,6 +244,9 @@ class Costmap:
         self._mark_time = np.full(self._shape, -np.inf, dtype=np.float64)
         self._obs_bbox: tuple[int, int, int, int] | None = None  # r0, r1, c0, c1 (exclusive ends)
         self._margin = math.ceil(cfg.inflation_radius_m / grid.resolution) + 1
+        d2 = np.arange((self._margin + 1) ** 2 + 1)
+        self._lut = inflation_cost(np.sqrt(d2) * grid.resolution, self.inscribed_radius_m,
+                                   cfg.inflation_radius_m, cfg.cost_scaling)
         self._static_cost = self._build_static_cost()
         self._cost = self._static_cost.copy()
         self.version = 0  # incremented whenever ``cost`` changes (for consumers' caches)
@@ -249,6 +283,11 @@ class Costmap:
     @property
     def height(self) -> int:
         return self._shape[0]
+
+    @property
+    def geometry(self) -> OccupancyGrid:
+        """The map grid's geometry (resolution, origin, shape); its data is all zeros, not costs."""
+        return self._geometry
 
     @property
     def grid(self) -> OccupancyGrid:
@@ -336,11 +375,12 @@ class Costmap:
         """
         if len(scan.ranges) == 0:
             return
-        ccol, crow, mcol, mrow = beam_cells(self._geometry, scan, sensor_pose_map, self.config)
         before = self._obs_bbox
-        self._obstacle[crow, ccol] = False
-        self._obstacle[mrow, mcol] = True
-        self._mark_time[mrow, mcol] = now
+        clear, marks = beam_cells(self._geometry, scan, sensor_pose_map, self.config, clear_box=before)
+        marks = marks[~self._static_lethal.ravel()[marks]]  # walls are lethal already: no need to mark
+        self._obstacle.ravel()[clear] = False
+        self._obstacle.ravel()[marks] = True
+        self._mark_time.ravel()[marks] = now
         self._expire(now)
         self._refresh(before)
         self.last_update = now
@@ -375,11 +415,13 @@ class Costmap:
 
     # --- internals --------------------------------------------------------------------------
     def _inflate(self, sources: np.ndarray) -> np.ndarray:
-        cfg = self.config
         if not sources.any():
             return np.zeros(sources.shape, dtype=np.uint8)
-        dist = ndimage.distance_transform_edt(~sources) * self.resolution
-        return inflation_cost(dist, self.inscribed_radius_m, cfg.inflation_radius_m, cfg.cost_scaling)
+        # Distances between cell centres are sqrt(integer) cells: look the cost up by the squared
+        # distance (exact, as Nav2 caches it), beyond the inflation radius everything is 0.
+        d2 = ndimage.distance_transform_edt(~sources, return_distances=True) ** 2
+        np.minimum(d2, self._lut.size - 1, out=d2)
+        return self._lut[np.rint(d2).astype(np.intp)]
 
     def _build_static_cost(self) -> np.ndarray:
         lethal = self._static_lethal | (self._keepout if self.config.inflate_keepout else False)
