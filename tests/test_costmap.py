@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from robot.geometry import Pose2D
-from robot.grid import OccupancyGrid
+from robot.grid import OccupancyGrid, points_in_polygon
 from robot.mapfile import MapBundle, MapMeta, Zone, load_map
 from robot.messages import LaserScan
 from robot.nav.costmap import (
@@ -241,3 +242,47 @@ def test_service_station_costmap_from_a_full_scan():
     rack = bundle.stations["rack_1"]
     assert cm.cost_at(rack.x, rack.y) < LETHAL
     assert cm.cost_at(rack.x + 0.55, rack.y) == LETHAL
+
+
+def test_clear_footprint_drops_marks_under_the_robot():
+    cm = Costmap.from_bundle(room_bundle())
+    robot = Pose2D(5.0, 5.0, 0.4)
+    cm.mark_points(np.array([robot.transform_points(np.array([[0.5, 0.2]]))[0], [2.0, 8.0]]), now=0.0)
+    assert cm.obstacles.sum() == 2
+    cm.clear_footprint(robot)
+    assert cm.obstacles.sum() == 1 and cm.cost_at(2.0, 8.0) == LETHAL  # the mark off the robot stays
+
+
+def test_against_the_simulated_laser_and_ground_truth():
+    """Scans from the simulator's LMS100 (noise, dropouts): an obstacle that is not on the map is
+    marked where the truth has it and nowhere else; once it is taken away it is cleared."""
+    from robot.sim.sensors import SimLaser
+    from robot.sim.world import Box, World
+
+    bundle = load_map(MAPS / "service_station.yaml")
+    box = Box(5.6, 7.5, 0.0, 0.6, 0.8)  # 2.5 m ahead of the start pose
+    world = World(bundle.grid, [box])
+    laser = SimLaser(world, rng=np.random.default_rng(3))
+    cm = Costmap.from_bundle(bundle)
+    poses = [bundle.stations["start"].compose(Pose2D(0.0, dy, dyaw))
+             for dy, dyaw in ((0.0, 0.0), (0.1, 0.05), (-0.1, -0.05))]
+    for i, p in enumerate(poses):
+        cm.update_from_scan(laser.scan(p, stamp=i * 0.04), p.compose(laser.mount), now=i * 0.04)
+    marked = np.argwhere(cm.obstacles)
+    assert len(marked) >= 10  # the box's face towards the laser, 0.8 m wide, at 5 cm cells
+    # Every mark is within 2 cells (10 cm) of something truly there: the box or a wall.
+    truth = world.truth
+    wx, wy = cm.cell_to_world(marked[:, 1], marked[:, 0])
+    tc, tr = truth.world_to_cell(wx, wy)
+    dist = ndimage.distance_transform_edt(~world.truth_mask) * truth.resolution
+    assert np.all(dist[tr, tc] <= 0.1 + 1e-9)
+    near_box = Box(box.x, box.y, box.yaw, box.length + 0.2, box.width + 0.2).polygon()
+    assert points_in_polygon(np.column_stack([wx, wy]), near_box).sum() >= 10
+    # The box leaves: a few scans later nothing is marked where it stood.
+    world.clear_obstacles()
+    for i, p in enumerate(poses * 2, start=10):
+        cm.update_from_scan(laser.scan(p, stamp=i * 0.04), p.compose(laser.mount), now=i * 0.04)
+    wx, wy = cm.cell_to_world(*np.argwhere(cm.obstacles)[:, ::-1].T)
+    near_box = Box(box.x, box.y, box.yaw, box.length + 0.2, box.width + 0.2).polygon()
+    assert not points_in_polygon(np.column_stack([wx, wy]), near_box).any()
+    assert cm.cost_at(box.x, box.y) == 0

@@ -362,8 +362,8 @@ class Costmap:
         sr0, sr1 = max(r0, 0), min(r0 + n, self.height)
         if sc0 < sc1 and sr0 < sr1:
             out[sr0 - r0:sr1 - r0, sc0 - c0:sc1 - c0] = self._cost[sr0:sr1, sc0:sc1]
-        ox, oy = self._geometry.cell_to_world(c0 - 0.5, r0 - 0.5)  # outer corner of cell (c0, r0)
-        return CostWindow(out, self.resolution, Pose2D(float(ox), float(oy), self.origin.yaw),
+        ox, oy = self._corner(c0, r0)
+        return CostWindow(out, self.resolution, Pose2D(ox, oy, self.origin.yaw),
                           self.config.unknown_is_lethal)
 
     # --- updates ----------------------------------------------------------------------------
@@ -394,6 +394,27 @@ class Costmap:
         self._obstacle[row[inb], col[inb]] = True
         self._mark_time[row[inb], col[inb]] = now
         self._refresh(before)
+
+    def clear_footprint(self, pose: Pose2D) -> None:
+        """Drop marks under the robot's footprint at ``pose`` (Nav2's footprint clearing): the robot
+        cannot stand inside an obstacle, so such marks are its own forks or sensor noise."""
+        before = self._obs_bbox
+        if before is None:
+            return
+        r0, r1, c0, c1 = before
+        probe = OccupancyGrid(np.zeros((r1 - r0, c1 - c0), dtype=np.int8), self.resolution,
+                              Pose2D(*self._corner(c0, r0), self.origin.yaw))
+        probe.fill_polygon(pose.transform_points(footprint_outline(self.params)), 1)
+        inside = probe.data == 1
+        if not (self._obstacle[r0:r1, c0:c1] & inside).any():
+            return
+        self._obstacle[r0:r1, c0:c1][inside] = False
+        self._refresh(before)
+
+    def _corner(self, col: int, row: int) -> tuple[float, float]:
+        """Map-frame outer corner (origin side) of cell (col, row)."""
+        x, y = self._geometry.cell_to_world(col - 0.5, row - 0.5)
+        return float(x), float(y)
 
     def clear_obstacles(self) -> None:
         """Forget every marked obstacle (the static and keep-out layers stay)."""
