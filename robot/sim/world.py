@@ -240,7 +240,7 @@ def make_hall_grid(resolution: float = 0.05) -> OccupancyGrid:
                  rect(x0, y0, x0 + t, y1), rect(x1 - t, y0, x1, y1)):
         grid.fill_polygon(wall, OCCUPIED)
     for px, py, s in ((-2.0, 7.0, 0.4), (10.0, -3.0, 0.5), (13.0, 5.0, 0.4), (7.0, 7.5, 0.6),
-                      (-2.5, -3.0, 0.4), (4.0, -3.5, 0.3)):
+                      (-2.5, -3.0, 0.4), (4.0, -3.5, 0.3), (1.5, -3.0, 0.3), (-2.0, 3.0, 0.3)):
         grid.fill_polygon(rect(px - s / 2, py - s / 2, px + s / 2, py + s / 2), OCCUPIED)
     # a recess in the far wall and a shelf along the left wall break the symmetry
     grid.fill_polygon(rect(14.0, 2.0, x1, 3.5), OCCUPIED)
