@@ -4,6 +4,7 @@ slots, the warehouse aisles), while a circular robot at a safe radius cannot pas
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -215,3 +216,65 @@ def test_warehouse_aisles_are_drivable(maps):
         assert straight_is_free(b, st[f"aisle_{k}_south"], st[f"aisle_{k}_north"], pad=0.1, step=0.05)
     assert straight_is_free(b, st["narrow_south"], st["narrow_north"], pad=0.1, step=0.05)
     assert can_pivot(b, st["start"]) and can_pivot(b, st["goal_far"])
+
+
+def turn_is_free(bundle, x: float, y: float, yaw0: float, yaw1: float, pad: float) -> bool:
+    """Turning on the spot from yaw0 to yaw1 the shorter way, checked every 2 degrees."""
+    delta = math.remainder(yaw1 - yaw0, 2 * math.pi)
+    n = max(2, math.ceil(abs(delta) / math.radians(2.0)) + 1)
+    return not any(collides(bundle, Pose2D(x, y, yaw0 + t * delta), pad) for t in np.linspace(0, 1, n))
+
+
+def route_is_free(bundle, waypoints: list[Pose2D], pad: float = 0.05) -> bool:
+    """Turn-on-the-spot and straight-line moves through the waypoints (forwards or in reverse,
+    whichever needs the smaller turn), ending at each waypoint's heading: a route the forklift can
+    drive with its steering at 0 or 90 deg, i.e. what a careful kinematic planner can always find."""
+    for a, b in itertools.pairwise(waypoints):
+        if a.distance_to(b) > 1e-9:
+            heading = math.atan2(b.y - a.y, b.x - a.x)
+            if abs(math.remainder(heading - a.yaw, 2 * math.pi)) > math.pi / 2:
+                heading += math.pi  # reverse
+            if not turn_is_free(bundle, a.x, a.y, a.yaw, heading, pad):
+                return False
+            if not straight_is_free(bundle, Pose2D(a.x, a.y, heading), Pose2D(b.x, b.y, heading), pad, 0.02):
+                return False
+            a = Pose2D(b.x, b.y, heading)
+        if not turn_is_free(bundle, b.x, b.y, a.yaw, b.yaw, pad):
+            return False
+    return True
+
+
+def test_institute_floor_routes_are_drivable(maps):
+    b = maps["institute_floor"]
+    st = b.stations
+    s = st["door_south"]
+    # The door challenge (section 6.2.1.2): along the corridor, line up, through the door, to the goal.
+    assert route_is_free(b, [st["corridor_east"], Pose2D(s.x, st["corridor_east"].y, math.pi), s,
+                             st["door_north"], st["lab_goal"]])
+    # Goal and start exchanged (section 6.2.1.3).
+    assert route_is_free(b, [st["lab_start"], st["door_north"], s, Pose2D(s.x, 1.3, 0.0),
+                             st["corridor_west"]])
+    # Round the corner into the right corridor and into both offices through their 1.2 m doors.
+    assert route_is_free(b, [st["corridor_east"], st["corridor_corner"], st["corridor_north"]])
+    assert route_is_free(b, [st["corridor_west"], Pose2D(10.0, 1.3, 0.0), Pose2D(10.0, 3.9, math.pi / 2),
+                             st["room_a"]])
+    assert route_is_free(b, [st["corridor_north"], Pose2D(13.8, 8.8, math.pi), Pose2D(11.0, 8.8, math.pi),
+                             st["room_b"]])
+    # The same door route for a robot 15 cm wider on each side is blocked (the door is what limits).
+    assert not route_is_free(b, [s, st["door_north"]], pad=0.15)
+
+
+def test_service_station_mission_route_is_drivable(maps):
+    b = maps["service_station"]
+    st = b.stations
+    names = ["start", "bay_1", "bay_1_dock", "bay_1", "rack_1_entry", "rack_1", "rack_1_entry",
+             "rack_4_entry", "shelf_1_entry", "shelf_1", "shelf_1_entry", "shelf_3_entry", "shelf_3",
+             "shelf_3_entry", "bay_3", "bay_3_dock", "bay_3", "bay_2", "start", "charger"]
+    assert route_is_free(b, [st[n] for n in names])
+
+
+def test_test_room_course_is_drivable(maps):
+    b = maps["test_room"]
+    st = b.stations
+    assert route_is_free(b, [st["start"], Pose2D(st["room_turn"].x, 0.0, 0.0), st["room_turn"],
+                             Pose2D(st["room_turn"].x, st["room_goal"].y, -math.pi / 2), st["room_goal"]])
