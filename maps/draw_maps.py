@@ -144,8 +144,8 @@ def institute_floor() -> MapBundle:
         "room_a": pose(9.6, 4.4, E),
         "room_b": pose(10.0, 8.8, W),
     }
-    zones = [Zone("speed", box(3.6, 1.4, 5.4, 4.2), name="lab_door", max_speed_mps=0.25)]
-    return MapBundle(c.grid, stations, zones, MapMeta(), "institute_floor")
+    # No zones: the thesis' experiments had none (the service station shows both kinds).
+    return MapBundle(c.grid, stations, [], MapMeta(), "institute_floor")
 
 
 # --- Vicon test room -------------------------------------------------------------------------

@@ -12,12 +12,3 @@ stations:
   lab_center: {x: 3.6, y: 5.6, yaw: 0.0}
   room_a: {x: 9.6, y: 4.4, yaw: 0.0}
   room_b: {x: 10.0, y: 8.8, yaw: 3.141593}
-zones:
-- name: lab_door
-  kind: speed
-  max_speed_mps: 0.25
-  polygon:
-  - [3.6, 1.4]
-  - [5.4, 1.4]
-  - [5.4, 4.2]
-  - [3.6, 4.2]
