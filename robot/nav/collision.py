@@ -80,6 +80,19 @@ def inscribed_radius(params: RobotParams = DEFAULT_PARAMS) -> float:
     return d if inside else 0.0
 
 
+def covering_discs(params: RobotParams = DEFAULT_PARAMS, n: int = 4) -> tuple[np.ndarray, float]:
+    """``n`` equal discs along the body axis covering the footprint's bounding box.
+
+    Returns (centres (n, 2), radius)."""
+    pts = np.vstack(footprint_parts(params))
+    x0, y0 = pts.min(axis=0)
+    x1, y1 = pts.max(axis=0)
+    seg = (x1 - x0) / n
+    xs = x0 + seg * (np.arange(n) + 0.5)
+    centres = np.column_stack([xs, np.full(n, (y0 + y1) / 2)])
+    return np.ascontiguousarray(centres), float(math.hypot(seg / 2, (y1 - y0) / 2))
+
+
 def _parts_as_boxes(params: RobotParams) -> list[tuple[float, float, float, float]]:
     """Each convex footprint part as (centre x, centre y, half length, half width), all axis-aligned."""
     out = []
@@ -179,7 +192,7 @@ def _mask_to_runs(mask: np.ndarray, n: int) -> np.ndarray:
 
 @njit(cache=True, nogil=True)
 def pose_collides(prefix, dist, gx, gy, gyaw, inv_res, bins, subcell, runs, offsets,
-                  free_d, hit_d, outside_lethal):
+                  free_d, hit_d, outside_lethal, discs, disc_free_d):
     """True when the footprint at grid-frame pose (gx, gy, gyaw) may touch a lethal cell."""
     h = dist.shape[0]
     w = dist.shape[1]
@@ -196,6 +209,18 @@ def pose_collides(prefix, dist, gx, gy, gyaw, inv_res, bins, subcell, runs, offs
             return True
     elif outside_lethal:
         return True
+    # covering discs: all clear by more than the masks' worst-case reach -> the masks are clear too
+    cy = math.cos(gyaw)
+    sy_ = math.sin(gyaw)
+    clear = True
+    for i in range(discs.shape[0]):
+        dcol = math.floor((gx + cy * discs[i, 0] - sy_ * discs[i, 1]) * inv_res)
+        drow = math.floor((gy + sy_ * discs[i, 0] + cy * discs[i, 1]) * inv_res)
+        if not (0 <= dcol < w and 0 <= drow < h) or dist[drow, dcol] <= disc_free_d:
+            clear = False
+            break
+    if clear:
+        return False
     k = math.floor(gyaw * bins / (2.0 * math.pi) + 0.5) % bins
     sx = min(int((fx - col) * subcell), subcell - 1)
     sy = min(int((fy - row) * subcell), subcell - 1)
@@ -225,7 +250,7 @@ def pose_collides(prefix, dist, gx, gy, gyaw, inv_res, bins, subcell, runs, offs
 
 @njit(cache=True, nogil=True)
 def _collides_many(prefix, dist, poses, ox, oy, oyaw, inv_res, bins, subcell, runs, offsets,
-                   free_d, hit_d, outside_lethal, stop_at_first):
+                   free_d, hit_d, outside_lethal, discs, disc_free_d, stop_at_first):
     n = poses.shape[0]
     out = np.zeros(n, dtype=np.bool_)
     c = math.cos(oyaw)
@@ -236,7 +261,7 @@ def _collides_many(prefix, dist, poses, ox, oy, oyaw, inv_res, bins, subcell, ru
         gx = c * dx + s * dy
         gy = -s * dx + c * dy
         if pose_collides(prefix, dist, gx, gy, poses[i, 2] - oyaw, inv_res, bins, subcell, runs, offsets,
-                         free_d, hit_d, outside_lethal):
+                         free_d, hit_d, outside_lethal, discs, disc_free_d):
             out[i] = True
             if stop_at_first:
                 return out
@@ -284,6 +309,11 @@ class FootprintChecker:
         # missing from any mask is in every mask.
         self._free_d = self.masks.outer_cells * res * (1.0 + 1e-9)
         self._hit_d = self.masks.inner_cells * res * (1.0 - 1e-9)
+        # Covering discs along the body (they cover the footprint's bounding box): when every disc
+        # centre is farther from lethal cells than radius + the masks' worst-case over-approximation
+        # + the cell quantisation, no mask cell can be lethal, so the full test would say free.
+        self.discs, radius = covering_discs(params)
+        self._disc_free_d = radius + self.masks.dilation_m + math.sqrt(2.0) * res + 1e-9
 
     def _distance_field(self, lethal: np.ndarray) -> np.ndarray:
         """Metres from each cell centre to the nearest lethal cell centre (map border lethal if asked)."""
@@ -316,7 +346,7 @@ class FootprintChecker:
         """Arguments after (gx, gy, gyaw) for ``pose_collides``, with prefix and dist first."""
         m = self.masks
         return (self.prefix, self.clearance, 1.0 / self.resolution, m.heading_bins, m.subcell, m.runs,
-                m.offsets, self._free_d, self._hit_d, self.outside_is_lethal)
+                m.offsets, self._free_d, self._hit_d, self.outside_is_lethal, self.discs, self._disc_free_d)
 
     def collides(self, x: float, y: float, yaw: float) -> bool:
         return bool(self.collides_many(np.array([[x, y, yaw]], dtype=float))[0])
@@ -344,7 +374,7 @@ class FootprintChecker:
         o = self.origin
         return _collides_many(self.prefix, self.clearance, p, o.x, o.y, o.yaw, 1.0 / self.resolution,
                               m.heading_bins, m.subcell, m.runs, m.offsets, self._free_d, self._hit_d,
-                              self.outside_is_lethal, stop)
+                              self.outside_is_lethal, self.discs, self._disc_free_d, stop)
 
     def clearance_at(self, x: float, y: float) -> float:
         """Metres from the point to the nearest lethal cell centre (0 outside the map if lethal)."""

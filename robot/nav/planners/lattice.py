@@ -1,0 +1,481 @@
+"""``lattice``: a hybrid-A* search over this forklift's own motion primitives.
+
+Why: the robot is a tricycle with a steered and driven rear wheel that can also pivot about
+base_link, with a long tail and two fork tines. A circle (navfn) either blocks a 90 cm door or
+lets the footprint hit it; a car model (Reeds-Shepp, Nav2 Smac) ignores the pivot and the time the
+wheel needs to swing (60 deg/s: 1.5 s from straight to pivot). This search uses the forklift's
+primitives (robot.nav.planners.primitives), costs them in robot seconds including steering
+swings and gear changes (analytic.CostModel), checks the real footprint over every swept pose
+(robot.nav.collision, with half a cell of margin so the area between samples is covered), and
+connects to the exact goal with Reeds-Shepp or pivot-straight-pivot expansions ranked by the same
+cost (analytic). The result is smoothed (smoother) without leaving the feasible set.
+
+Search: states are continuous (x, y) with headings ``start_yaw + m * 360/heading_bins``; the closed
+set is per (``xy_bin_m`` cell, heading bin). Heuristic: the obstacle-aware 2-D distance (Dijkstra
+from the goal on a coarse grid of cells where base_link has clearance of the inscribed radius,
+heuristics.py) combined with the heading change as ``sqrt(d^2 + (l * dyaw)^2) / v``, a lower
+bound on the rear wheel's rolling time; weighted by ``heuristic_weight``. The hot loop is numba;
+it returns to Python every few thousand expansions (to check the time budget) and when a node is
+near enough to try an analytic expansion.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+import numpy as np
+from numba import njit, types
+from numba.typed import Dict
+
+from robot.geometry import Pose2D
+from robot.nav.collision import FootprintChecker, pose_collides
+from robot.nav.path import Path
+from robot.nav.planners.analytic import (
+    CostModel,
+    pivot_straight_pivot,
+    reeds_shepp_candidates,
+    rows_to_segments,
+    segments_free,
+    segments_to_rows,
+)
+from robot.nav.planners.base import (
+    GOAL_IN_COLLISION,
+    NO_PATH,
+    OK,
+    START_IN_COLLISION,
+    TIMEOUT,
+    PlanningMap,
+    PlanResult,
+    check_request,
+    default_clock,
+    register,
+)
+from robot.nav.planners.heap import heap_pop, heap_push
+from robot.nav.planners.heuristics import obstacle_heuristic
+from robot.nav.planners.primitives import PrimitiveSet, build_primitives
+from robot.nav.planners.smoother import smooth_path
+from robot.params import DEFAULT_PARAMS, RobotParams
+
+ST_BUDGET, ST_ANALYTIC, ST_NO_PATH, ST_GROW = 0, 1, 2, 3
+
+
+@dataclass(frozen=True)
+class LatticeConfig:
+    heading_bins: int = 72
+    xy_bin_m: float = 0.1
+    step_m: float = 0.3
+    arc_bins: tuple[int, ...] = (1, 2, 4)  # 5, 10, 20 deg per step: radii 3.4, 1.7, 0.86 m
+    pivot_bins: tuple[int, ...] = (1, 3, 9, 18)
+    allow_reverse: bool = True
+    heuristic_weight: float = 1.6
+    proximity_weight: float = 0.5  # extra cost per second of driving near obstacles ...
+    proximity_m: float = 1.0  # ... whose base_link clearance is below this
+    rs_radius_m: float = 1.0  # Reeds-Shepp turning radius of analytic expansions (35 deg steering)
+    analytic_radius_m: float = 6.0  # try analytic expansions from nodes this close to the goal
+    analytic_interval_per_m: float = 4.0  # ... every 1 + 4 * distance expansions
+    approach_m: float = 0.8  # docking: straight final approach length
+    approach_gear: int = 1  # docking: +1 drive in forwards (forks first), -1 reverse in
+    approach_speed_mps: float = 0.15
+    smooth: bool = True
+    chunk_expansions: int = 2000
+    max_expansions: int = 2_000_000
+    speed_mps: float = 0.5
+    reverse_weight: float = 1.5
+    gear_change_s: float = 4.0
+    steering_weight: float = 1.0
+    steering_flip_s: float = 0.3
+    pivot_weight: float = 1.0
+
+
+@njit(cache=True, nogil=True)
+def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outside, discs, disc_d,
+            samples, n_samples, dk, gear, phi, wheel_len,
+            nbins, yaw0, xy_bin, nbx, nby, h2d, inv_hres,
+            gx, gy, gyaw, cp,
+            nx, ny, nm, nphi, ngear, ng, nparent, nprim, nn,
+            hk, hi, hs, best, pending, last_try, exp_done, max_exp):
+    """Resumable search loop; returns (status, node)."""
+    dth = 2.0 * math.pi / nbins
+    v = cp[0]
+    rev_w = cp[1]
+    gear_pen = cp[2]
+    rate = cp[3]
+    steer_w = cp[4]
+    flip_pen = cp[5]
+    prox_w = cp[6]
+    prox_d = cp[7]
+    hw = cp[8]
+    wb = cp[9]
+    a_rad = cp[10]
+    a_k = cp[11]
+    piv_w = cp[12]
+    nprims = samples.shape[0]
+    res = 1.0 / inv_res
+    hh, hwid = dist.shape[0], dist.shape[1]
+    h2h, h2w = h2d.shape[0], h2d.shape[1]
+    stop = exp_done[0] + max_exp
+    while True:
+        if pending[0] >= 0:
+            n = pending[0]
+            pending[0] = -1
+        else:
+            if hs[0] == 0:
+                return ST_NO_PATH, -1
+            if exp_done[0] >= stop:
+                return ST_BUDGET, -1
+            if nn[0] + nprims >= nx.shape[0] or hs[0] + nprims >= hk.shape[0]:
+                return ST_GROW, -1
+            _, n = heap_pop(hk, hi, hs)
+            key = ((math.floor(ny[n] / xy_bin) * nbx) + math.floor(nx[n] / xy_bin)) * nbins + nm[n]
+            if best.get(key, 1e300) < 0.0:
+                continue
+            best[key] = -1.0  # closed
+            d_goal = math.hypot(nx[n] - gx, ny[n] - gy)
+            if d_goal < a_rad and exp_done[0] - last_try[0] >= 1 + int(a_k * d_goal):
+                last_try[0] = exp_done[0]
+                pending[0] = n
+                return ST_ANALYTIC, n
+        exp_done[0] += 1
+        x0 = nx[n]
+        y0 = ny[n]
+        yaw = yaw0 + nm[n] * dth
+        c = math.cos(yaw)
+        s = math.sin(yaw)
+        phi0 = nphi[n]
+        gear0 = ngear[n]
+        for p in range(nprims):
+            hit = False
+            px = x0
+            py = y0
+            pyaw = yaw
+            for j in range(n_samples[p]):
+                sx = samples[p, j, 0]
+                sy = samples[p, j, 1]
+                px = x0 + c * sx - s * sy
+                py = y0 + s * sx + c * sy
+                pyaw = yaw + samples[p, j, 2]
+                if pose_collides(prefix, dist, px, py, pyaw, inv_res, cbins, csub, runs, offs,
+                                 free_d, hit_d, outside, discs, disc_d):
+                    hit = True
+                    break
+            if hit:
+                continue
+            ix = math.floor(px / xy_bin)
+            iy = math.floor(py / xy_bin)
+            if ix < 0 or iy < 0 or ix >= nbx or iy >= nby:
+                continue
+            m2 = (nm[n] + dk[p]) % nbins
+            key2 = (iy * nbx + ix) * nbins + m2
+            old = best.get(key2, 1e300)
+            if old < 0.0:
+                continue
+            g = gear[p]
+            if g == 0:
+                ph = math.pi / 2 if phi0 >= 0.0 else -math.pi / 2
+                move = piv_w * wheel_len[p] / v
+            else:
+                ph = phi[p]
+                move = wheel_len[p] / v
+                if g < 0:
+                    move *= rev_w
+            cost = move + steer_w * abs(ph - phi0) / rate
+            if g != 0 and ph * phi0 < 0.0:
+                cost += flip_pen
+            if g != 0 and gear0 != 0 and g != gear0:
+                cost += gear_pen
+            if prox_w > 0.0:
+                col = math.floor(px * inv_res)
+                row = math.floor(py * inv_res)
+                if 0 <= row < hh and 0 <= col < hwid:
+                    clr = dist[row, col]
+                    if clr < prox_d:
+                        cost += prox_w * (wheel_len[p] / v) * (1.0 - clr / prox_d)
+            gn = ng[n] + cost
+            if gn >= old:
+                continue
+            hr = math.floor(py * inv_hres)
+            hc = math.floor(px * inv_hres)
+            if hr < 0 or hc < 0 or hr >= h2h or hc >= h2w:
+                continue
+            d2 = h2d[hr, hc]
+            if not math.isfinite(d2):
+                continue
+            dy = (gyaw - (yaw0 + m2 * dth) + math.pi) % (2.0 * math.pi) - math.pi
+            hval = math.sqrt(d2 * d2 + (wb * dy) ** 2) / v
+            best[key2] = gn
+            k = nn[0]
+            nn[0] = k + 1
+            nx[k] = px
+            ny[k] = py
+            nm[k] = m2
+            nphi[k] = ph
+            ngear[k] = g if g != 0 else gear0
+            ng[k] = gn
+            nparent[k] = n
+            nprim[k] = p
+            heap_push(hk, hi, hs, gn + hw * hval, k)
+        _ = res
+
+
+class _Prepared:
+    """Per-map data reused across plans on the same map content."""
+
+    def __init__(self, pmap: PlanningMap, params: RobotParams, cfg: LatticeConfig) -> None:
+        self.pmap = pmap
+        res = pmap.resolution
+        # margin: primitives move footprint points at most one cell between samples
+        self.checker = FootprintChecker(pmap.lethal, res, Pose2D(), params, margin_m=0.5 * res)
+        self.prims: PrimitiveSet = build_primitives(params, res, cfg.heading_bins, cfg.step_m, cfg.arc_bins,
+                                                    cfg.pivot_bins, cfg.allow_reverse)
+        h, w = pmap.lethal.shape
+        self.nbx = math.ceil(w * res / cfg.xy_bin_m) + 1
+        self.nby = math.ceil(h * res / cfg.xy_bin_m) + 1
+        self.heur_cache: dict[tuple, tuple[np.ndarray, float]] = {}
+
+
+_WARM = False
+
+
+def _warm_up(params: RobotParams) -> None:
+    """Compile the numba kernels once per process on a tiny map (a search that must expand)."""
+    global _WARM
+    if _WARM:
+        return
+    _WARM = True
+    lethal = np.zeros((80, 80), dtype=bool)
+    lethal[:, 40] = True
+    lethal[70:, 40] = False
+    pl = LatticePlanner(params, smooth=False, analytic_radius_m=0.5)
+    pl.plan(Pose2D(1.0, 1.0, 0.0), Pose2D(3.0, 1.0, 0.0), PlanningMap(lethal, 0.05), time_budget_s=60.0)
+
+
+@register("lattice")
+class LatticePlanner:
+    name = "lattice"
+
+    def __init__(self, params: RobotParams = DEFAULT_PARAMS, **config: Any) -> None:
+        known = {f.name for f in fields(LatticeConfig)}
+        bad = set(config) - known
+        if bad:
+            raise ValueError(f"unknown lattice option(s) {sorted(bad)}; known: {sorted(known)}")
+        for k in ("arc_bins", "pivot_bins"):
+            if k in config:
+                config[k] = tuple(config[k])
+        self.params = params
+        self.config = replace(LatticeConfig(), **config)
+        cfg = self.config
+        if cfg.heading_bins < 8 or cfg.xy_bin_m <= 0 or cfg.step_m <= 0 or cfg.heuristic_weight < 1.0:
+            raise ValueError("lattice config: heading_bins >= 8, xy_bin_m > 0, step_m > 0, "
+                             "heuristic_weight >= 1 required")
+        if cfg.step_m < cfg.xy_bin_m * math.sqrt(2):
+            raise ValueError("step_m must be at least the xy bin diagonal so every step leaves its cell")
+        if cfg.approach_gear not in (1, -1):
+            raise ValueError("approach_gear must be +1 or -1")
+        self.cost = CostModel(cfg.speed_mps, cfg.reverse_weight, cfg.gear_change_s,
+                              params.steering_rate_rad_s, cfg.steering_weight, cfg.steering_flip_s,
+                              cfg.pivot_weight, params.wheelbase_m)
+        self._prep: _Prepared | None = None
+        self._prep_key: tuple | None = None
+
+    # ------------------------------------------------------------------------------------------
+    def prepare(self, world: Any) -> _Prepared:
+        """Per-map preprocessing (footprint checker, distance field); cached by map content."""
+        pmap = PlanningMap.from_any(world)
+        key = pmap.fingerprint()
+        if self._prep is None or key != self._prep_key:
+            self._prep = _Prepared(pmap, self.params, self.config)
+            self._prep_key = key
+        return self._prep
+
+    def plan(self, start: Pose2D, goal: Pose2D, world: Any, *, time_budget_s: float = 1.0,
+             docking: bool = False, start_steering_rad: float = 0.0,
+             clock: Callable[[], float] | None = None) -> PlanResult:
+        check_request(start, goal, time_budget_s)
+        clock = clock or default_clock()
+        _warm_up(self.params)  # one-time JIT compile (cached on disk), not charged to the budget
+        t0 = clock()
+        prep = self.prepare(world)
+        cfg = self.config
+        o = prep.pmap.origin
+        stats: dict[str, float] = {"expansions": 0.0, "analytic_tries": 0.0, "prepare_s": clock() - t0}
+
+        def to_grid(p: Pose2D) -> tuple[float, float, float]:
+            q = p.relative_to(o)
+            return (q.x, q.y, q.yaw)
+
+        def done(path: Path | None, reason: str) -> PlanResult:
+            stats["time_s"] = clock() - t0
+            if path is not None:
+                path.plan_time_s = stats["time_s"]
+            return PlanResult(path, reason, stats)
+
+        ch = prep.checker
+        s = to_grid(start)
+        g_final = to_grid(goal)
+        if ch.collides(*s):
+            return done(None, START_IN_COLLISION)
+        if ch.collides(*g_final):
+            return done(None, GOAL_IN_COLLISION)
+        approach_rows = None
+        g = g_final
+        if docking:
+            dirn = cfg.approach_gear
+            g = (g_final[0] - dirn * cfg.approach_m * math.cos(g_final[2]),
+                 g_final[1] - dirn * cfg.approach_m * math.sin(g_final[2]), g_final[2])
+            approach_rows = segments_to_rows(g, [(dirn, dirn * cfg.approach_m, 0.0)], prep.pmap.resolution,
+                                             self.params)
+            approach_rows[-1, :3] = g_final
+            if ch.collides(*g) or ch.any_collision(approach_rows):
+                return done(None, GOAL_IN_COLLISION)
+
+        rows = self._search(prep, s, g, float(start_steering_rad), t0, clock, time_budget_s, stats)
+        if isinstance(rows, str):
+            return done(None, rows)
+        if cfg.smooth:
+            rows = smooth_path(rows, ch, self.cost, self.params, cfg.rs_radius_m, prep.pmap.resolution,
+                               float(start_steering_rad))
+        info: dict[str, float] = {}
+        if approach_rows is not None:
+            info["approach_start_index"] = float(len(rows) - 1)
+            info["approach_speed_mps"] = cfg.approach_speed_mps
+            rows = np.vstack([rows, approach_rows[1:]])
+        rows[-1, :3] = g_final
+        # back to the map frame
+        c, sn = math.cos(o.yaw), math.sin(o.yaw)
+        out = rows.copy()
+        out[:, 0] = o.x + c * rows[:, 0] - sn * rows[:, 1]
+        out[:, 1] = o.y + sn * rows[:, 0] + c * rows[:, 1]
+        out[:, 2] = (rows[:, 2] + o.yaw + math.pi) % (2 * math.pi) - math.pi
+        out[-1, 2] = goal.yaw
+        out[0, :3] = start.as_tuple()
+        segs = rows_to_segments(rows)
+        cost, _, _ = self.cost.sequence_cost(segs, float(start_steering_rad), 0, self.params)
+        info["cost_s"] = cost
+        stats["cost_s"] = cost
+        return done(Path(out, planner=self.name, info=info), OK)
+
+    # ------------------------------------------------------------------------------------------
+    def _search(self, prep: _Prepared, s: tuple[float, float, float], g: tuple[float, float, float],
+                phi0: float, t0: float, clock: Callable[[], float], budget: float,
+                stats: dict[str, float]) -> np.ndarray | str:
+        cfg = self.config
+        pr = prep.prims
+        ch = prep.checker
+        res = prep.pmap.resolution
+        # quick: the goal straight from the start
+        first = self._analytic(prep, s, g, phi0, 0)
+        if first is not None:
+            stats["analytic_tries"] += 1
+            return first
+        h2d, inv_hres = self._heuristic(prep, g)
+        hr, hc = math.floor(s[1] * inv_hres), math.floor(s[0] * inv_hres)
+        if not (0 <= hr < h2d.shape[0] and 0 <= hc < h2d.shape[1]) or not math.isfinite(h2d[hr, hc]):
+            return NO_PATH
+        cap = 1 << 14
+        nx, ny = np.empty(cap), np.empty(cap)
+        nm = np.empty(cap, np.int64)
+        nphi, ng = np.empty(cap), np.empty(cap)
+        ngear, nparent, nprim = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+        hk, hi = np.empty(cap), np.empty(cap, np.int64)
+        hs = np.zeros(1, np.int64)
+        nn = np.ones(1, np.int64)
+        nx[0], ny[0], nm[0], nphi[0] = s[0], s[1], 0, phi0
+        ngear[0], ng[0], nparent[0], nprim[0] = 0, 0.0, -1, -1
+        best = Dict.empty(key_type=types.int64, value_type=types.float64)
+        xb = cfg.xy_bin_m
+        key0 = ((math.floor(s[1] / xb) * prep.nbx) + math.floor(s[0] / xb)) * cfg.heading_bins
+        best[key0] = 0.0
+        heap_push(hk, hi, hs, 0.0, 0)
+        pending = np.full(1, -1, np.int64)
+        last_try = np.full(1, -(10**9), np.int64)
+        exp_done = np.zeros(1, np.int64)
+        cp = np.array([cfg.speed_mps, cfg.reverse_weight, cfg.gear_change_s, self.params.steering_rate_rad_s,
+                       cfg.steering_weight, cfg.steering_flip_s, cfg.proximity_weight, cfg.proximity_m,
+                       cfg.heuristic_weight, self.params.wheelbase_m, cfg.analytic_radius_m,
+                       cfg.analytic_interval_per_m, cfg.pivot_weight])
+        ka = ch.kernel_args
+        while True:
+            st, node = _search(*ka, pr.samples, pr.n_samples, pr.dk, pr.gear, pr.phi, pr.wheel_length,
+                               cfg.heading_bins, s[2], cfg.xy_bin_m, prep.nbx, prep.nby, h2d, inv_hres,
+                               g[0], g[1], g[2], cp, nx, ny, nm, nphi, ngear, ng, nparent, nprim, nn,
+                               hk, hi, hs, best, pending, last_try, exp_done, cfg.chunk_expansions)
+            stats["expansions"] = float(exp_done[0])
+            stats["nodes"] = float(nn[0])
+            if st == ST_NO_PATH:
+                return NO_PATH
+            if st == ST_GROW:
+                arrs = (nx, ny, nm, nphi, ngear, ng, nparent, nprim)
+                nx, ny, nm, nphi, ngear, ng, nparent, nprim = (
+                    np.concatenate([a, np.empty_like(a)]) for a in arrs)
+                if hs[0] + pr.samples.shape[0] >= len(hk):
+                    hk, hi = np.concatenate([hk, np.empty_like(hk)]), np.concatenate([hi, np.empty_like(hi)])
+                continue
+            if clock() - t0 > budget or exp_done[0] >= cfg.max_expansions:
+                return TIMEOUT
+            if st == ST_ANALYTIC:
+                stats["analytic_tries"] += 1
+                yaw = s[2] + nm[node] * 2 * math.pi / cfg.heading_bins
+                tail = self._analytic(prep, (nx[node], ny[node], yaw), g, nphi[node], int(ngear[node]))
+                if tail is not None:
+                    head = self._reconstruct(prep, node, s, nx, ny, nm, nparent, nprim)
+                    return np.vstack([head, tail[1:]])
+        _ = res
+
+    def _reconstruct(self, prep: _Prepared, node: int, s, nx, ny, nm, nparent, nprim) -> np.ndarray:
+        pr = prep.prims
+        chain = []
+        n = node
+        while n > 0:
+            chain.append(n)
+            n = int(nparent[n])
+        chain.reverse()
+        dth = 2 * math.pi / self.config.heading_bins
+        rows = [np.array([[s[0], s[1], s[2], 0.0]])]
+        for k in chain:
+            par = int(nparent[k])
+            p = int(nprim[k])
+            yaw = s[2] + nm[par] * dth
+            c, sn = math.cos(yaw), math.sin(yaw)
+            smp = pr.samples[p, : pr.n_samples[p]]
+            px = nx[par] + c * smp[:, 0] - sn * smp[:, 1]
+            py = ny[par] + sn * smp[:, 0] + c * smp[:, 1]
+            rows.append(np.column_stack([px, py, yaw + smp[:, 2], np.full(len(smp), float(pr.gear[p]))]))
+        out = np.vstack(rows)
+        if len(out) > 1:
+            out[0, 3] = out[1, 3]
+        out[:, 2] = (out[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        return out
+
+    def _heuristic(self, prep: _Prepared, g: tuple[float, float, float]) -> tuple[np.ndarray, float]:
+        key = (round(g[0] / self.config.xy_bin_m), round(g[1] / self.config.xy_bin_m))
+        if key not in prep.heur_cache:
+            if len(prep.heur_cache) > 8:
+                prep.heur_cache.clear()
+            prep.heur_cache[key] = obstacle_heuristic(prep.checker, g[0], g[1], self.config.xy_bin_m)
+        return prep.heur_cache[key]
+
+    def _analytic(self, prep: _Prepared, p0: tuple[float, float, float], g: tuple[float, float, float],
+                  phi0: float, gear0: int) -> np.ndarray | None:
+        """Cheapest collision-free Reeds-Shepp or pivot-straight-pivot connection, as rows, or None."""
+        cands = pivot_straight_pivot(p0, g) + reeds_shepp_candidates(p0, g, self.config.rs_radius_m)
+        if not self.config.allow_reverse:
+            cands = [c for c in cands if all(sg[0] >= 0 for sg in c)]
+        scored = sorted((self.cost.sequence_cost(c, phi0, gear0, self.params)[0], i)
+                        for i, c in enumerate(cands))
+        for _, i in scored:
+            segs = cands[i]
+            if not segs:
+                return np.array([[*p0, 0.0], [*g, 0.0]])
+            if not segments_free(p0, segs, prep.checker):
+                continue
+            rows = segments_to_rows(p0, segs, prep.pmap.resolution, self.params)
+            end_err = math.hypot(rows[-1, 0] - g[0], rows[-1, 1] - g[1])
+            if end_err > 0.02:
+                continue  # numerically bad word
+            rows[-1, :3] = g
+            if not prep.checker.any_collision(rows):
+                return rows
+        return None
