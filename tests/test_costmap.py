@@ -286,3 +286,35 @@ def test_against_the_simulated_laser_and_ground_truth():
     near_box = Box(box.x, box.y, box.yaw, box.length + 0.2, box.width + 0.2).polygon()
     assert not points_in_polygon(np.column_stack([wx, wy]), near_box).any()
     assert cm.cost_at(box.x, box.y) == 0
+
+
+def test_returns_next_to_a_wall_are_taken_for_the_wall():
+    sensor = Pose2D(5.0, 5.0, 0.0)
+    # The east wall is the column x in [9.95, 10.0]; a return at x = 9.93 lands in the free cell before it.
+    scan = scan_towards([(4.93, 0.0)])
+    cm = Costmap.from_bundle(room_bundle())
+    cm.update_from_scan(scan, sensor, now=0.0)
+    assert not cm.obstacles.any()
+    nav2 = Costmap.from_bundle(room_bundle(), static_tolerance_m=0.0)
+    nav2.update_from_scan(scan, sensor, now=0.0)
+    assert nav2.obstacles.sum() == 1
+
+
+def test_the_door_stays_open_under_noise_and_a_pose_error():
+    """The simulator's laser looks through the 90 cm door while the pose the costmap is given is
+    off by 3 cm and 1 deg: no mark lands in the door, so the footprint still fits."""
+    from robot.sim.sensors import SimLaser
+    from robot.sim.world import World
+
+    bundle = load_map(MAPS / "institute_floor.yaml")
+    laser = SimLaser(World(bundle.grid), rng=np.random.default_rng(5))
+    cm = Costmap.from_bundle(bundle)
+    south = bundle.stations["door_south"]
+    for i in range(20):
+        true = Pose2D(south.x, south.y + 0.03 * i, south.yaw)
+        believed = true.compose(Pose2D(0.03, -0.03, math.radians(1.0)))
+        cm.update_from_scan(laser.scan(true, stamp=i * 0.04), believed.compose(laser.mount), now=i * 0.04)
+    # The door gap x in [4.05, 4.95] in the wall y in [2.45, 2.6]: nothing lethal inside it.
+    xs = np.arange(4.075, 4.95, 0.05)
+    for y in (2.475, 2.525, 2.575):
+        assert all(cm.cost_at(x, y) < LETHAL for x in xs), y

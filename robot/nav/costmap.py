@@ -8,7 +8,9 @@ it is. The layers follow ROS costmap_2d / Nav2:
   unknown (255) unless ``track_unknown`` is off;
 - obstacle: laser returns mark their cell; every beam clears the cells it passed through (ray
   tracing), so an object that has left is cleared again - also by beams with no return, which
-  the thesis' ROS setup did not do (section 6.2.1.4: an observer's legs stayed in the costmap);
+  the thesis' ROS setup did not do (section 6.2.1.4: an observer's legs stayed in the costmap).
+  Returns on or within ``static_tolerance_m`` of a wall are not marked: the static layer has the
+  wall already, and noise or a few cm of localization error must not narrow a 90 cm door;
 - keep-out: ``MapBundle`` zones of kind ``keepout`` are lethal;
 - inflation: cost decays with the distance ``d`` to the nearest lethal cell (scipy's Euclidean
   distance transform) exactly as Nav2's InflationLayer: 253 (inscribed) for ``d <= inscribed``,
@@ -56,6 +58,9 @@ class CostmapConfig:
     clear_on_no_return: bool = True  # beams without a return clear up to min(range_max, raytrace range)
     obstacle_timeout_s: float | None = None  # marks older than this are dropped (None: kept until cleared)
     inflate_keepout: bool = True  # keep-out cells are inflation sources like walls
+    # Returns landing within this distance of a wall cell (centre to centre) are taken for that
+    # wall (range noise, a few cm of localization error) and not marked; 0 marks them (Nav2).
+    static_tolerance_m: float = 0.05
 
     def __post_init__(self) -> None:
         if not (self.inflation_radius_m >= 0 and math.isfinite(self.inflation_radius_m)):
@@ -68,6 +73,8 @@ class CostmapConfig:
             raise ValueError(f"occupied_threshold must be in 1..100, got {self.occupied_threshold}")
         if not (self.obstacle_max_range_m > 0 and self.raytrace_max_range_m > 0):
             raise ValueError("obstacle_max_range_m and raytrace_max_range_m must be positive")
+        if not self.static_tolerance_m >= 0:
+            raise ValueError(f"static_tolerance_m must be >= 0, got {self.static_tolerance_m}")
         if self.obstacle_timeout_s is not None and not self.obstacle_timeout_s > 0:
             raise ValueError(f"obstacle_timeout_s must be positive or None, got {self.obstacle_timeout_s}")
 
@@ -237,6 +244,11 @@ class Costmap:
                              f"{self.inscribed_radius_m:.3f}")
         self.zones = list(zones or [])
         self._static_lethal = grid.data >= cfg.occupied_threshold
+        if cfg.static_tolerance_m > 0 and self._static_lethal.any():
+            near = ndimage.distance_transform_edt(~self._static_lethal) * grid.resolution
+            self._no_mark = near <= cfg.static_tolerance_m + 1e-9
+        else:
+            self._no_mark = self._static_lethal
         self._unknown = (grid.data < 0) if cfg.track_unknown else np.zeros(self._shape, dtype=bool)
         self._keepout = zone_mask(grid, self.zones, "keepout")
         self._speed = self._speed_raster(grid)
@@ -377,7 +389,7 @@ class Costmap:
             return
         before = self._obs_bbox
         clear, marks = beam_cells(self._geometry, scan, sensor_pose_map, self.config, clear_box=before)
-        marks = marks[~self._static_lethal.ravel()[marks]]  # walls are lethal already: no need to mark
+        marks = marks[~self._no_mark.ravel()[marks]]  # walls (and returns taken for them) are not marked
         self._obstacle.ravel()[clear] = False
         self._obstacle.ravel()[marks] = True
         self._mark_time.ravel()[marks] = now
