@@ -9,7 +9,7 @@ from robot.geometry import Pose2D
 from robot.grid import OCCUPIED, OccupancyGrid
 from robot.params import DEFAULT_PARAMS
 from robot.sim.sensors import SimDepthSensor, SimLaser, cast_rays
-from robot.sim.world import Circle, World
+from robot.sim.world import Box, Circle, World, make_hall_grid
 
 MOUNT_X = DEFAULT_PARAMS.laser_x_m
 
@@ -58,6 +58,30 @@ def test_ray_cast_in_a_rotated_map():
     r = cast_rays(w, start[0], start[1], np.array([0.5, 0.5 + 0.3]), 8.0)
     assert r[0] == pytest.approx(3.0, abs=1e-9)
     assert r[1] == pytest.approx(3.0 / math.cos(0.3), abs=1e-9)
+
+
+def test_ray_cast_agrees_with_brute_force_marching():
+    """Against dense point sampling along each ray in a cluttered hall (walls, pillars, obstacles)."""
+    w = World(make_hall_grid(), [Box(3.0, 1.0, 0.3, 1.0, 0.5), Circle(6.0, -1.5, 0.35)])
+    rng = np.random.default_rng(5)
+    step = 0.002
+    ts = np.arange(0.0, 8.0, step)
+    for _ in range(10):
+        x, y = rng.uniform(-3.0, 12.0), rng.uniform(-4.0, 8.0)
+        if w.occupied_at(x, y):
+            continue
+        angles = rng.uniform(-math.pi, math.pi, 60)
+        got = cast_rays(w, x, y, angles, 8.0)
+        for a, r in zip(angles, got, strict=True):
+            px, py = x + ts * math.cos(a), y + ts * math.sin(a)
+            col, row = w.truth.world_to_cell(px, py)
+            inside = w.truth.in_bounds(col, row)
+            occ = np.zeros(ts.size, dtype=bool)
+            occ[inside] = w.truth_mask[row[inside], col[inside]]
+            if occ.any():
+                assert r == pytest.approx(ts[np.argmax(occ)], abs=step + 1e-6)
+            else:
+                assert math.isinf(r)
 
 
 def test_circle_obstacle_is_seen_at_its_surface():

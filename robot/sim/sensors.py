@@ -1,9 +1,9 @@
 """Simulated range sensors: the SICK LMS100 laser and an Xtion-like depth camera's pseudo scan.
 
-Both cast rays from the sensor's TRUE pose against the world's truth raster (exact grid
-traversal, Amanatides-Woo, compiled with numba: 541 beams cost a few tens of microseconds) and
-add their own measurement model, so what comes out is a ``robot.messages.LaserScan`` the robot
-cannot tell from a real one.
+Both cast rays from the sensor's TRUE pose against the world's truth raster (cell-exact grid
+traversal with empty-space skipping, compiled with numba: a 541-beam scan costs about 0.1 ms)
+and add their own measurement model, so what comes out is a ``robot.messages.LaserScan`` the
+robot cannot tell from a real one.
 """
 
 from __future__ import annotations
@@ -20,56 +20,49 @@ from robot.sim.world import World
 
 
 @njit(cache=True)
-def _cast_rays(mask: np.ndarray, res: float, ox: float, oy: float, angles: np.ndarray,
-               max_range: float, out: np.ndarray) -> None:  # pragma: no cover - compiled
+def _cast_rays(mask: np.ndarray, clearance: np.ndarray, res: float, ox: float, oy: float,
+               angles: np.ndarray, max_range: float, out: np.ndarray) -> None:  # pragma: no cover
     """Distance from (ox, oy) (grid frame, metres) to the first occupied cell along each angle.
 
+    Cell-exact traversal (hits are the entry faces of occupied cells), with empty-space skipping:
+    where the distance field says the nearest occupied cell is far, the ray jumps ahead by that
+    distance less two cells (a safe bound for any point of the current cell).
     ``out[i]`` is inf when nothing is hit within ``max_range``; 0 when the origin is inside a wall.
     """
     h, w = mask.shape
+    skip_min = 3.0 * res
     for i in range(angles.size):
         dx = math.cos(angles[i])
         dy = math.sin(angles[i])
-        cx = int(math.floor(ox / res))  # noqa: RUF046 (numba typing)
-        cy = int(math.floor(oy / res))  # noqa: RUF046 (numba typing)
-        if dx > 0.0:
-            sx = 1
-            tx = ((cx + 1) * res - ox) / dx
-            ddx = res / dx
-        elif dx < 0.0:
-            sx = -1
-            tx = (cx * res - ox) / dx
-            ddx = -res / dx
-        else:
-            sx = 0
-            tx = math.inf
-            ddx = math.inf
-        if dy > 0.0:
-            sy = 1
-            ty = ((cy + 1) * res - oy) / dy
-            ddy = res / dy
-        elif dy < 0.0:
-            sy = -1
-            ty = (cy * res - oy) / dy
-            ddy = -res / dy
-        else:
-            sy = 0
-            ty = math.inf
-            ddy = math.inf
         t = 0.0
+        face = 0.0  # where the last cell-exact step entered the current cell
         hit = math.inf
         while t <= max_range:
-            if 0 <= cx < w and 0 <= cy < h and mask[cy, cx]:
-                hit = t
-                break
-            if tx < ty:
-                t = tx
-                tx += ddx
-                cx += sx
-            else:
-                t = ty
-                ty += ddy
-                cy += sy
+            px = ox + t * dx
+            py = oy + t * dy
+            cx = int(math.floor(px / res))  # noqa: RUF046 (numba typing)
+            cy = int(math.floor(py / res))  # noqa: RUF046 (numba typing)
+            if 0 <= cx < w and 0 <= cy < h:
+                if mask[cy, cx]:
+                    hit = face  # a skip never lands in an occupied cell, so this is its entry face
+                    break
+                c = clearance[cy, cx]
+                if c > skip_min:
+                    t += c - 2.0 * res
+                    continue
+            # one cell-exact step: to where the ray leaves the current cell
+            tx = math.inf
+            ty = math.inf
+            if dx > 0.0:
+                tx = ((cx + 1) * res - ox) / dx
+            elif dx < 0.0:
+                tx = (cx * res - ox) / dx
+            if dy > 0.0:
+                ty = ((cy + 1) * res - oy) / dy
+            elif dy < 0.0:
+                ty = (cy * res - oy) / dy
+            face = max(min(tx, ty), t)
+            t = face + 1e-9
         out[i] = hit
 
 
@@ -80,7 +73,8 @@ def cast_rays(world: World, origin_x: float, origin_y: float, angles_map: np.nda
     gx, gy = truth.world_to_grid_frame(origin_x, origin_y)
     a = np.ascontiguousarray(np.asarray(angles_map, dtype=np.float64) - truth.origin.yaw)
     out = np.empty(a.size, dtype=np.float64)
-    _cast_rays(world.truth_mask, float(truth.resolution), float(gx), float(gy), a, float(max_range), out)
+    _cast_rays(world.truth_mask, world.truth_clearance, float(truth.resolution), float(gx), float(gy), a,
+               float(max_range), out)
     return out
 
 

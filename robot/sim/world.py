@@ -132,6 +132,7 @@ class World:
         self.truth_mask = np.ascontiguousarray(truth.data >= OCCUPIED)
         # distance (m) from each raster cell to the nearest occupied one: a cheap "surely free" test
         self._clearance = distance_transform_edt(~self.truth_mask) * truth.resolution
+        self.truth_clearance = np.ascontiguousarray(self._clearance, dtype=np.float64)
 
     @staticmethod
     def _obstacle_polygon(ob: Obstacle, resolution: float) -> np.ndarray:
