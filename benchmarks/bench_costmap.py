@@ -64,7 +64,12 @@ def main(runs: int = 60) -> None:
     print(f"service_station {g.width}x{g.height} cells @ {g.resolution} m; costmap build {build_ms:.1f} ms")
     # Noisy scans (3 cm range noise, 10 scans each scene) put returns in free cells next to the walls
     # all around the hall, as a real laser and a slightly wrong pose do; clean ones hit walls exactly.
-    for label, noise in (("noisy scans (3 cm)", 0.03), ("exact scans", 0.0)):
+    # The third case marks returns next to walls too (static_tolerance_m=0, as Nav2): more marks
+    # all round the hall, so clearing and re-inflation cover most of it.
+    nav2 = Costmap.from_bundle(bundle, static_tolerance_m=0.0)
+    cases = (("noisy scans (3 cm)", 0.03, cm), ("exact scans", 0.0, cm),
+             ("noisy scans, wall returns marked", 0.03, nav2))
+    for label, noise, cm in cases:
         scans = [cast_scan(scene, g, sensor, noise_m=noise, seed=k) for k in range(10)
                  for scene in (with_box, walls)]
         assert len(scans[0].ranges) == 541 and np.isfinite(scans[0].ranges).sum() > 100

@@ -172,9 +172,10 @@ def beam_cells(grid: OccupancyGrid, scan: LaserScan, sensor_pose_map: Pose2D, co
     t0 = np.maximum(np.maximum(tx0, ty0), 0.0)
     t1 = np.minimum(np.minimum(tx1, ty1), length / res)
     step = 0.5
-    k0 = np.ceil(t0 / step)
-    counts = np.where(t1 > t0, np.floor((t1 - 1e-9) / step) - k0 + 1, 0).astype(np.int64)
-    counts = np.maximum(counts, 0)
+    crosses = t1 > t0  # the ray's stretch meets the box (finite then)
+    k0 = np.where(crosses, np.ceil(np.where(crosses, t0, 0.0) / step), 0.0)
+    kend = np.where(crosses, np.floor((np.where(crosses, t1, 0.0) - 1e-9) / step), -1.0)
+    counts = np.maximum(kend - k0 + 1, 0).astype(np.int64)
     total = int(counts.sum())
     if total == 0:
         return np.zeros(0, dtype=np.int64), marks
