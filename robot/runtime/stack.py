@@ -23,7 +23,7 @@ import numpy as np
 
 from robot.drivetrain import DriveTrain
 from robot.geometry import Pose2D
-from robot.kinematics import twist_to_limited_wheel, wheel_to_twist
+from robot.kinematics import WheelCommand, limit_wheel_command, twist_to_limited_wheel, wheel_to_twist
 from robot.mapfile import MapBundle, load_map
 from robot.messages import DriveFeedback, LaserScan, Odometry
 from robot.runtime import interface as ri
@@ -113,8 +113,8 @@ class RobotStack:
 
         self.odometry = WheelOdometry(self.params)
         self.amcl = self._make_amcl()
-        self.navigator = self._make_navigator()
         self.collision_monitor = self._make_collision_monitor()
+        self.navigator = self._make_navigator()
 
     def _make_amcl(self) -> Any:
         try:
@@ -125,11 +125,15 @@ class RobotStack:
 
     def _make_navigator(self) -> Any:
         try:
-            from robot.nav.navigator import Navigator
+            from robot.nav.navigator import Navigator, NavigatorConfig
         except ImportError:
             return None
-        return Navigator(self.bundle, planner=self.config.planner, controller=self.config.controller,
-                         params=self.params)
+        # On a stepped clock the plan is made inside the cycle (deterministic; simulated time does
+        # not pass while planning); in real time it runs in the navigator's worker thread.
+        return Navigator(self.params, self.bundle, planner=self.config.planner,
+                         controller=self.config.controller,
+                         config=NavigatorConfig(synchronous=isinstance(self.clock, SteppedClock)),
+                         collision_monitor=self.collision_monitor)
 
     def _make_collision_monitor(self) -> Any:
         try:
@@ -166,10 +170,8 @@ class RobotStack:
             self._last_scan = scan
             if self.amcl is not None:
                 self._update_amcl(odom, scan, now)
-        v, w = self._decide(now, odom, scan, fb)
-        if self.collision_monitor is not None and not self._estop:
-            v, w = self._limit_by_monitor(v, w, scan)
-        self._command(v, w, fb)
+        cmd = self._decide(now, scan, fb)
+        self._command(cmd, fb)
         self.cycles += 1
 
     def advance(self, dt: float) -> None:
@@ -195,33 +197,39 @@ class RobotStack:
         self._localized = bool(math.sqrt(max(self._covariance[0, 0] + self._covariance[1, 1], 0.0))
                                < LOCALIZED_MAX_STD_M)
 
-    def _decide(self, now: float, odom: Odometry, scan: LaserScan | None,
-                fb: DriveFeedback) -> tuple[float, float]:
+    def _decide(self, now: float, scan: LaserScan | None, fb: DriveFeedback) -> WheelCommand | None:
+        """The wheel set point of this cycle: None while e-stopped (nothing is commanded)."""
         if self._estop:
-            return 0.0, 0.0
+            return None
         if self._teleop is not None:
             if now <= self._teleop.deadline:
-                return self._teleop.v, self._teleop.w
+                return self._teleop_command(now, fb)
             self._teleop = None
-        if self.navigator is not None and self._nav_state not in ("idle",):
+        if self.navigator is not None and self._navigating:
             mv, mw = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad, self.params)
-            out = self.navigator.update(now, self.pose, mv, mw, fb.steering_angle_rad, scan)
-            self._nav_state = out.state
-            self._nav_reason = out.reason
-            return out.v, out.w
-        return 0.0, 0.0
+            out = self.navigator.update(now, self.pose, mv, mw, fb.steering_angle_rad, scan,
+                                        localized=self._localized)
+            self._nav_state, self._nav_reason = out.state, out.reason
+            return WheelCommand(out.wheel_speed, out.steering_rad)
+        return WheelCommand(0.0, fb.steering_angle_rad)
 
-    def _limit_by_monitor(self, v: float, w: float, scan: LaserScan | None) -> tuple[float, float]:
-        return self.collision_monitor.limit(v, w, scan)
+    def _teleop_command(self, now: float, fb: DriveFeedback) -> WheelCommand:
+        """Operator twist -> collision monitor -> wheel, slowed while the wheel still swings."""
+        assert self._teleop is not None
+        v, w = self._teleop.v, self._teleop.w
+        if self.collision_monitor is not None:
+            v, w, _ = self.collision_monitor.limit(v, w, self._last_scan, now)
+        cmd = twist_to_limited_wheel(v, w, self.params, fb.steering_angle_rad)
+        factor = steering_alignment_factor(cmd.steering_rad - fb.steering_angle_rad)
+        return WheelCommand(cmd.speed_mps * factor, cmd.steering_rad)
 
-    def _command(self, v: float, w: float, fb: DriveFeedback) -> None:
-        if self._estop:
+    def _command(self, cmd: WheelCommand | None, fb: DriveFeedback) -> None:
+        if cmd is None:
             self._cmd_v = self._cmd_w = 0.0
             return
-        cmd = twist_to_limited_wheel(v, w, self.params, fb.steering_angle_rad)
-        speed = cmd.speed_mps * steering_alignment_factor(cmd.steering_rad - fb.steering_angle_rad)
-        self._cmd_v, self._cmd_w = wheel_to_twist(speed, cmd.steering_rad, self.params)
-        self.drivetrain.command(speed, cmd.steering_rad)
+        cmd = limit_wheel_command(cmd, self.params)  # nothing beyond the limits reaches the drives
+        self._cmd_v, self._cmd_w = wheel_to_twist(cmd.speed_mps, cmd.steering_rad, self.params)
+        self.drivetrain.command(cmd.speed_mps, cmd.steering_rad)
 
     # --- commands ------------------------------------------------------------------------
     def handle(self, command: ri.Command) -> None:
@@ -310,8 +318,7 @@ class RobotStack:
         if self._estop:
             raise ValueError("navigation refused: e-stop is active")
         self._teleop = None
-        self.navigator.set_goal(g, xy_tolerance=command.xy_tolerance, yaw_tolerance=command.yaw_tolerance,
-                                docking=command.docking, now=self.clock.now())
+        self.navigator.set_goal(g, command.xy_tolerance, command.yaw_tolerance, docking=command.docking)
         self._goal = g
         self._nav_state, self._nav_reason = "planning", ""
 
@@ -359,7 +366,7 @@ class RobotStack:
     def last_plan(self) -> Any:
         """The navigator's current global plan (a ``robot.nav.path.Path``) or None."""
         nav = self.navigator
-        return getattr(nav, "plan", None) if nav is not None else None
+        return nav.global_path if nav is not None else None
 
     def sim_truth(self) -> Pose2D | None:
         """Ground truth of base_link (simulation only; evaluation and ``RobotState.sim_truth``)."""
@@ -396,8 +403,8 @@ class RobotStack:
             steering_rad=fb.steering_angle_rad, lift_height_m=fb.lift_height_m,
             drives_ok=fb.ok, homed=fb.homed, estop=self._estop, nav_state=self._nav_state,
             nav_reason=self._nav_reason, goal=self._goal, errors=errors,
-            global_path=getattr(nav, "global_path", None) if nav is not None else None,
-            local_path=getattr(nav, "local_path", None) if nav is not None else None,
+            global_path=None if nav is None or nav.global_path is None else np.asarray(nav.global_path.poses),
+            local_path=None if nav is None or nav.local_path is None else np.asarray(nav.local_path),
             scan_points=scan_pts, particles=parts,
             sim_truth=self._sim.truth() if self._sim is not None else None,
             collision=bool(self._sim.in_collision()) if self._sim is not None else False,
@@ -405,6 +412,8 @@ class RobotStack:
 
     def close(self) -> None:
         """Stop simulation threads and release the bus."""
+        if self.navigator is not None:
+            self.navigator.close()
         if self._sim is not None:
             self._sim.close()
         close = getattr(self.drivetrain, "close", None)
