@@ -27,6 +27,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--can-interface", dest="can_interface")
     p.add_argument("--can-channel", dest="can_channel")
     p.add_argument("--can-bitrate", dest="can_bitrate", type=int)
+    p.add_argument("--backend", help="drive train: auto | direct | can (default: the runtime's)")
+    p.add_argument("--planner")
+    p.add_argument("--controller")
     p.add_argument("--viser-port", dest="viser_port", type=int, help="3-D view port (0: off)")
     p.add_argument("--log-level", dest="log_level")
     return p

@@ -41,6 +41,11 @@ class Settings(BaseSettings):
     # simulation
     sim: bool = True
     sim_speed: float = Field(1.0, gt=0)
+    # robot stack choices (empty: the runtime's defaults); see robot.runtime.config.RuntimeConfig
+    backend: str = ""  # auto | direct | can
+    planner: str = ""
+    controller: str = ""
+    sensor: str = ""  # laser | depth
     # the live 3-D view (viser) on its own port; 0 disables it
     viser_port: int = Field(8001, ge=0, le=65535)
     viser_rate_hz: float = Field(10.0, gt=0)

@@ -37,6 +37,12 @@ def _arr(a: np.ndarray | None, decimals: int = 3) -> list | None:
     return None if a is None else np.round(np.asarray(a, dtype=float), decimals).tolist()
 
 
+def stack_choices(settings: Settings) -> dict[str, str]:
+    """The robot stack options set in the settings (empty ones keep the runtime's defaults)."""
+    keys = ("backend", "planner", "controller", "sensor")
+    return {k: getattr(settings, k) for k in keys if getattr(settings, k)}
+
+
 class Station:
     def __init__(
         self,
@@ -60,7 +66,7 @@ class Station:
             sim=settings.sim,
             can=CanBusConfig(settings.can_interface, settings.can_channel, settings.can_bitrate),
             sim_speed=settings.sim_speed,
-            **(runtime_overrides or {}),
+            **{**stack_choices(settings), **(runtime_overrides or {})},
         )
         self.supervisor = RobotSupervisor(config, robot_target, restart_delay_s=settings.restart_delay_s)
         self.recorder = RunRecorder(self.store, settings.trajectory_period_s)

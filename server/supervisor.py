@@ -100,10 +100,17 @@ class RobotSupervisor:
         self._emit("started", f"robot process started (pid {self.pid})")
 
     def stop(self, timeout: float = 5.0) -> None:
+        """Ask the robot process to shut down cleanly; terminate it if it does not within ``timeout``."""
         self._stopping.set()
         if self._thread is not None:
             self._thread.join(timeout)
         with self._lock:
+            if self.alive:
+                with contextlib.suppress(Exception):
+                    from robot.runtime.process import Shutdown
+
+                    self._cmd_q.put(Shutdown())
+                    self._proc.join(timeout)
             self._terminate(timeout)
 
     def _spawn(self) -> None:

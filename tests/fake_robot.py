@@ -37,6 +37,7 @@ def run_fake_robot(config, commands, states) -> None:
     teleop = (0.0, 0.0)
     teleop_until = -1.0
     dt = 1.0 / RATE_HZ
+    map_yaml = config.map_yaml  # reported back as a warning so tests see which map it runs with
     while True:
         t0 = time.monotonic()
         while True:
@@ -44,6 +45,8 @@ def run_fake_robot(config, commands, states) -> None:
                 cmd = commands.get_nowait()
             except queue.Empty:
                 break
+            if cmd is None or type(cmd).__name__ == "Shutdown":
+                return
             if isinstance(cmd, I.SetInitialPose):
                 pose, localized = cmd.pose, True
             elif isinstance(cmd, I.NavigateTo):
@@ -75,7 +78,7 @@ def run_fake_robot(config, commands, states) -> None:
             elif isinstance(cmd, I.Reset):
                 estop = False
             elif isinstance(cmd, I.SetMap):
-                pass  # the fake has no map
+                map_yaml = cmd.grid_yaml_path
         step = dt * speed
         v = w = 0.0
         if not estop:
@@ -120,6 +123,7 @@ def run_fake_robot(config, commands, states) -> None:
                 lift_height_m=lift,
                 drives_ok=True,
                 homed=True,
+                errors=[I.RobotError("fake_map", map_yaml, "warning")],
                 estop=estop,
                 nav_state=nav_state,
                 nav_reason=nav_reason,
