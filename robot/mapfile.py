@@ -353,7 +353,10 @@ def load_map(yaml_path: str | Path) -> MapBundle:
         raise MapFileError(f"{yaml_path}: image file {str(img_path)!r} cannot be read "
                            f"({exc.strerror})") from exc
     side = side_file_path(yaml_path)
-    stations_text = side.read_text(encoding="utf-8") if side.exists() else None
+    try:
+        stations_text = side.read_text(encoding="utf-8") if side.exists() else None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MapFileError(f"cannot read stations file {str(side)!r}: {exc}") from exc
     try:
         return load_map_bytes(yaml_text, image_bytes, stations_text, default_name=yaml_path.stem)
     except MapFileError as exc:

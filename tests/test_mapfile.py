@@ -243,3 +243,18 @@ def test_side_file_list_pose_and_name():
 
 def test_map_file_error_is_a_value_error():
     assert issubclass(MapFileError, ValueError)
+
+
+def test_side_file_next_to_the_yaml_is_read_and_checked(tmp_path):
+    (tmp_path / "hand.pgm").write_bytes(P5)
+    (tmp_path / "hand.yaml").write_text(YAML)
+    side = tmp_path / "hand.stations.yaml"
+    side.write_text("stations: {start: [0.25, 2.25, 0.0], goal: [-0.75, 2.75, 3.0]}\n")
+    b = load_map(tmp_path / "hand.yaml")
+    assert b.meta.stations_from_file and set(b.stations) == {"start", "goal"}
+    side.write_bytes(b"\xff\xfe not text")
+    with pytest.raises(MapFileError, match="stations file"):
+        load_map(tmp_path / "hand.yaml")
+    side.write_text("stations: {goal: [0, 2.5, 0]}\n")
+    with pytest.raises(MapFileError, match=r"hand\.yaml.*'start'"):
+        load_map(tmp_path / "hand.yaml")

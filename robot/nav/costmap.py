@@ -245,9 +245,11 @@ class Costmap:
                              f"{self.inscribed_radius_m:.3f}")
         self.zones = list(zones or [])
         self._static_lethal = grid.data >= cfg.occupied_threshold
-        if cfg.static_tolerance_m > 0 and self._static_lethal.any():
-            near = ndimage.distance_transform_edt(~self._static_lethal) * grid.resolution
-            self._no_mark = near <= cfg.static_tolerance_m + 1e-9
+        k = math.floor(cfg.static_tolerance_m / grid.resolution + 1e-9)
+        if k > 0 and self._static_lethal.any():  # dilate the walls by a disk of k cells
+            yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
+            disk = (xx * xx + yy * yy) * grid.resolution**2 <= cfg.static_tolerance_m**2 + 1e-12
+            self._no_mark = ndimage.binary_dilation(self._static_lethal, structure=disk)
         else:
             self._no_mark = self._static_lethal
         self._unknown = (grid.data < 0) if cfg.track_unknown else np.zeros(self._shape, dtype=bool)
