@@ -37,6 +37,17 @@ def test_square_with_a_two_degree_steering_offset_deviates_a_lot(capsys):
     assert bad["true_pose"]["yaw"] < 0
 
 
+def test_clockwise_square_mirrors_the_offset_effect(capsys):
+    """UMBmark drives both ways: the same steering error curves clockwise on every leg in both."""
+    ccw = run_json(capsys, "square", "--side", "3", "--steer-offset-deg", "1", "--ideal")
+    cw = run_json(capsys, "square", "--side", "3", "--steer-offset-deg", "1", "--ideal", "--cw")
+    assert cw["direction"] == "cw" and not cw["collided"] and not ccw["collided"]
+    assert ccw["true_pose"]["yaw"] < -0.2 and cw["true_pose"]["yaw"] < -0.2
+    # ... but the end points land on different sides: that is how UMBmark tells errors apart
+    apart = math.hypot(cw["deviation_x_m"] - ccw["deviation_x_m"], cw["deviation_y_m"] - ccw["deviation_y_m"])
+    assert apart > 0.3
+
+
 def test_square_with_the_wrong_wheel_radius_over_turns(capsys):
     """0.060 m configured, 0.0625 m true: every pivot turns 4 % too far (about 0.26 rad a lap)."""
     r = run_json(capsys, "square", "--side", "3", "--wheel-radius", "0.060", "--ideal")

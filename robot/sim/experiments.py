@@ -22,8 +22,8 @@ from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World, make_hall_grid
 from robot.testdrive import OdometryDriver
 
-SQUARE_START = Pose2D(0.0, 0.0, 0.0)
-MAX_SQUARE_SIDE_M = 6.0  # what fits the built-in hall from SQUARE_START (either direction)
+SQUARE_START = Pose2D(0.0, 0.0, 0.0)  # counter-clockwise; clockwise starts at (0, side)
+MAX_SQUARE_SIDE_M = 6.0  # what fits the built-in hall: the square [0, side] x [0, side] is kept clear
 HALL_FAR_WALL_X = 15.85  # inner face of the hall's +x wall at y = 0
 MAX_STRAIGHT_M = 12.0
 
@@ -76,13 +76,13 @@ def run_square(side_m: float = 4.0, laps: int = 1, wheel_radius_m: float | None 
         raise ValueError(f"side must be in (0, {MAX_SQUARE_SIDE_M}] m for the built-in hall, got {side_m}")
     if not 1 <= laps <= 20:
         raise ValueError(f"laps must be 1 to 20, got {laps}")
-    s = make_setup(SQUARE_START, wheel_radius_m, steer_offset_deg, seed, IDEAL if ideal else None,
-                   laser=False)
+    start = Pose2D(SQUARE_START.x, SQUARE_START.y + (side_m if clockwise else 0.0), SQUARE_START.yaw)
+    s = make_setup(start, wheel_radius_m, steer_offset_deg, seed, IDEAL if ideal else None, laser=False)
     wall0 = time.perf_counter()
     s.driver.square(side_m, laps, clockwise=clockwise)
     wall = time.perf_counter() - wall0
     odom = s.driver.pose
-    truth = s.sim.ground_truth().relative_to(SQUARE_START)
+    truth = s.sim.ground_truth().relative_to(start)
     return {
         "experiment": "square",
         "side_m": side_m,
