@@ -25,7 +25,7 @@ import numpy as np
 
 from robot.geometry import Pose2D, wrap_angle
 from robot.kinematics import WheelCommand, limit_wheel_command, wheel_to_twist
-from robot.nav.controllers.clearance import LocalField, ObstacleField, outline_points
+from robot.nav.controllers.clearance import LocalField, local_field, outline_points
 from robot.nav.controllers.model import wheel_speed_from_state
 from robot.nav.controllers.tracking import (
     Leg,
@@ -84,9 +84,11 @@ COMMON_DEFAULTS: dict[str, float] = {
     "off_path_m": 0.5,  # farther from the leg than this: stop and report off_path
     "docking_speed": 0.12,  # m/s on the last docking_zone_m of a docking goal
     "docking_zone_m": 1.0,
-    "safety_margin_m": 0.02,  # footprint clearance below this counts as a collision
+    "safety_margin_m": 0.03,  # footprint clearance below this counts as a collision
     "field_radius_m": 2.2,  # half-size of the local clearance field around the robot
     "final_yaw_correction": 1.0,  # 1: pivot at the end when the yaw is off by more than half the tol
+    "curvature_window_m": 1.0,  # look this far ahead on the path for tight arcs ...
+    "curve_radius_m": 1.5,  # ... and slow down in proportion below this radius
 }
 
 _REGISTRY: dict[str, type[Controller]] = {}
@@ -196,8 +198,7 @@ class Controller(ABC):
         self._last_now = now
         if self._legs is None or self.goal is None:
             return self._stand(steering_rad, info={"reason": "no path"})
-        obstacles = ObstacleField.from_any(costmap_or_lethal)
-        local = obstacles.local(pose.x, pose.y, self.cfg["field_radius_m"]) if obstacles else None
+        local = local_field(costmap_or_lethal, pose.x, pose.y, self.cfg["field_radius_m"])
         s_now = wheel_speed_from_state(v, w, steering_rad, self.params.wheelbase_m)
         if first:
             self._last_cmd = s_now  # ramp from what the wheel does now
@@ -315,6 +316,9 @@ class Controller(ABC):
                     self.cfg["v_creep"] + math.sqrt(2.0 * self.cfg["decel"] * max(rem - tol, 0.0)))
         if self.docking and final and rem < self.cfg["docking_zone_m"]:
             v_ref = min(v_ref, self.cfg["docking_speed"])
+        kappa = _curvature_ahead(leg, proj.s, self.cfg["curvature_window_m"])
+        if kappa * self.cfg["curve_radius_m"] > 1.0:  # tight arcs ahead: slow down in time
+            v_ref = max(v_ref / (kappa * self.cfg["curve_radius_m"]), min(v_ref, self.cfg["v_creep"]))
         ctx = DriveContext(pose, leg, proj, rem, v_ref, phi, s_now, local, dt, final)
         s_cmd, phi_cmd, blocked, info = self._drive(ctx)
         info.update({"remaining_m": rem, "lateral_m": proj.lateral, "v_ref": v_ref})
@@ -346,3 +350,21 @@ class Controller(ABC):
     @abstractmethod
     def _drive(self, ctx: DriveContext) -> tuple[float, float, bool, dict[str, Any]]:
         """Track a drive leg: return (wheel speed, wheel angle, blocked, info)."""
+
+
+def _curvature_ahead(leg: Leg, s: float, window_m: float) -> float:
+    """Largest |d yaw / d s| of the leg on [s, s + window_m] (1/m), over 0.2 m chords."""
+    arc = leg.arc
+    i0 = int(np.searchsorted(arc, s))
+    i1 = int(np.searchsorted(arc, s + window_m)) + 1
+    seg = leg.poses[i0:i1]
+    a = arc[i0:i1]
+    if len(seg) < 3:
+        return 0.0
+    j = np.searchsorted(a, a + 0.2)
+    j = np.minimum(j, len(a) - 1)
+    ds = a[j] - a
+    ok = ds > 0.1
+    if not ok.any():
+        return 0.0
+    return float(np.max(np.abs(seg[j[ok], 2] - seg[ok, 2]) / ds[ok]))

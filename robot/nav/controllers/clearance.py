@@ -152,3 +152,18 @@ class ObstacleField:
         ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
         return bool(self.lethal[row[ok], col[ok]].any())
 
+
+
+def local_field(obstacles: object, x: float, y: float, radius: float) -> LocalField | None:
+    """The clearance field around (x, y) from any obstacle source ``ObstacleField.from_any`` takes.
+
+    A costmap with ``window(center, size_m)`` (``robot.nav.costmap.Costmap``) is cut to the
+    window first, so a large map costs no more per cycle than a small one.
+    """
+    window = getattr(obstacles, "window", None)
+    if callable(window) and callable(getattr(obstacles, "lethal_mask", None)):
+        win = window((x, y), 2.0 * (radius + CLEARANCE_CAP_M) + 0.2)
+        field = ObstacleField(win.lethal_mask(), win.resolution, win.origin)
+    else:
+        field = ObstacleField.from_any(obstacles)
+    return None if field is None else field.local(x, y, radius)

@@ -42,6 +42,9 @@ class DynamicWindow(Controller):
         "w_clear": 1.0,
         "w_steer": 0.2,
         "clear_safe_m": 0.3,
+        "stop_lag_s": 0.4,
+        "proximity_m": 0.3,
+        "w_late_hit": 4.0,
     }
 
     def _drive(self, ctx: DriveContext) -> tuple[float, float, bool, dict[str, Any]]:
@@ -49,8 +52,14 @@ class DynamicWindow(Controller):
         prm = self.params
         tw = c["window_s"]
         v_now = abs(ctx.s) * math.cos(ctx.phi)
+        v_ref = ctx.v_ref
+        if ctx.field is not None:  # slow down in tight places (less tracking error from the lag)
+            now_pose = np.array([[ctx.pose.x, ctx.pose.y, ctx.pose.yaw]])
+            here = float(ctx.field.clearance(now_pose, self.outline)[0])
+            if here < c["proximity_m"]:
+                v_ref = max(v_ref * max(0.3, here / c["proximity_m"]), min(v_ref, c["v_creep"]))
         v_lo = max(0.0, v_now - prm.max_accel_mps2 * tw)
-        v_hi = max(min(ctx.v_ref, v_now + prm.max_accel_mps2 * tw), min(ctx.v_ref, c["v_creep"]))
+        v_hi = max(min(v_ref, v_now + prm.max_accel_mps2 * tw), min(v_ref, c["v_creep"]))
         v_lo = min(v_lo, v_hi)
         speeds = np.unique(np.concatenate([np.linspace(v_lo, v_hi, int(c["n_speed"])), [0.0]]))
         pmax = c["phi_drive_max_rad"]
@@ -69,10 +78,18 @@ class DynamicWindow(Controller):
                        c["dt_s"], prm)
         k = len(ss)
         if ctx.field is not None:
-            clr = ctx.field.clearance(traj.reshape(-1, 5), self.outline).reshape(k, steps).min(axis=1)
+            clr_t = ctx.field.clearance(traj.reshape(-1, 5), self.outline).reshape(k, steps)
         else:
-            clr = np.full(k, 1.0)
-        valid = clr >= c["safety_margin_m"]
+            clr_t = np.full((k, steps), 1.0)
+        # admissible: no contact before the robot could have stopped (brake time plus a lag margin);
+        # a contact later in the horizon only costs, since the command is re-chosen every cycle
+        hit = clr_t < c["safety_margin_m"]
+        t_hit = np.where(hit.any(axis=1), (np.argmax(hit, axis=1) + 1) * c["dt_s"], np.inf)
+        t_stop = np.abs(ss) / c["decel"] + c["stop_lag_s"]
+        valid = t_hit > np.minimum(t_stop, c["horizon_s"] - 1e-9)
+        first = np.minimum(np.where(np.isfinite(t_hit), t_hit / c["dt_s"] - 1, steps), steps).astype(int)
+        clr = np.array([clr_t[i, :max(first[i], 1)].min() for i in range(k)])
+        late_hit = np.isfinite(t_hit) & valid
         moving = np.abs(ss) > 1e-9
         n_ok = int(np.count_nonzero(valid & moving))
         info: dict[str, Any] = {"mode": "dwa", "candidates": k, "valid": n_ok}
@@ -81,17 +98,19 @@ class DynamicWindow(Controller):
             return 0.0, ctx.phi, True, info
         # path terms at the end point and halfway
         s0 = ctx.proj.s
-        reach_m = max(ctx.v_ref, v_now) * c["horizon_s"] + 0.3
+        reach_m = max(v_ref, v_now) * c["horizon_s"] + 0.3
         ends = traj[:, -1, :]
-        mids = traj[:, steps // 2, :]
         s_end, d_end, yaw_end = project_many(ctx.leg, ends[:, :2], s0 - 0.3, s0 + reach_m)
-        _, d_mid, _ = project_many(ctx.leg, mids[:, :2], s0 - 0.3, s0 + reach_m)
+        d_mid = np.zeros(k)
+        for q in (steps // 4, steps // 2, (3 * steps) // 4):
+            d_mid += project_many(ctx.leg, traj[:, q, :2], s0 - 0.3, s0 + reach_m)[1] / 1.5
         heading = np.abs(wrap_angles(ends[:, 2] - yaw_end))
         rem_arc = max(ctx.leg.length - s0, 0.0)
-        progress = np.clip(s_end - s0, -1.0, rem_arc) / max(ctx.v_ref * c["horizon_s"], 0.05)
+        progress = np.clip(s_end - s0, -1.0, rem_arc) / max(v_ref * c["horizon_s"], 0.05)
         cost = (c["w_path"] * (d_end + 0.5 * d_mid) + c["w_heading"] * heading - c["w_progress"] * progress
                 + c["w_clear"] * np.maximum(0.0, c["clear_safe_m"] - clr) / c["clear_safe_m"]
-                + c["w_steer"] * np.abs(pp - ctx.phi) / max(reach, 1e-6))
+                + c["w_steer"] * np.abs(pp - ctx.phi) / max(reach, 1e-6)
+                + c["w_late_hit"] * late_hit * (1.0 - np.where(late_hit, t_hit, 0.0) / c["horizon_s"]))
         if ctx.remaining < reach_m:
             e = ctx.leg.end
             dg = np.hypot(traj[:, :, 0] - e[0], traj[:, :, 1] - e[1])
@@ -99,7 +118,7 @@ class DynamicWindow(Controller):
             rows = np.arange(k)
             cost += c["w_goal"] * (dg[rows, j] + 0.3 * np.abs(wrap_angles(traj[rows, j, 2] - e[2])))
         cost[~valid] = np.inf
-        if ctx.v_ref > 0.0:
+        if v_ref > 0.0:
             cost[~moving] = np.inf  # standing still makes no progress; blocked is reported above
         best = int(np.argmin(cost))
         self._local_plan = traj[best, :, :3]

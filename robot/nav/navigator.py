@@ -1,0 +1,520 @@
+"""The navigator (the move_base role): one goal at a time, plan, follow, replan, recover, finish.
+
+The runtime calls ``update`` once per control cycle with the pose in the map frame, the measured
+twist and wheel angle, and the newest scan; it gets back the wheel set point for the drives and
+the navigation state. Nothing here sleeps or reads a clock: time comes in as ``now``.
+
+States: idle -> planning -> following -> succeeded | aborted(reason) | canceled, with recovering
+(clear the costmap, back up, wait; bounded) between, and paused on request. Why each rule:
+- Planning runs in a worker thread (``ThreadPoolExecutor``; the planners' numba kernels release
+  the GIL), so the control loop keeps its 20 Hz; the robot stands while it waits. A plan that
+  exceeds its budget is abandoned with a reason. ``synchronous=True`` plans inside ``update``
+  for deterministic fast simulations; ``last_plan_wall_s`` tells the caller how long it took.
+- A path blocked by something not on the map (the costmap is fed from the scans) makes the
+  controller stop and report ``blocked``; after ``blocked_replan_s`` the navigator replans around
+  it. If no plan is found it recovers a bounded number of times before it aborts.
+- The goal counts as reached only within the tolerance, measured on the pose it is given; if the
+  controller stops short, a fine-positioning manoeuvre (pivot-straight-pivot, footprint checked)
+  closes the gap.
+- The collision monitor may only slow down or stop what the controller commands; an e-stop
+  overrides everything (zero speed, this cycle, whatever the state).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from robot.geometry import Pose2D, wrap_angle
+from robot.grid import OccupancyGrid
+from robot.messages import LaserScan
+from robot.nav.controllers import Controller, ControlOutput, make_controller
+from robot.nav.path import Path
+from robot.nav.recovery import escape_path, fine_positioning_path, path_is_free
+from robot.params import DEFAULT_PARAMS, RobotParams
+
+IDLE, PLANNING, FOLLOWING, RECOVERING, PAUSED = "idle", "planning", "following", "recovering", "paused"
+SUCCEEDED, ABORTED, CANCELED = "succeeded", "aborted", "canceled"
+STATES = (IDLE, PLANNING, FOLLOWING, RECOVERING, PAUSED, SUCCEEDED, ABORTED, CANCELED)
+TERMINAL = (IDLE, SUCCEEDED, ABORTED, CANCELED)
+
+# abort reasons (prefixes; details follow after ": ")
+NO_PLAN = "no plan"
+STUCK = "stuck"
+LOCALIZATION_LOST = "localization lost"
+COLLISION_RISK = "collision risk"
+TOLERANCE = "goal tolerance not met"
+
+
+@dataclass
+class NavigatorConfig:
+    plan_budget_s: float = 2.0  # a plan taking longer is abandoned
+    synchronous: bool = False  # plan inside update() (deterministic simulation)
+    blocked_replan_s: float = 1.0  # controller blocked this long: replan
+    max_replans: int = 6  # replans for blocked paths per goal before recovering
+    max_recoveries: int = 3  # recovery actions per goal before aborting
+    recoveries: tuple[str, ...] = ("clear", "backup", "wait")  # cycled in this order
+    backup_m: float = 0.3
+    wait_s: float = 2.0
+    recovery_timeout_s: float = 15.0
+    stuck_s: float = 10.0  # no motion while following this long: stuck
+    stuck_motion_m: float = 0.03
+    stuck_rotation_rad: float = math.radians(3.0)
+    localization_abort_s: float = 3.0  # localization lost this long: abort
+    monitor_stop_abort_s: float = 8.0  # collision monitor holding the robot this long: recover
+    max_fine_attempts: int = 2
+    xy_tolerance_m: float = DEFAULT_PARAMS.goal_xy_tolerance_m
+    yaw_tolerance_rad: float = DEFAULT_PARAMS.goal_yaw_tolerance_rad
+
+    def __post_init__(self) -> None:
+        for name in ("plan_budget_s", "blocked_replan_s", "wait_s", "recovery_timeout_s", "stuck_s",
+                     "localization_abort_s", "monitor_stop_abort_s", "xy_tolerance_m", "yaw_tolerance_rad"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"navigator config {name} must be a positive number, got {v!r}")
+        unknown = [r for r in self.recoveries if r not in ("clear", "backup", "wait")]
+        if unknown or not self.recoveries:
+            raise ValueError("recoveries must be a non-empty sequence of clear/backup/wait, "
+                             f"got {self.recoveries}")
+
+
+@dataclass
+class NavOutput:
+    v: float  # base_link twist of the set point (for logging and the collision monitor)
+    w: float
+    wheel_speed: float  # rear-wheel set point: send these two to the drive train
+    steering_rad: float
+    state: str
+    reason: str = ""
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Navigator:
+    """One goal at a time; see the module docstring. ``update`` once per control cycle."""
+
+    def __init__(self, params: RobotParams, bundle_or_grid: Any, planner: str | Any = "lattice",
+                 controller: str | Controller = "rpp", config: NavigatorConfig | None = None, *,
+                 costmap: Any = None, collision_monitor: Any = None,
+                 planner_cfg: dict[str, Any] | None = None,
+                 controller_cfg: dict[str, float] | None = None) -> None:
+        grid = getattr(bundle_or_grid, "grid", bundle_or_grid)
+        if not isinstance(grid, OccupancyGrid):
+            raise ValueError("navigator needs an OccupancyGrid or a map bundle, "
+                             f"got {type(bundle_or_grid).__name__}")
+        self.params = params
+        self.grid = grid
+        self.config = config or NavigatorConfig()
+        if isinstance(planner, str):
+            from robot.nav.planners import make_planner
+
+            planner = make_planner(planner, params, **(planner_cfg or {}))
+        if not callable(getattr(planner, "plan", None)):
+            raise ValueError("planner must be a planner name or an object with plan(start, goal, world, ...)")
+        self.planner = planner
+        if isinstance(controller, str):
+            controller = make_controller(controller, params, **(controller_cfg or {}))
+        self.controller: Controller = controller
+        if costmap is None:
+            from robot.nav.costmap import Costmap
+
+            costmap = Costmap(grid, getattr(bundle_or_grid, "zones", None), params=params)
+        self.costmap = costmap
+        for m in ("lethal_mask", "clear_obstacles", "update_from_scan"):
+            if not callable(getattr(self.costmap, m, None)):
+                raise ValueError(f"costmap lacks {m}()")
+        self.monitor = collision_monitor
+        self._pool: ThreadPoolExecutor | None = None
+        self.last_plan_wall_s = 0.0
+        self.last_plan_stats: dict[str, Any] = {}
+        self._state = IDLE
+        self._reason = ""
+        self.goal: Pose2D | None = None
+        self._global_path: Path | None = None
+        self._estop = False
+        self._last_scan: LaserScan | None = None
+        self._last_scan_stamp: float | None = None
+        self._reset_goal_state()
+
+    # --- commands ----------------------------------------------------------------------------
+    def set_goal(self, goal: Pose2D, xy_tol: float | None = None, yaw_tol: float | None = None,
+                 docking: bool = False) -> None:
+        """Start navigating to ``goal`` (map frame); replaces any goal in progress."""
+        if not isinstance(goal, Pose2D) or not all(math.isfinite(v) for v in goal.as_tuple()):
+            raise ValueError(f"goal must be a finite Pose2D, got {goal!r}")
+        xy = self.config.xy_tolerance_m if xy_tol is None else float(xy_tol)
+        yaw = self.config.yaw_tolerance_rad if yaw_tol is None else float(yaw_tol)
+        if not (xy > 0 and yaw > 0 and math.isfinite(xy) and math.isfinite(yaw)):
+            raise ValueError(f"goal tolerances must be positive, got xy={xy_tol}, yaw={yaw_tol}")
+        self._reset_goal_state()
+        self.goal = goal
+        self.xy_tol, self.yaw_tol, self.docking = xy, yaw, bool(docking)
+        self._global_path = None
+        self.controller.clear_path()
+        self._set_state(PLANNING, "")
+        self._plan_wanted = True
+
+    def cancel(self) -> None:
+        if self._state not in TERMINAL:
+            self._abandon_plan()
+            self.controller.clear_path()
+            self._set_state(CANCELED, "canceled")
+
+    def pause(self) -> None:
+        if self._state in (PLANNING, FOLLOWING, RECOVERING):
+            self._paused_from = self._state
+            self._set_state(PAUSED, "paused")
+
+    def resume(self) -> None:
+        if self._state == PAUSED:
+            # the robot may have been moved while paused: plan again from where it is now
+            self._abandon_plan()
+            self._plan_wanted = True
+            self._set_state(PLANNING, "resumed")
+
+    def close(self) -> None:
+        """Stop the planning worker (a running plan finishes in the background)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    # --- properties ----------------------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        return self._state
+
+    @property
+    def reason(self) -> str:
+        return self._reason
+
+    @property
+    def global_path(self) -> Path | None:
+        return self._global_path
+
+    @property
+    def local_path(self) -> np.ndarray | None:
+        return self.controller.local_plan
+
+    @property
+    def recoveries_used(self) -> int:
+        return self._recoveries
+
+    @property
+    def replans(self) -> int:
+        return self._replans
+
+    # --- the cycle -----------------------------------------------------------------------------
+    def update(self, now: float, pose_map: Pose2D, v: float, w: float, steering_rad: float,
+               scan: LaserScan | None = None, *, localized: bool = True, estop: bool = False) -> NavOutput:
+        """One control cycle. ``pose_map``: base_link in the map frame (AMCL, or truth in tests)."""
+        vals = (now, pose_map.x, pose_map.y, pose_map.yaw, v, w, steering_rad)
+        if not all(math.isfinite(a) for a in vals):
+            raise ValueError(f"navigator input is not finite: {vals}")
+        if scan is not None and scan.stamp != self._last_scan_stamp:
+            self._last_scan_stamp = scan.stamp
+            self._last_scan = scan
+            self.costmap.update_from_scan(scan, pose_map.compose(scan.sensor_pose), now)
+        if estop:
+            self._estop = True
+            return self._zero(steering_rad, reason="e-stop")
+        if self._estop:  # released: the world may have changed, plan again
+            self._estop = False
+            if self._state in (FOLLOWING, RECOVERING, PLANNING):
+                self._request_replan(now)
+        st = self._state
+        if st in TERMINAL or st == PAUSED:
+            return self._zero(steering_rad)
+        if not localized:
+            if self._lost_since is None:
+                self._lost_since = now
+            if now - self._lost_since > self.config.localization_abort_s:
+                self._abort(LOCALIZATION_LOST)
+            why = self._reason if self._state == ABORTED else LOCALIZATION_LOST
+            return self._zero(steering_rad, reason=why)
+        self._lost_since = None
+        self._last_pose = pose_map
+        if self._state == PLANNING:
+            return self._planning(now, pose_map, steering_rad)
+        if self._state == RECOVERING:
+            return self._recovering(now, pose_map, v, w, steering_rad)
+        return self._following(now, pose_map, v, w, steering_rad)
+
+    # --- states --------------------------------------------------------------------------------
+    def _planning(self, now: float, pose: Pose2D, steering_rad: float) -> NavOutput:
+        assert self.goal is not None
+        if self._plan_wanted:
+            self._plan_wanted = False
+            self._start_plan(now, pose, steering_rad)
+        fut = self._future
+        result = None
+        if self._sync_result is not None:
+            result, self._sync_result = self._sync_result, None
+        elif fut is not None and fut.done():
+            self._future = None
+            try:
+                result = fut.result()
+            except Exception as exc:  # a planner bug must not kill the control loop
+                result = (None, f"planner error: {exc}", {}, 0.0)
+        elif fut is not None and now - self._plan_started > self.config.plan_budget_s + 0.5:
+            self._abandon_plan()
+            return self._plan_failed(now, f"planning took longer than {self.config.plan_budget_s:.1f} s")
+        if result is None:
+            return self._zero(steering_rad, info={"planning_s": now - self._plan_started})
+        path, why, stats, wall = result
+        self.last_plan_wall_s = wall
+        self.last_plan_stats = dict(stats)
+        if path is None:
+            return self._plan_failed(now, why)
+        self._global_path = path
+        self.controller.set_path(path, self.xy_tol, self.yaw_tol, self.docking)
+        self._set_state(FOLLOWING, "")
+        self._mark_motion(now, pose)
+        self._blocked_since = None
+        return self._zero(steering_rad, info={"plan_s": wall})
+
+    def _following(self, now: float, pose: Pose2D, v: float, w: float, steering_rad: float) -> NavOutput:
+        assert self.goal is not None
+        out = self.controller.compute(pose, v, w, steering_rad, self.costmap, now)
+        if out.at_goal:
+            return self._arrived(now, pose, steering_rad)
+        if out.info.get("off_path"):
+            self._request_replan(now)
+            return self._zero(steering_rad, reason="off path: replanning")
+        if out.blocked:
+            if self._blocked_since is None:
+                self._blocked_since = now
+            if now - self._blocked_since > self.config.blocked_replan_s:
+                self._blocked_since = None
+                if self._replans >= self.config.max_replans:
+                    return self._fail(now, f"{COLLISION_RISK}: path stays blocked", steering_rad)
+                self._replans += 1
+                self._request_replan(now)
+                return self._zero(steering_rad, reason="path blocked: replanning")
+            self._mark_motion(now, pose)  # standing because blocked is not being stuck
+            return self._emit(out, now, reason="path blocked")
+        self._blocked_since = None
+        if self._moved(pose):
+            self._mark_motion(now, pose)
+        elif now - self._motion_t > self.config.stuck_s:
+            return self._fail(now, f"{STUCK}: no motion for {self.config.stuck_s:.0f} s", steering_rad)
+        return self._emit(out, now)
+
+    def _recovering(self, now: float, pose: Pose2D, v: float, w: float, steering_rad: float) -> NavOutput:
+        kind = self._recovery_kind
+        elapsed = now - self._recovery_t0
+        if kind == "wait":
+            if elapsed >= self.config.wait_s:
+                return self._after_recovery(now, steering_rad)
+            return self._zero(steering_rad, reason="recovering: wait")
+        # backup: follow a short straight reverse path with the controller
+        out = self.controller.compute(pose, v, w, steering_rad, self.costmap, now)
+        if out.at_goal or out.blocked or elapsed > self.config.recovery_timeout_s:
+            self.controller.clear_path()
+            return self._after_recovery(now, steering_rad)
+        return self._emit(out, now, reason="recovering: backup")
+
+    # --- transitions ---------------------------------------------------------------------------
+    def _arrived(self, now: float, pose: Pose2D, steering_rad: float) -> NavOutput:
+        assert self.goal is not None
+        dxy = pose.distance_to(self.goal)
+        dyaw = abs(wrap_angle(self.goal.yaw - pose.yaw))
+        info = {"xy_error": dxy, "yaw_error": dyaw}
+        if dxy <= self.xy_tol and dyaw <= self.yaw_tol:
+            self.controller.clear_path()
+            self._set_state(SUCCEEDED, "")
+            return self._zero(steering_rad, info=info)
+        if self._fine_attempts < self.config.max_fine_attempts:
+            self._fine_attempts += 1
+            fine = fine_positioning_path(pose, self.goal)
+            if path_is_free(fine, self.costmap, self.params):
+                self.controller.set_path(fine, self.xy_tol, self.yaw_tol, docking=True)
+                self._mark_motion(now, pose)
+                return self._zero(steering_rad, reason="fine positioning", info=info)
+        self.controller.clear_path()
+        self._abort(f"{TOLERANCE}: {dxy * 100:.1f} cm, {math.degrees(dyaw):.1f} deg")
+        return self._zero(steering_rad, info=info)
+
+    def _plan_failed(self, now: float, why: str) -> NavOutput:
+        return self._fail(now, f"{NO_PLAN}: {why}", self.controller_steer_hint)
+
+    def _fail(self, now: float, reason: str, steering_rad: float) -> NavOutput:
+        """Something went wrong: start the next recovery, or abort when they are used up."""
+        self.controller.clear_path()
+        if self._recoveries >= self.config.max_recoveries:
+            self._abort(reason)
+            return self._zero(steering_rad)
+        kinds = self.config.recoveries
+        kind = kinds[self._recoveries % len(kinds)]
+        self._recoveries += 1
+        self._last_failure = reason
+        self._recovery_kind = kind
+        self._recovery_t0 = now
+        self._set_state(RECOVERING, f"recovering ({kind}) after: {reason}")
+        if kind == "clear":
+            self.costmap.clear_obstacles()
+            return self._after_recovery(now, steering_rad)
+        if kind == "backup":
+            p = self._last_pose
+            move = None
+            if p is not None:
+                margin = 0.5 * self.grid.resolution + 0.01  # what the lattice planner checks, plus 1 cm
+                move = escape_path(p, self._snapshot(), self.params, margin, self.config.backup_m)
+            if move is None:
+                return self._after_recovery(now, steering_rad)
+            self.controller.set_path(move, 0.1, math.radians(45.0))
+        return self._zero(steering_rad)
+
+    def _after_recovery(self, now: float, steering_rad: float) -> NavOutput:
+        self._request_replan(now)
+        return self._zero(steering_rad, reason=f"replanning after {self._recovery_kind}")
+
+    def _request_replan(self, now: float) -> None:
+        self._abandon_plan()
+        self.controller.clear_path()
+        self._plan_wanted = True
+        self._set_state(PLANNING, self._reason)
+
+    def _abort(self, reason: str) -> None:
+        self._abandon_plan()
+        self.controller.clear_path()
+        self._set_state(ABORTED, reason)
+
+    # --- planning worker -----------------------------------------------------------------------
+    def _snapshot(self) -> _Snapshot:
+        """A copy of the costmap's lethal cells (unknown space counts as lethal for planning)."""
+        try:
+            lethal = np.array(self.costmap.lethal_mask(unknown_is_lethal=True), dtype=bool)
+        except TypeError:
+            lethal = np.array(self.costmap.lethal_mask(), dtype=bool)
+        return _Snapshot(lethal, self.grid.resolution, self.grid.origin)
+
+    def _start_plan(self, now: float, pose: Pose2D, steering_rad: float) -> None:
+        assert self.goal is not None
+        world = self._snapshot()
+        job = (self.planner, pose, self.goal, world, self.config.plan_budget_s, self.docking, steering_rad)
+        self._plan_started = now
+        if self.config.synchronous:
+            self._sync_result = _run_plan(*job)
+            return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="planner")
+        self._future = self._pool.submit(_run_plan, *job)
+
+    def _abandon_plan(self) -> None:
+        if self._future is not None:
+            self._future.cancel()  # a running plan ends on its own budget; its result is ignored
+            self._future = None
+        self._sync_result = None
+        self._plan_wanted = False
+
+    # --- helpers -------------------------------------------------------------------------------
+    def _reset_goal_state(self) -> None:
+        self.xy_tol = self.config.xy_tolerance_m
+        self.yaw_tol = self.config.yaw_tolerance_rad
+        self.docking = False
+        self._future: Future | None = None
+        self._sync_result: tuple | None = None
+        self._plan_wanted = False
+        self._plan_started = 0.0
+        self._recoveries = 0
+        self._replans = 0
+        self._fine_attempts = 0
+        self._recovery_kind = ""
+        self._recovery_t0 = 0.0
+        self._last_failure = ""
+        self._blocked_since: float | None = None
+        self._monitor_stop_since: float | None = None
+        self._lost_since: float | None = None
+        self._motion_pose: Pose2D | None = None
+        self._motion_t = 0.0
+        self._last_pose: Pose2D | None = None
+        self._paused_from = ""
+        self.controller_steer_hint = 0.0
+
+    def _set_state(self, state: str, reason: str) -> None:
+        self._state = state
+        self._reason = reason
+
+    def _mark_motion(self, now: float, pose: Pose2D) -> None:
+        self._motion_pose = pose
+        self._motion_t = now
+
+    def _moved(self, pose: Pose2D) -> bool:
+        ref = self._motion_pose
+        if ref is None:
+            return True
+        return (pose.distance_to(ref) > self.config.stuck_motion_m
+                or abs(wrap_angle(pose.yaw - ref.yaw)) > self.config.stuck_rotation_rad)
+
+    def _zero(self, steering_rad: float, reason: str | None = None, info: dict | None = None) -> NavOutput:
+        self.controller_steer_hint = steering_rad
+        return NavOutput(0.0, 0.0, 0.0, steering_rad, self._state,
+                         self._reason if reason is None else reason, info or {})
+
+    def _emit(self, out: ControlOutput, now: float, reason: str | None = None) -> NavOutput:
+        """Pass the controller's set point through the collision monitor."""
+        wheel, steer, v, w = out.wheel_speed, out.steering_rad, out.v, out.w
+        info = dict(out.info)
+        if self.monitor is not None and (abs(v) > 1e-9 or abs(w) > 1e-9):
+            v2, w2, action = self.monitor.limit(v, w, self._last_scan, now)
+            scale = _scale_of(v, w, v2, w2)
+            wheel *= scale
+            v, w = v * scale, w * scale
+            info["monitor"] = action
+            if scale < 1e-6:
+                if self._monitor_stop_since is None:
+                    self._monitor_stop_since = now
+                self._mark_motion(now, self._last_pose or Pose2D())
+                if now - self._monitor_stop_since > self.config.monitor_stop_abort_s:
+                    self._monitor_stop_since = None
+                    return self._fail(now, f"{COLLISION_RISK}: collision monitor stopped the robot", steer)
+                reason = reason or f"{COLLISION_RISK}: monitor {action}"
+            else:
+                self._monitor_stop_since = None
+        self.controller_steer_hint = steer
+        return NavOutput(v, w, wheel, steer, self._state, self._reason if reason is None else reason, info)
+
+
+def _scale_of(v: float, w: float, v2: float, w2: float) -> float:
+    """The factor the monitor applied (it scales a twist; the wheel speed scales the same)."""
+    n = math.hypot(v, w)
+    if n < 1e-12:
+        return 1.0
+    if not (math.isfinite(v2) and math.isfinite(w2)):
+        return 0.0
+    # project the limited twist on the commanded one; a monitor never reverses the motion
+    s = (v * v2 + w * w2) / (n * n)
+    return min(max(s, 0.0), 1.0)
+
+
+@dataclass
+class _Snapshot:
+    """A frozen copy of the costmap's lethal cells for the planner thread."""
+
+    lethal: np.ndarray
+    resolution: float
+    origin: Pose2D
+
+    def lethal_mask(self) -> np.ndarray:
+        return self.lethal
+
+
+def _run_plan(planner: Any, start: Pose2D, goal: Pose2D, world: _Snapshot, budget: float, docking: bool,
+              steering: float) -> tuple[Path | None, str, dict[str, Any], float]:
+    t0 = time.perf_counter()
+    res = planner.plan(start, goal, world, time_budget_s=budget, docking=docking, start_steering_rad=steering)
+    wall = time.perf_counter() - t0
+    path = getattr(res, "path", None)
+    reason = getattr(res, "reason", "")
+    if path is not None and not isinstance(path, Path):
+        path = Path(np.asarray(path))
+    if path is not None and len(path) < 1:
+        path, reason = None, "empty path"
+    return path, reason, dict(getattr(res, "stats", {}) or {}), wall
+
+
+__all__ = ["STATES", "NavOutput", "Navigator", "NavigatorConfig"]

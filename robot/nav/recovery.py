@@ -1,0 +1,129 @@
+"""Short manoeuvres the navigator runs outside the global planner: back-up and fine positioning.
+
+Both are paths in the ``robot.nav.path`` format, so the same controller drives them. Fine
+positioning exploits what only this robot can do: a pivot about base_link leaves base_link where it
+is, so a small position error is fixed exactly by pivot - straight - pivot (or a single straight
+move when the error lies along the goal's heading), and the yaw by one more pivot. Every pose of
+the manoeuvre (including the pivots' sweeps) is checked against the lethal grid with the real
+footprint before it is used.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from robot.geometry import Pose2D, wrap_angle
+from robot.nav.controllers.clearance import ObstacleField, outline_points
+from robot.nav.path import FORWARD, PIVOT, REVERSE, Path
+from robot.params import RobotParams
+
+
+def straight_path(start: Pose2D, distance_m: float, spacing_m: float = 0.05) -> Path:
+    """Drive straight along the start heading: positive forward, negative in reverse."""
+    if not math.isfinite(distance_m) or abs(distance_m) < 1e-6:
+        raise ValueError(f"straight distance must be finite and non-zero, got {distance_m}")
+    n = max(2, math.ceil(abs(distance_m) / spacing_m) + 1)
+    d = np.linspace(0.0, distance_m, n)
+    c, s = math.cos(start.yaw), math.sin(start.yaw)
+    direction = FORWARD if distance_m > 0 else REVERSE
+    poses = np.column_stack([start.x + d * c, start.y + d * s, np.full(n, start.yaw), np.full(n, direction)])
+    return Path(poses, planner="straight")
+
+
+def fine_positioning_path(pose: Pose2D, goal: Pose2D, along_tol_m: float = 0.01) -> Path:
+    """The shortest pivot/straight manoeuvre from ``pose`` to ``goal`` (base_link exact).
+
+    If the goal point lies (within ``along_tol_m``) on the line through base_link along the
+    current heading, drive straight there; otherwise pivot to face it (or to face away and
+    reverse, whichever needs less rotation), drive straight, and pivot to the goal's yaw.
+    """
+    dx, dy = goal.x - pose.x, goal.y - pose.y
+    dist = math.hypot(dx, dy)
+    rows: list[list[float]] = [[pose.x, pose.y, pose.yaw, FORWARD]]
+    yaw = pose.yaw
+    if dist > 1e-4:
+        c, s = math.cos(yaw), math.sin(yaw)
+        along, across = c * dx + s * dy, -s * dx + c * dy
+        if abs(across) > along_tol_m:
+            bearing = math.atan2(dy, dx)
+            fwd_turn = wrap_angle(bearing - yaw)
+            rev_turn = wrap_angle(bearing + math.pi - yaw)
+            turn = fwd_turn if abs(fwd_turn) <= abs(rev_turn) else rev_turn
+            _add_pivot(rows, pose.x, pose.y, yaw, turn)
+            yaw = wrap_angle(yaw + turn)
+            c, s = math.cos(yaw), math.sin(yaw)
+            along = c * dx + s * dy
+        direction = FORWARD if along > 0 else REVERSE
+        n = max(2, math.ceil(dist / 0.02) + 1)
+        for t in np.linspace(0.0, 1.0, n)[1:]:
+            rows.append([pose.x + t * dx, pose.y + t * dy, yaw, direction])
+    turn = wrap_angle(goal.yaw - yaw)
+    if abs(turn) > 1e-4:
+        _add_pivot(rows, goal.x, goal.y, yaw, turn)
+    rows[-1][0], rows[-1][1] = goal.x, goal.y
+    return Path(np.array(rows), planner="fine")
+
+
+def _add_pivot(rows: list[list[float]], x: float, y: float, yaw: float, turn: float) -> None:
+    n = max(1, math.ceil(abs(turn) / math.radians(10.0)))
+    for k in range(1, n + 1):
+        rows.append([x, y, wrap_angle(yaw + turn * k / n), PIVOT])
+
+
+def path_is_free(path: Path, obstacles: object, params: RobotParams, margin_m: float = 0.02) -> bool:
+    """Every pose of the path (pivots swept every 2 deg) keeps ``margin_m`` from lethal cells."""
+    field = ObstacleField.from_any(obstacles)
+    if field is None:
+        return True
+    p = path.poses
+    dense = [p[:1, :3]]
+    for i in range(1, len(p)):
+        if p[i, 3] == PIVOT:
+            turn = wrap_angle(p[i, 2] - p[i - 1, 2])
+            n = max(1, math.ceil(abs(turn) / math.radians(2.0)))
+            t = np.arange(1, n + 1) / n
+            dense.append(np.column_stack([np.full(n, p[i, 0]), np.full(n, p[i, 1]), p[i - 1, 2] + t * turn]))
+        else:
+            dense.append(p[i:i + 1, :3])
+    poses = np.vstack(dense)
+    cx, cy = float(poses[:, 0].mean()), float(poses[:, 1].mean())
+    reach = float(np.hypot(poses[:, 0] - cx, poses[:, 1] - cy).max()) + 1.2
+    local = field.local(cx, cy, reach)
+    return bool(local.clearance(poses, outline_points(params)).min() >= margin_m)
+
+
+def escape_path(pose: Pose2D, obstacles: object, params: RobotParams, planner_margin_m: float,
+                preferred_m: float = 0.3, max_m: float = 0.6) -> Path | None:
+    """A short straight move (reverse first) to a pose the planners accept as a start.
+
+    A controller may bring the robot closer to a wall than a planner's conservative check allows
+    (the planner then reports "start in collision"). This looks for the shortest straight move,
+    back or forth, whose end pose is free under a ``FootprintChecker`` with ``planner_margin_m``
+    and whose whole sweep keeps the controller's margin; at least ``preferred_m`` when possible
+    (room to turn), never more than ``max_m``. None if no such move exists.
+    """
+    from robot.nav.collision import FootprintChecker
+
+    field = ObstacleField.from_any(obstacles)
+    if field is None:
+        return straight_path(pose, -preferred_m)
+    checker = FootprintChecker(field.lethal, field.resolution, field.origin, params,
+                               margin_m=planner_margin_m)
+    steps = np.arange(0.05, max_m + 1e-9, 0.05)
+    found: list[Path] = []
+    for d in steps:
+        for sign in (-1.0, 1.0):
+            c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+            x, y = pose.x + sign * d * c, pose.y + sign * d * s
+            if checker.collides(x, y, pose.yaw):
+                continue
+            path = straight_path(pose, sign * d)
+            if path_is_free(path, field, params):
+                found.append(path)
+        if found and d >= preferred_m - 1e-9:
+            break
+    if not found:
+        return None
+    return found[-1] if len(found) > 0 and abs(found[-1].length_m) >= preferred_m - 1e-9 else found[0]
