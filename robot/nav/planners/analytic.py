@@ -96,8 +96,8 @@ def segments_to_rows(start: tuple[float, float, float], segs: list[Segment], res
 
 
 @njit(cache=True, nogil=True)
-def _segments_free(x, y, yaw, segs, res, reach, o_x, o_y, o_yaw, prefix, dist, inv_res, cbins, csub, runs,
-                   offs, free_d, hit_d, outside, discs, disc_d):
+def _segments_free(x, y, yaw, segs, res, reach, skip_last, o_x, o_y, o_yaw, prefix, dist, inv_res, cbins,
+                   csub, runs, offs, free_d, hit_d, outside, discs, disc_d):
     """True when the footprint stays clear along the segments (sampled as segments_to_rows does)."""
     co = math.cos(o_yaw)
     so = math.sin(o_yaw)
@@ -125,6 +125,8 @@ def _segments_free(x, y, yaw, segs, res, reach, o_x, o_y, o_yaw, prefix, dist, i
             py = y + s * rx + c * ry
             dx = px - o_x
             dy = py - o_y
+            if skip_last and k == segs.shape[0] - 1 and i == n:
+                break
             if pose_collides(prefix, dist, co * dx + so * dy, -so * dx + co * dy, yaw + th - o_yaw, inv_res,
                              cbins, csub, runs, offs, free_d, hit_d, outside, discs, disc_d):
                 return False
@@ -135,14 +137,17 @@ def _segments_free(x, y, yaw, segs, res, reach, o_x, o_y, o_yaw, prefix, dist, i
     return True
 
 
-def segments_free(start: tuple[float, float, float], segs: list[Segment], checker: FootprintChecker) -> bool:
-    """Collision-free check of a segment list without building its rows (fast rejection)."""
+def segments_free(start: tuple[float, float, float], segs: list[Segment], checker: FootprintChecker,
+                  skip_last: bool = False) -> bool:
+    """Collision-free check of a segment list without building its rows (fast rejection).
+
+    ``skip_last`` leaves the final pose out (the caller checks it, e.g. a goal, with another checker)."""
     if not segs:
-        return not checker.collides(*start)
+        return skip_last or not checker.collides(*start)
     arr = np.asarray(segs, dtype=float).reshape(-1, 3)
     o = checker.origin
     return bool(_segments_free(start[0], start[1], start[2], arr, checker.resolution, checker.circumscribed_m,
-                               o.x, o.y, o.yaw, *checker.kernel_args))
+                               skip_last, o.x, o.y, o.yaw, *checker.kernel_args))
 
 
 def reeds_shepp_candidates(start: tuple[float, float, float], goal: tuple[float, float, float],

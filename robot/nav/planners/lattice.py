@@ -226,8 +226,11 @@ class _Prepared:
     def __init__(self, pmap: PlanningMap, params: RobotParams, cfg: LatticeConfig) -> None:
         self.pmap = pmap
         res = pmap.resolution
-        # margin: primitives move footprint points at most one cell between samples
+        # swept checks: primitives move footprint points at most one cell between samples, so half a
+        # cell of margin covers the area between samples; poses themselves (start, goal) are
+        # checked without margin.
         self.checker = FootprintChecker(pmap.lethal, res, Pose2D(), params, margin_m=0.5 * res)
+        self.strict = FootprintChecker(pmap.lethal, res, Pose2D(), params)
         self.prims: PrimitiveSet = build_primitives(params, res, cfg.heading_bins, cfg.step_m, cfg.arc_bins,
                                                     cfg.pivot_bins, cfg.allow_reverse)
         h, w = pmap.lethal.shape
@@ -312,7 +315,7 @@ class LatticePlanner:
                 path.plan_time_s = stats["time_s"]
             return PlanResult(path, reason, stats)
 
-        ch = prep.checker
+        ch = prep.strict
         s = to_grid(start)
         g_final = to_grid(goal)
         if ch.collides(*s):
@@ -328,15 +331,15 @@ class LatticePlanner:
             approach_rows = segments_to_rows(g, [(dirn, dirn * cfg.approach_m, 0.0)], prep.pmap.resolution,
                                              self.params)
             approach_rows[-1, :3] = g_final
-            if ch.collides(*g) or ch.any_collision(approach_rows):
+            if ch.collides(*g) or prep.checker.any_collision(approach_rows[1:-1]):
                 return done(None, GOAL_IN_COLLISION)
 
         rows = self._search(prep, s, g, float(start_steering_rad), t0, clock, time_budget_s, stats)
         if isinstance(rows, str):
             return done(None, rows)
         if cfg.smooth:
-            rows = smooth_path(rows, ch, self.cost, self.params, cfg.rs_radius_m, prep.pmap.resolution,
-                               float(start_steering_rad))
+            rows = smooth_path(rows, prep.checker, self.cost, self.params, cfg.rs_radius_m,
+                               prep.pmap.resolution, float(start_steering_rad))
         info: dict[str, float] = {}
         if approach_rows is not None:
             info["approach_start_index"] = float(len(rows) - 1)
@@ -469,13 +472,13 @@ class LatticePlanner:
             segs = cands[i]
             if not segs:
                 return np.array([[*p0, 0.0], [*g, 0.0]])
-            if not segments_free(p0, segs, prep.checker):
+            if not segments_free(p0, segs, prep.checker, skip_last=True):
                 continue
             rows = segments_to_rows(p0, segs, prep.pmap.resolution, self.params)
             end_err = math.hypot(rows[-1, 0] - g[0], rows[-1, 1] - g[1])
             if end_err > 0.02:
                 continue  # numerically bad word
             rows[-1, :3] = g
-            if not prep.checker.any_collision(rows):
+            if not prep.checker.any_collision(rows[:-1]):  # the goal itself passed the strict check
                 return rows
         return None

@@ -68,11 +68,11 @@ def smooth_path(rows: np.ndarray, checker: FootprintChecker, cost: CostModel, pa
                 c = cost.sequence_cost(segs, phi_i, gear_i, params)[0]
                 if c < old - 1e-6 and (best is None or c < best[0]):
                     best = (c, segs)
-            if best is not None and segments_free(p0, best[1], checker):
+            if best is not None and segments_free(p0, best[1], checker, skip_last=True):
                 new = segments_to_rows(p0, best[1], resolution, params)
                 if math.hypot(new[-1, 0] - p1[0], new[-1, 1] - p1[1]) < 0.02:
                     new[-1, :3] = p1
-                    if not checker.any_collision(new):
+                    if not checker.any_collision(new[:-1]):  # row j is already on the path
                         out.append(new[1:])
                         i = j
                         jumped = True
