@@ -74,6 +74,8 @@ class AmclConfig:
     recovery_alpha_slow: float = 0.001  # 0 disables augmented MCL (ROS default); thesis enabled it
     recovery_alpha_fast: float = 0.1
     estimate_from: str = "best_cluster"  # or "weighted_mean"
+    # Below this weight share of the best cluster the reported covariance is the whole cloud's.
+    ambiguous_cluster_share: float = 0.9
     initial_covariance: tuple[float, float, float] = (0.25, 0.25, (math.pi / 12) ** 2)  # ROS defaults
 
     def __post_init__(self) -> None:
@@ -106,7 +108,7 @@ class AmclEstimate:
     """The filter's output for one scan."""
 
     pose: Pose2D  # base_link in the map frame
-    covariance: np.ndarray  # 3x3 over (x, y, yaw)
+    covariance: np.ndarray  # 3x3 over (x, y, yaw): the best cluster's, or the whole cloud's if ambiguous
     particles: np.ndarray  # (N, 3) current particle cloud (after resampling)
     weights: np.ndarray  # (N,) normalised weights of ``particles``
     score: float  # 0..1: mean fit of the beams at ``pose`` (1 = every beam on a mapped obstacle)
@@ -281,6 +283,10 @@ class Amcl:
         c = self.config
         if c.estimate_from == "best_cluster":
             mean, cov, share = best_cluster_estimate(self.particles, w, c.kld_bin_xy, c.kld_bin_yaw)
+            if share < c.ambiguous_cluster_share:
+                # Several hypotheses: the pose is the heaviest one's, but the covariance is the whole
+                # cloud's, so nobody mistakes a tight but uncertain cluster for a localized robot.
+                cov = weighted_mean_and_cov(self.particles, w)[1]
         else:
             (mean, cov), share = weighted_mean_and_cov(self.particles, w), 1.0
         self._cluster_weight = share

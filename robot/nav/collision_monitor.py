@@ -1,0 +1,226 @@
+"""Collision monitor: the last check between any planner or controller and the drives.
+
+Independent of maps, costmaps and localization, it looks only at the raw scan points (in
+base_link) and the commanded twist (v, w), as Nav2's collision monitor does:
+
+- Stop zone: the real footprint (chassis and fork tines, ``robot.footprint``), grown by
+  ``stop_margin_m``, swept along the commanded arc for the time the robot needs to come to a
+  standstill (reaction time plus braking at ``decel_mps2`` / ``yaw_decel_rad_s2``). So the zone
+  grows with speed and lies where the robot is going: ahead when driving forward, behind when
+  reversing, a sector around base_link when pivoting. A scan point inside it means the robot
+  could not stop in time at this speed: the command is scaled down (curvature kept) to the
+  fastest of a few candidate speeds whose own stop zone is clear ("slow"), or zeroed ("stop").
+- Slow zone: the footprint grown by ``slow_margin_m``, swept further (``slow_horizon_s`` more):
+  something there caps the speed at ``slow_speed_mps`` / ``slow_yaw_rate_rad_s`` ("slow").
+- Stale data: no scan, or the newest one older than ``scan_timeout_s``: stop ("stale_scan").
+- Reversing into the laser's blind area (the LMS100 sees 270 deg from the front, not behind the
+  chassis): the reverse speed is capped at ``blind_reverse_speed_mps`` ("slow").
+
+``limit`` returns ``(v, w, action)``; ``action`` is a ``str`` ("none", "slow", "stop",
+"stale_scan") that also carries ``.reason``, a sentence for logs and the operator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from robot.footprint import footprint_parts
+from robot.messages import LaserScan
+from robot.params import DEFAULT_PARAMS, RobotParams
+
+NONE, SLOW, STOP, STALE = "none", "slow", "stop", "stale_scan"
+
+
+class MonitorAction(str):
+    """One of "none", "slow", "stop", "stale_scan", with a human-readable ``reason``."""
+
+    reason: str
+
+    def __new__(cls, kind: str, reason: str = "") -> MonitorAction:
+        if kind not in (NONE, SLOW, STOP, STALE):
+            raise ValueError(f"unknown monitor action {kind!r}")
+        obj = super().__new__(cls, kind)
+        obj.reason = reason
+        return obj
+
+
+class Limit(NamedTuple):
+    v: float
+    w: float
+    action: MonitorAction
+
+
+@dataclass(frozen=True)
+class CollisionMonitorConfig:
+    stop_margin_m: float = 0.05  # around the footprint, at any speed
+    slow_margin_m: float = 0.25
+    reaction_time_s: float = 0.25  # scan age + control period + drive latency
+    decel_mps2: float = 0.5  # braking the monitor may count on (the robot's planned deceleration)
+    yaw_decel_rad_s2: float = 1.0
+    slow_horizon_s: float = 1.5  # the slow zone reaches this much travel time beyond the stop zone
+    slow_speed_mps: float = 0.2
+    slow_yaw_rate_rad_s: float = 0.3
+    min_points: int = 2  # points needed inside a zone (a single spurious return is ignored)
+    scan_timeout_s: float = 0.3
+    blind_reverse_speed_mps: float = 0.2  # cap when reversing where no scan looks; inf disables
+    sweep_step_m: float = 0.05  # spacing of the sampled poses along the arc (at the footprint rim)
+    speed_candidates: tuple[float, ...] = (0.75, 0.5, 0.35, 0.25, 0.15, 0.1)
+
+    def __post_init__(self) -> None:
+        for name in ("stop_margin_m", "slow_margin_m", "reaction_time_s", "slow_horizon_s",
+                     "slow_speed_mps", "slow_yaw_rate_rad_s", "blind_reverse_speed_mps"):
+            val = getattr(self, name)
+            if not val >= 0 or math.isnan(val):
+                raise ValueError(f"collision monitor {name} must be >= 0, got {val!r}")
+        for name in ("decel_mps2", "yaw_decel_rad_s2", "scan_timeout_s", "sweep_step_m"):
+            val = getattr(self, name)
+            if not (val > 0 and math.isfinite(val)):
+                raise ValueError(f"collision monitor {name} must be positive and finite, got {val!r}")
+        if self.slow_margin_m < self.stop_margin_m:
+            raise ValueError("slow_margin_m must be at least stop_margin_m")
+        if self.min_points < 1:
+            raise ValueError("min_points must be >= 1")
+        if not all(0 < s < 1 for s in self.speed_candidates):
+            raise ValueError("speed_candidates must be fractions in (0, 1)")
+
+
+class CollisionMonitor:
+    """Limits a commanded twist from raw scans; see the module docstring."""
+
+    def __init__(self, params: RobotParams = DEFAULT_PARAMS,
+                 config: CollisionMonitorConfig | None = None) -> None:
+        self.params = params
+        self.config = config or CollisionMonitorConfig()
+        parts = footprint_parts(params)
+        # Axis-aligned boxes in base_link: (x0, x1, y0, y1) per part.
+        self._boxes = np.array([[p[:, 0].min(), p[:, 0].max(), p[:, 1].min(), p[:, 1].max()] for p in parts])
+        self._rim = float(max(np.hypot(p[:, 0], p[:, 1]).max() for p in parts))
+
+    # --- zones ---------------------------------------------------------------------------
+    def stop_time(self, v: float, w: float) -> float:
+        c = self.config
+        return c.reaction_time_s + max(abs(v) / c.decel_mps2, abs(w) / c.yaw_decel_rad_s2)
+
+    def _sweep_poses(self, v: float, w: float, t0: float, t1: float) -> np.ndarray:
+        """(K, 3) poses of base_link along the arc (v, w) at times in [t0, t1], from the origin.
+
+        The pose at t = 0 itself is left out: what the footprint already overlaps but moves away
+        from (a wall just behind the chassis when driving forward) must not block the motion.
+        """
+        travel = (abs(v) + abs(w) * self._rim) * (t1 - t0)  # rim distance covered
+        k = max(1, math.ceil(travel / self.config.sweep_step_m))
+        t = np.linspace(t0, t1, k + 1)
+        if t0 == 0.0:
+            t = t[1:]
+        th = w * t
+        if abs(w) < 1e-9:
+            x, y = v * t, np.zeros_like(t)
+        else:
+            r = v / w
+            x, y = r * np.sin(th), r * (1.0 - np.cos(th))
+        return np.column_stack([x, y, th])
+
+    def points_in_zone(self, points: np.ndarray, v: float, w: float, t0: float, t1: float,
+                       margin: float) -> np.ndarray:
+        """Which (N, 2) base_link points the footprint grown by ``margin`` sweeps over in (t0, t1]."""
+        if len(points) == 0:
+            return np.zeros(0, dtype=bool)
+        poses = self._sweep_poses(v, w, t0, t1)
+        # Cheap pre-filter: only points near the swept path can be inside.
+        reach = self._rim + margin + self.config.sweep_step_m
+        d = np.hypot(points[:, None, 0] - poses[None, :, 0],
+                     points[:, None, 1] - poses[None, :, 1]).min(axis=1)
+        near = np.flatnonzero(d <= reach)
+        inside = np.zeros(len(points), dtype=bool)
+        if len(near) == 0:
+            return inside
+        p = points[near]
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        dx = p[:, None, 0] - poses[None, :, 0]
+        dy = p[:, None, 1] - poses[None, :, 1]
+        lx = c[None, :] * dx + s[None, :] * dy  # (P, K) in each sampled pose's frame
+        ly = -s[None, :] * dx + c[None, :] * dy
+        hit = np.zeros(lx.shape, dtype=bool)
+        for x0, x1, y0, y1 in self._boxes:
+            hit |= (lx >= x0 - margin) & (lx <= x1 + margin) & (ly >= y0 - margin) & (ly <= y1 + margin)
+        inside[near] = hit.any(axis=1)
+        return inside
+
+    # --- the check -----------------------------------------------------------------------
+    def limit(self, v: float, w: float, scan: LaserScan | Sequence[LaserScan] | None, now: float) -> Limit:
+        """The twist to send instead of (v, w), and why."""
+        if not (math.isfinite(v) and math.isfinite(w) and math.isfinite(now)):
+            raise ValueError("collision monitor needs finite v, w and now")
+        c = self.config
+        scans = [] if scan is None else ([scan] if isinstance(scan, LaserScan) else list(scan))
+        for sc in scans:
+            if not isinstance(sc, LaserScan):
+                raise ValueError(f"scan must be a robot.messages.LaserScan, got {type(sc).__name__}")
+        if not scans:
+            return Limit(0.0, 0.0, MonitorAction(STALE, "no scan received"))
+        for sc in scans:
+            age = now - sc.stamp
+            if age > c.scan_timeout_s:
+                return Limit(0.0, 0.0, MonitorAction(
+                    STALE, f"{sc.frame_id} scan is {age:.2f} s old (timeout {c.scan_timeout_s:.2f} s)"))
+        if v == 0.0 and w == 0.0:
+            return Limit(0.0, 0.0, MonitorAction(NONE, "standing"))
+        points = np.vstack([sc.points_in_base() for sc in scans])
+
+        def stop_clear(sv: float, sw: float) -> tuple[bool, int]:
+            n = int(self.points_in_zone(points, sv, sw, 0.0, self.stop_time(sv, sw), c.stop_margin_m).sum())
+            return n < c.min_points, n
+
+        clear, n_stop = stop_clear(v, w)
+        if not clear:
+            cap = self._slow_scale(v, w)
+            for frac in sorted((f for f in c.speed_candidates if f <= cap), reverse=True):
+                if stop_clear(v * frac, w * frac)[0]:
+                    return Limit(v * frac, w * frac, MonitorAction(
+                        SLOW, f"{n_stop} scan points within stopping distance at this speed; "
+                              f"speed cut to {frac:.0%}"))
+            return Limit(0.0, 0.0, MonitorAction(STOP, f"{n_stop} scan points in the stop zone "
+                                                       f"(footprint + {c.stop_margin_m:.2f} m, swept)"))
+        # Slow zone: where the robot would be from the moment it could stand still onwards.
+        t_stop = self.stop_time(v, w)
+        n_slow = int(self.points_in_zone(points, v, w, t_stop, t_stop + c.slow_horizon_s,
+                                         c.slow_margin_m).sum())
+        if n_slow >= c.min_points:
+            f = self._slow_scale(v, w)
+            if f < 1.0:
+                return Limit(v * f, w * f, MonitorAction(SLOW, f"{n_slow} scan points in the slow zone"))
+        if v < 0 and abs(v) > c.blind_reverse_speed_mps and not self._sees_behind(scans):
+            f = c.blind_reverse_speed_mps / abs(v)
+            return Limit(v * f, w * f,
+                         MonitorAction(SLOW, "reversing where no scan looks (behind the chassis)"))
+        return Limit(v, w, MonitorAction(NONE, "clear"))
+
+    def _slow_scale(self, v: float, w: float) -> float:
+        c = self.config
+        f = 1.0
+        if abs(v) > c.slow_speed_mps:
+            f = min(f, c.slow_speed_mps / abs(v))
+        if abs(w) > c.slow_yaw_rate_rad_s:
+            f = min(f, c.slow_yaw_rate_rad_s / abs(w))
+        return f
+
+    def _sees_behind(self, scans: list[LaserScan]) -> bool:
+        """Does any scan have a beam pointing straight back past the chassis' rear edge?"""
+        rear_x = float(self._boxes[:, 0].min())
+        for sc in scans:
+            sp = sc.sensor_pose
+            if sp.x > rear_x:  # the sensor sits ahead of the rear edge: it must look backwards
+                bearing = math.atan2(0.0 - sp.y, rear_x - 0.5 - sp.x) - sp.yaw
+                rel = bearing - sc.angle_min
+                a = math.atan2(math.sin(rel), math.cos(rel)) % (2 * math.pi)
+                span = sc.angle_increment * (len(sc.ranges) - 1)
+                if a <= span:
+                    return True
+            else:
+                return True
+        return False
