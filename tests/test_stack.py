@@ -173,9 +173,23 @@ def test_lift_and_initial_pose(room):
     stack.close()
 
 
-def test_driving_into_an_unknown_obstacle_is_a_collision(room):
-    stack = make_stack(room, obstacles=(BoxObstacle(3.5, 2.0, 0.4, 1.0),))
+def test_the_collision_monitor_stops_teleop_before_an_unknown_obstacle(room):
+    box = BoxObstacle(4.5, 2.0, 0.4, 1.0)  # not on the map; its near face at x = 4.3
+    stack = make_stack(room, obstacles=(box,))
+    run(stack, 8.0, teleop=(0.4, 0.0))
+    s = stack.state()
+    assert not stack.sim_collision()
+    assert abs(s.v) < 0.01  # held, although the operator keeps pushing
+    tips = s.sim_truth.x + stack.params.tine_x_m[1]
+    assert 0.0 < 4.3 - tips < 0.6
+    stack.close()
+
+
+def test_reversing_blind_into_an_unknown_obstacle_is_a_collision(room):
+    """No sensor looks behind the chassis (as on the thesis' robot): the simulator sees the hit."""
+    stack = make_stack(room, obstacles=(BoxObstacle(0.6, 2.0, 0.4, 1.0),))
     assert not stack.state().collision
-    run(stack, 5.0, teleop=(0.4, 0.0))
+    run(stack, 6.0, teleop=(-0.3, 0.0))
     assert stack.sim_collision()
+    assert stack.state().sim_truth.x - 0.85 < 0.8 + 0.05  # the rear reached the box's face
     stack.close()

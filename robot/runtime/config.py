@@ -67,7 +67,7 @@ class RuntimeConfig:
     seed: int = 0
     sensor: str = "laser"  # "laser" | "depth"
     planner: str = "lattice"
-    controller: str = "mppi"
+    controller: str = "rpp"
     control_rate_hz: float = 20.0
     obstacles: tuple[Obstacle, ...] = ()  # true world only
     start_pose: Pose2D | None = None  # true start in simulation; None: the map's ``start`` station

@@ -49,6 +49,14 @@ def steering_alignment_factor(error_rad: float) -> float:
     return min(max((c - math.cos(ALIGN_STOP_RAD)) / (1.0 - math.cos(ALIGN_STOP_RAD)), 0.0), 1.0)
 
 
+def _scale_factor(v: float, w: float, v2: float, w2: float) -> float:
+    """How much of the twist (v, w) the limited twist (v2, w2) keeps, in [0, 1]."""
+    n2 = v * v + w * w
+    if n2 < 1e-18:
+        return 1.0
+    return min(max((v * v2 + w * w2) / n2, 0.0), 1.0)
+
+
 @dataclass
 class _Teleop:
     v: float
@@ -214,14 +222,20 @@ class RobotStack:
         return WheelCommand(0.0, fb.steering_angle_rad)
 
     def _teleop_command(self, now: float, fb: DriveFeedback) -> WheelCommand:
-        """Operator twist -> collision monitor -> wheel, slowed while the wheel still swings."""
+        """Operator twist -> robot limits -> collision monitor -> wheel, slowed while the wheel swings.
+
+        The monitor judges the twist the robot can actually drive (after the limits), so an
+        over-fast request is clamped, not refused.
+        """
         assert self._teleop is not None
-        v, w = self._teleop.v, self._teleop.w
-        if self.collision_monitor is not None:
-            v, w, _ = self.collision_monitor.limit(v, w, self._last_scan, now)
-        cmd = twist_to_limited_wheel(v, w, self.params, fb.steering_angle_rad)
-        factor = steering_alignment_factor(cmd.steering_rad - fb.steering_angle_rad)
-        return WheelCommand(cmd.speed_mps * factor, cmd.steering_rad)
+        cmd = twist_to_limited_wheel(self._teleop.v, self._teleop.w, self.params, fb.steering_angle_rad)
+        speed = cmd.speed_mps
+        if self.collision_monitor is not None and speed != 0.0:
+            v, w = wheel_to_twist(speed, cmd.steering_rad, self.params)
+            v2, w2, _ = self.collision_monitor.limit(v, w, self._last_scan, now)
+            speed *= _scale_factor(v, w, v2, w2)
+        speed *= steering_alignment_factor(cmd.steering_rad - fb.steering_angle_rad)
+        return WheelCommand(speed, cmd.steering_rad)
 
     def _command(self, cmd: WheelCommand | None, fb: DriveFeedback) -> None:
         if cmd is None:

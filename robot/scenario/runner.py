@@ -30,7 +30,7 @@ from robot.scenario.scenario import Scenario
 
 OUTCOMES = ("succeeded", "collision", "goal_not_reached", "timeout")
 DEFAULT_PLANNER = "lattice"
-DEFAULT_CONTROLLER = "mppi"
+DEFAULT_CONTROLLER = "rpp"
 SETTLE_S = 1.0  # after "succeeded", the robot stands still this long before the truth is judged
 
 
