@@ -116,7 +116,9 @@ class World:
         self.occupied_threshold = occupied_threshold
         self.unknown_is_occupied = unknown_is_occupied
         self._wall_mask = grid.occupied_mask(occupied_threshold, unknown_is_occupied)
-        self._radius_for: RobotParams | None = None
+        self._parts_params: RobotParams | None = None
+        self._parts: list[np.ndarray] = []
+        self._circles: list[tuple[float, float, float]] = []
         self._radius = 0.0
         self._rebuild_truth()
 
@@ -164,42 +166,43 @@ class World:
     def footprint_polygons(self, pose: Pose2D, params: RobotParams = DEFAULT_PARAMS) -> list[np.ndarray]:
         return [pose.transform_points(p) for p in footprint_parts(params)]
 
-    def colliding_obstacles(self, pose: Pose2D, params: RobotParams = DEFAULT_PARAMS) -> list[Obstacle]:
-        """Obstacles the footprint at ``pose`` touches or overlaps (exact polygon tests)."""
+    def _obstacle_hits(self, part: np.ndarray) -> list[Obstacle]:
         hits: list[Obstacle] = []
-        parts = self.footprint_polygons(pose, params)
         for ob in self.obstacles:
             if isinstance(ob, Box):
-                poly = ob.polygon()
-                if any(_polygons_overlap(p, poly) for p in parts):
+                if _polygons_overlap(part, ob.polygon()):
                     hits.append(ob)
-            elif any(_polygon_circle_overlap(p, ob.x, ob.y, ob.radius) for p in parts):
+            elif _polygon_circle_overlap(part, ob.x, ob.y, ob.radius):
                 hits.append(ob)
         return hits
 
+    def _cell_hits(self, part: np.ndarray) -> np.ndarray:
+        """(col, row) of occupied map cells overlapping one convex part (map frame), (N, 2)."""
+        g = self.grid
+        gx, gy = g.world_to_grid_frame(part[:, 0], part[:, 1])
+        c0 = max(math.floor(gx.min() / g.resolution), 0)
+        c1 = min(math.floor(gx.max() / g.resolution) + 1, g.width)
+        r0 = max(math.floor(gy.min() / g.resolution), 0)
+        r1 = min(math.floor(gy.max() / g.resolution) + 1, g.height)
+        if c0 >= c1 or r0 >= r1:
+            return np.zeros((0, 2), dtype=np.int64)
+        rows, cols = np.nonzero(self._wall_mask[r0:r1, c0:c1])
+        if rows.size == 0:
+            return np.zeros((0, 2), dtype=np.int64)
+        cols = cols + c0
+        rows = rows + r0
+        lo = np.column_stack([cols, rows]).astype(float) * g.resolution
+        hit = _squares_overlap_polygon(lo, g.resolution, np.column_stack([gx, gy]))
+        return np.column_stack([cols[hit], rows[hit]])
+
+    def colliding_obstacles(self, pose: Pose2D, params: RobotParams = DEFAULT_PARAMS) -> list[Obstacle]:
+        """Obstacles the footprint at ``pose`` touches or overlaps (exact polygon tests)."""
+        parts = self.footprint_polygons(pose, params)
+        return [ob for ob in self.obstacles if any(ob in self._obstacle_hits(p) for p in parts)]
+
     def colliding_cells(self, pose: Pose2D, params: RobotParams = DEFAULT_PARAMS) -> np.ndarray:
         """(col, row) of the map's occupied cells the footprint overlaps, shape (N, 2)."""
-        g = self.grid
-        found = []
-        for part in self.footprint_polygons(pose, params):
-            gx, gy = g.world_to_grid_frame(part[:, 0], part[:, 1])
-            local = np.column_stack([gx, gy])  # the part in the grid's own frame
-            c0 = max(math.floor(gx.min() / g.resolution), 0)
-            c1 = min(math.floor(gx.max() / g.resolution) + 1, g.width)
-            r0 = max(math.floor(gy.min() / g.resolution), 0)
-            r1 = min(math.floor(gy.max() / g.resolution) + 1, g.height)
-            if c0 >= c1 or r0 >= r1:
-                continue
-            rows, cols = np.nonzero(self._wall_mask[r0:r1, c0:c1])
-            if rows.size == 0:
-                continue
-            cols = cols + c0
-            rows = rows + r0
-            lo = np.column_stack([cols, rows]).astype(float) * g.resolution
-            hit = _squares_overlap_polygon(lo, g.resolution, local)
-            found.append(np.column_stack([cols[hit], rows[hit]]))
-        if not found:
-            return np.zeros((0, 2), dtype=np.int64)
+        found = [self._cell_hits(p) for p in self.footprint_polygons(pose, params)]
         return np.unique(np.vstack(found), axis=0)
 
     def clearance_at(self, x: float, y: float) -> float:
@@ -212,14 +215,36 @@ class World:
             return 0.0
         return float(self._clearance[row, col])
 
+    def _parts_for(self, params: RobotParams) -> tuple[list[np.ndarray], list[tuple[float, float, float]]]:
+        if self._parts_params is not params:
+            parts = footprint_parts(params)
+            circles = []
+            for p in parts:
+                cx, cy = p.mean(axis=0)
+                circles.append((float(cx), float(cy), float(np.hypot(p[:, 0] - cx, p[:, 1] - cy).max())))
+            self._parts_params, self._parts, self._circles = params, parts, circles
+            self._radius = circumscribed_radius(params)
+        return self._parts, self._circles
+
     def in_collision(self, pose: Pose2D, params: RobotParams = DEFAULT_PARAMS) -> bool:
-        """Does the full footprint at ``pose`` touch a wall cell or an obstacle?"""
+        """Does the full footprint at ``pose`` touch a wall cell or an obstacle?
+
+        The distance field rules out most poses cheaply (first the whole footprint's
+        circumscribed circle, then each part's); only parts near something get the exact tests.
+        """
         margin = 2.0 * self.grid.resolution
-        if self._radius_for is not params:
-            self._radius_for, self._radius = params, circumscribed_radius(params)
+        parts, circles = self._parts_for(params)
         if self.clearance_at(pose.x, pose.y) > self._radius + margin:
-            return False  # nothing within the footprint's circumscribed circle
-        return bool(self.colliding_obstacles(pose, params)) or len(self.colliding_cells(pose, params)) > 0
+            return False
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        for part, (cx, cy, r) in zip(parts, circles, strict=True):
+            wx, wy = pose.x + c * cx - s * cy, pose.y + s * cx + c * cy
+            if self.clearance_at(wx, wy) > r + margin:
+                continue
+            world_part = pose.transform_points(part)
+            if self._obstacle_hits(world_part) or len(self._cell_hits(world_part)) > 0:
+                return True
+        return False
 
 
 def make_hall_grid(resolution: float = 0.05) -> OccupancyGrid:
