@@ -120,6 +120,7 @@ class DriveMaster:
         if self.network is not None:
             return
         network = canopen.Network(self.config.bus.open())
+        network.NOTIFIER_CYCLE = 0.1  # a prompt shutdown; reception itself is event driven
         network.connect()
         self.network = network
         classes = {"traction": TractionDrive, "steering": SteeringDrive, "lift": LiftDrive}
