@@ -64,6 +64,18 @@ def test_straight_shows_the_four_percent_wheel_radius_error(capsys):
     assert abs(good["relative_error"]) < 0.01
 
 
+def test_repeated_square_prints_a_thesis_table(capsys):
+    r = run_json(capsys, "square", "--side", "2", "--repeat", "2", "--seed", "5")
+    assert [run["seed"] for run in r["runs"]] == [5, 6]
+    xs = [run["deviation_x_m"] for run in r["runs"]]
+    assert r["deviation_x_m"] == pytest.approx(sum(xs) / 2)
+    assert r["runs"][0]["deviation_x_m"] != r["runs"][1]["deviation_x_m"]  # the seeds differ
+    assert main(["sim", "square", "--side", "2", "--repeat", "2", "--ideal"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "Deviation phi [rad]" in lines[1]
+    assert lines[2].strip().startswith("1.") and lines[3].strip().startswith("2.")
+
+
 def test_text_output_and_bad_input(capsys):
     assert main(["sim", "square", "--side", "2", "--ideal"]) == 0
     out = capsys.readouterr().out

@@ -19,6 +19,8 @@ def _parser() -> argparse.ArgumentParser:
     sq.add_argument("--side", type=float, default=4.0, help="side length (m), default 4")
     sq.add_argument("--laps", type=int, default=1, help="laps of the square, default 1")
     sq.add_argument("--cw", action="store_true", help="drive clockwise (default counter-clockwise)")
+    sq.add_argument("--repeat", type=int, default=1,
+                    help="repeat with seeds seed, seed+1, ... and print a table like the thesis' 6.1/6.2")
     st = sub.add_parser("straight", help="drive straight by odometry, compare with the true distance")
     st.add_argument("--distance", type=float, default=5.0, help="distance (m), default 5")
     for sp in (sq, st):
@@ -55,12 +57,32 @@ def _print_straight(r: dict) -> None:
     print(f"simulated {r['sim_time_s']:.1f} s in {r['wall_time_s']:.2f} s; collided: {r['collided']}")
 
 
+def _print_table(rows: list[dict]) -> None:
+    print(f"{'Test':>4}  {'Deviation x [m]':>16}{'Deviation y [m]':>16}{'Deviation phi [rad]':>20}")
+    for i, r in enumerate(rows, 1):
+        dx, dy, dyaw = r["deviation_x_m"], r["deviation_y_m"], r["deviation_yaw_rad"]
+        print(f"{i:>3}.  {dx:>+16.3f}{dy:>+16.3f}{dyaw:>+20.3f}")
+
+
+def _repeat_square(args: argparse.Namespace) -> dict:
+    if not 1 <= args.repeat <= 20:
+        raise ValueError(f"--repeat must be 1 to 20, got {args.repeat}")
+    rows = [run_square(args.side, args.laps, args.wheel_radius, args.steer_offset_deg, args.seed + k,
+                       clockwise=args.cw, ideal=args.ideal) for k in range(args.repeat)]
+    if len(rows) == 1:
+        return rows[0]
+    keys = ("deviation_x_m", "deviation_y_m", "deviation_yaw_rad")
+    summary = {k: v for k, v in rows[0].items() if k not in (*keys, "odometry_pose", "true_pose", "seed")}
+    summary.update({k: sum(r[k] for r in rows) / len(rows) for k in keys})  # means over the runs
+    summary["runs"] = rows
+    return summary
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.experiment == "square":
-            result = run_square(args.side, args.laps, args.wheel_radius, args.steer_offset_deg, args.seed,
-                                clockwise=args.cw, ideal=args.ideal)
+            result = _repeat_square(args)
         else:
             result = run_straight(args.distance, args.wheel_radius, args.steer_offset_deg, args.seed,
                                   ideal=args.ideal)
@@ -69,6 +91,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.json:
         print(json.dumps(result, allow_nan=False))
+    elif args.experiment == "square" and "runs" in result:
+        print(f"square {args.side} m x {args.laps} lap(s), wheel radius configured "
+              f"{result['configured_wheel_radius_m']} m (true {result['true_wheel_radius_m']} m), "
+              f"steering offset {args.steer_offset_deg} deg, "
+              f"seeds {args.seed}..{args.seed + args.repeat - 1}")
+        _print_table(result["runs"])
     elif args.experiment == "square":
         _print_square(result)
     else:
