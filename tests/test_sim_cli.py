@@ -76,6 +76,21 @@ def test_repeated_square_prints_a_thesis_table(capsys):
     assert lines[2].strip().startswith("1.") and lines[3].strip().startswith("2.")
 
 
+def test_straight_in_a_map_file_like_the_thesis_corridor(capsys):
+    """The thesis' wall test was in the institute corridor: drive it on the map drawn from the thesis."""
+    import os
+
+    path = os.path.join(os.path.dirname(__file__), "..", "maps", "institute_floor.yaml")
+    if not os.path.exists(path):
+        pytest.skip("maps/institute_floor.yaml not drawn yet")
+    r = run_json(capsys, "straight", "--map", path, "--start", "corridor_east", "--distance", "6",
+                 "--wheel-radius", "0.060")
+    assert not r["collided"]
+    assert r["true_distance_m"] / r["odometry_distance_m"] == pytest.approx(0.0625 / 0.060, abs=0.006)
+    assert main(["sim", "straight", "--map", path, "--start", "nowhere"]) == 2
+    assert "no station 'nowhere'" in capsys.readouterr().err
+
+
 def test_text_output_and_bad_input(capsys):
     assert main(["sim", "square", "--side", "2", "--ideal"]) == 0
     out = capsys.readouterr().out

@@ -9,7 +9,9 @@ import argparse
 import json
 import sys
 
+from robot.geometry import Pose2D
 from robot.sim.experiments import run_square, run_straight
+from robot.sim.world import World
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -31,6 +33,8 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--seed", type=int, default=0, help="random seed of the simulated world")
         sp.add_argument("--ideal", action="store_true", help="no wheel slip or floor noise")
         sp.add_argument("--json", action="store_true", help="print one JSON object")
+        sp.add_argument("--map", default=None, help="ROS map YAML to drive in instead of the built-in hall")
+        sp.add_argument("--start", default="start", help="station of --map to start from (default: start)")
     return p
 
 
@@ -64,11 +68,26 @@ def _print_table(rows: list[dict]) -> None:
         print(f"{i:>3}.  {dx:>+16.3f}{dy:>+16.3f}{dyaw:>+20.3f}")
 
 
+def _world(args: argparse.Namespace) -> tuple[World | None, Pose2D | None]:
+    """The true world and start pose from ``--map``/``--start``, or (None, None) for the built-in hall."""
+    if args.map is None:
+        return None, None
+    from robot.mapfile import load_map
+
+    try:
+        bundle = load_map(args.map)
+        return World(bundle.grid), bundle.station(args.start)
+    except (OSError, KeyError) as exc:
+        raise ValueError(str(exc).strip("'\"")) from exc
+
+
 def _repeat_square(args: argparse.Namespace) -> dict:
     if not 1 <= args.repeat <= 20:
         raise ValueError(f"--repeat must be 1 to 20, got {args.repeat}")
+    world, start = _world(args)
     rows = [run_square(args.side, args.laps, args.wheel_radius, args.steer_offset_deg, args.seed + k,
-                       clockwise=args.cw, ideal=args.ideal) for k in range(args.repeat)]
+                       clockwise=args.cw, ideal=args.ideal, world=world, start=start)
+            for k in range(args.repeat)]
     if len(rows) == 1:
         return rows[0]
     keys = ("deviation_x_m", "deviation_y_m", "deviation_yaw_rad")
@@ -84,8 +103,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.experiment == "square":
             result = _repeat_square(args)
         else:
+            world, start = _world(args)
             result = run_straight(args.distance, args.wheel_radius, args.steer_offset_deg, args.seed,
-                                  ideal=args.ideal)
+                                  ideal=args.ideal, world=world, start=start)
     except ValueError as exc:
         print(f"forklift sim {args.experiment}: {exc}", file=sys.stderr)
         return 2

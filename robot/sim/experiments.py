@@ -67,17 +67,23 @@ def _deviation(odom: Pose2D, truth: Pose2D) -> dict[str, float]:
 
 def run_square(side_m: float = 4.0, laps: int = 1, wheel_radius_m: float | None = None,
                steer_offset_deg: float = 0.0, seed: int = 0, clockwise: bool = False,
-               ideal: bool = False) -> dict:
+               ideal: bool = False, world: World | None = None, start: Pose2D | None = None) -> dict:
     """UMBmark: drive the square by odometry; return the odometry's deviation from the truth.
 
     Both poses are in the start frame (odometry starts at zero there); deviation = odometry - truth.
+    ``world``/``start``: another map and start pose than the built-in hall (whether the square
+    fits is then the caller's business: ``collided`` tells).
     """
-    if not 0 < side_m <= MAX_SQUARE_SIDE_M:
-        raise ValueError(f"side must be in (0, {MAX_SQUARE_SIDE_M}] m for the built-in hall, got {side_m}")
+    limit = MAX_SQUARE_SIDE_M if world is None else 50.0
+    if not 0 < side_m <= limit:
+        where = " for the built-in hall" if world is None else ""
+        raise ValueError(f"side must be in (0, {limit}] m{where}, got {side_m}")
     if not 1 <= laps <= 20:
         raise ValueError(f"laps must be 1 to 20, got {laps}")
-    start = Pose2D(SQUARE_START.x, SQUARE_START.y + (side_m if clockwise else 0.0), SQUARE_START.yaw)
-    s = make_setup(start, wheel_radius_m, steer_offset_deg, seed, IDEAL if ideal else None, laser=False)
+    if start is None:
+        start = Pose2D(SQUARE_START.x, SQUARE_START.y + (side_m if clockwise else 0.0), SQUARE_START.yaw)
+    s = make_setup(start, wheel_radius_m, steer_offset_deg, seed, IDEAL if ideal else None, world=world,
+                   laser=False)
     wall0 = time.perf_counter()
     s.driver.square(side_m, laps, clockwise=clockwise)
     wall = time.perf_counter() - wall0
@@ -111,17 +117,21 @@ def front_range(scan, half_width_rad: float = math.radians(1.0)) -> float:
 
 
 def run_straight(distance_m: float = 5.0, wheel_radius_m: float | None = None,
-                 steer_offset_deg: float = 0.0, seed: int = 0, ideal: bool = False) -> dict:
+                 steer_offset_deg: float = 0.0, seed: int = 0, ideal: bool = False,
+                 world: World | None = None, start: Pose2D | None = None) -> dict:
     """The wall test: drive ``distance_m`` straight by odometry towards the hall's far wall.
 
     ``laser_distance_m`` is how the thesis measured it (range to the wall before minus after);
     it is null when the wall is beyond the laser's 8 m at the start.
     """
-    if not 0 < distance_m <= MAX_STRAIGHT_M:
-        raise ValueError(f"distance must be in (0, {MAX_STRAIGHT_M}] m for the built-in hall, "
-                         f"got {distance_m}")
-    start = Pose2D(min(8.0, HALL_FAR_WALL_X - 1.2 - 1.1 * distance_m), 0.0, 0.0)
-    s = make_setup(start, wheel_radius_m, steer_offset_deg, seed, IDEAL if ideal else None, laser=True)
+    limit = MAX_STRAIGHT_M if world is None else 100.0
+    if not 0 < distance_m <= limit:
+        where = " for the built-in hall" if world is None else ""
+        raise ValueError(f"distance must be in (0, {limit}] m{where}, got {distance_m}")
+    if start is None:
+        start = Pose2D(min(8.0, HALL_FAR_WALL_X - 1.2 - 1.1 * distance_m), 0.0, 0.0)
+    s = make_setup(start, wheel_radius_m, steer_offset_deg, seed, IDEAL if ideal else None, world=world,
+                   laser=True)
     s.driver.stop()  # a first scan, and the drives settled
     r0 = front_range(s.sim.latest_scan("laser"))
     wall0 = time.perf_counter()
