@@ -444,9 +444,10 @@ class SimulatedController:
             self.node.emcy.send(code, self._error_register, stamp_ms)
 
     # --- time ----------------------------------------------------------------------------
-    def step(self, t: float, dt: float) -> None:
+    def step(self, t: float, dt: float, step_model: bool = True) -> None:
         m = self.model
-        m.step(dt)
+        if step_model:
+            m.step(dt)
         now = t + dt
         if self._state == State.FAULT_REACTION_ACTIVE:
             still = abs(m.motor_rpm_true) < 1.0 if isinstance(m, TractionDriveModel) else True
@@ -495,6 +496,7 @@ class SimulatedDrives:
     controllers: dict[str, SimulatedController] = field(default_factory=dict)
     lock: threading.RLock = field(default_factory=threading.RLock)
     step_period_s: float = 0.005
+    step_models: bool = True  # False: someone else (the forklift simulator) steps the drive models
     _running: bool = True
     _threads: list[threading.Thread] = field(default_factory=list)
     _last_t: float | None = None
@@ -544,7 +546,7 @@ class SimulatedDrives:
                 return
             self.drain()
             for c in self.controllers.values():
-                c.step(t, dt)
+                c.step(t, dt, self.step_models)
 
     def _step_loop(self) -> None:
         while self._running:
@@ -593,14 +595,29 @@ def start_simulated_drives(channel: str, clock: Clock, start_angle_rad: float = 
     ``step_period_s`` of clock time. Each drive sends its boot-up message and waits in
     PRE-OPERATIONAL for the host.
     """
-    ids = {**DEFAULT_NODE_IDS, **(node_ids or {})}
     rng = np.random.default_rng(seed)
     traction = TractionDriveModel(params, np.random.default_rng(rng.integers(2**32)))
     steering = SteeringDriveModel(params, np.random.default_rng(rng.integers(2**32)), start_angle_rad)
     lift = LiftDriveModel(params, np.random.default_rng(rng.integers(2**32)), start_height_m)
+    return attach_simulated_drives(channel, clock, traction, steering, lift, params, step_models=True,
+                                   node_ids=node_ids, step_period_s=step_period_s)
+
+
+def attach_simulated_drives(channel: str, clock: Clock, traction: TractionDriveModel,
+                            steering: SteeringDriveModel, lift: LiftDriveModel,
+                            params: RobotParams = DEFAULT_PARAMS, step_models: bool = False,
+                            node_ids: dict[str, int] | None = None,
+                            step_period_s: float = 0.005) -> SimulatedDrives:
+    """CANopen controllers around drive models that already exist (e.g. a ForkliftSimulator's).
+
+    With ``step_models=False`` the owner of the models steps their dynamics; the controllers
+    only run their protocol (heartbeats, fault reactions, event PDOs) on the clock.
+    """
+    ids = {**DEFAULT_NODE_IDS, **(node_ids or {})}
     bus = can.Bus(interface="virtual", channel=channel)
     network = canopen.Network(bus)
-    sim = SimulatedDrives(bus, network, clock, traction, steering, lift, step_period_s=step_period_s)
+    sim = SimulatedDrives(bus, network, clock, traction, steering, lift, step_period_s=step_period_s,
+                          step_models=step_models)
     for kind, model in (("traction", traction), ("steering", steering), ("lift", lift)):
         sim.controllers[kind] = SimulatedController(kind, ids[kind], model, network, clock, params)
     rx = threading.Thread(target=sim._rx_loop, name=f"sim-drives-rx-{channel}", daemon=True)
@@ -648,3 +665,38 @@ def start_simulated_can_drivetrain(channel: str, clock: Clock, start_angle_rad: 
         sim.stop()
         raise
     return dt, sim
+
+
+def attach_can_drivetrain(simulator: Any, clock: Clock, channel: str = "forklift", home: bool = True,
+                          background: bool | None = None, config: Any = None) -> tuple[Any, SimulatedDrives]:
+    """The CANopen backend for a simulator that owns (and steps) its drive models.
+
+    ``simulator`` needs ``traction``, ``steering``, ``lift`` (``robot.sim.drives`` models) and
+    ``params``, like ``robot.sim.simulator.ForkliftSimulator``. The controllers are put on the
+    virtual ``channel`` around those very models, a ``DriveMaster`` is started on it (heartbeat
+    thread when ``background``, default: when the clock cannot be stepped) and, if ``home``,
+    the steering is homed. Returns ``(CanDriveTrain, SimulatedDrives)``; close with
+    ``drivetrain.close(); drives.stop()``.
+    """
+    from robot.can.bus import CanBusConfig
+    from robot.can.drivetrain import CanDriveTrain
+    from robot.can.master import DriveMaster, MasterConfig
+
+    if background is None:
+        background = getattr(clock, "add_listener", None) is None
+    cfg = config or MasterConfig(bus=CanBusConfig(channel=channel))
+    if cfg.bus.channel != channel or not cfg.bus.is_virtual:
+        raise ValueError("the master's bus must be the virtual channel the simulated drives are on")
+    drives = attach_simulated_drives(channel, clock, simulator.traction, simulator.steering, simulator.lift,
+                                     simulator.params, step_models=False)
+    master = DriveMaster(cfg, clock, simulator.params, background=background)
+    try:
+        master.start()
+        dt = CanDriveTrain(master)
+        if home:
+            dt.home()
+    except Exception:
+        master.close()
+        drives.stop()
+        raise
+    return dt, drives
