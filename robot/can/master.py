@@ -106,7 +106,7 @@ class DriveMaster:
         self._hb_enabled = False
         self.last_heartbeat_t: float | None = None  # clock time of the last host heartbeat sent
         self._cond = threading.Condition()
-        self._lock = threading.RLock()  # one user of the bus at a time (control loop vs. heartbeat thread)
+        self._lock = threading.RLock()  # one cyclic exchange at a time
         self._thread: threading.Thread | None = None
         self._running = False
         self.cycles = 0
@@ -223,8 +223,8 @@ class DriveMaster:
             return
         now = self.clock.now()
         if now + 1e-9 >= self._hb_next:
-            with self._lock:
-                self.network.send_message(0x700 + self.config.host_node_id, bytes([5]))
+            # canopen's send_message is thread-safe; no lock, so a slow exchange cannot delay it
+            self.network.send_message(0x700 + self.config.host_node_id, bytes([5]))
             self.last_heartbeat_t = now
             self._hb_next = max(self._hb_next + self.config.heartbeat_period_s, now)
 
