@@ -27,6 +27,7 @@ loop uses ``pose_collides`` directly through ``FootprintChecker.kernel_args``).
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -139,55 +140,69 @@ def _build_masks(key: tuple, resolution: float, heading_bins: int, subcell: int,
     dc, dr = np.meshgrid(d, d)  # [row, col] layout: dr varies along axis 0
     boxes = _parts_as_boxes(params)
     h = (0.5 + 0.5 / subcell) * res  # half side of a cell grown by one sub-cell
-    runs_all: list[np.ndarray] = []
-    offsets = [0]
-    counts = []
     centre_dist = np.hypot(dc, dr)
-    outer, inner = 0.0, math.inf
-    for k in range(heading_bins):
-        yaws = k * bin_w - bin_w / 2 + (np.arange(yaw_samples) + 0.5) * bin_w / yaw_samples
-        for sy in range(subcell):
-            for sx in range(subcell):
-                qx = (dc + 0.5) * res - (2 * sx + 1) * res / (2 * subcell)
-                qy = (dr + 0.5) * res - (2 * sy + 1) * res / (2 * subcell)
-                mask = np.zeros(dc.shape, dtype=bool)
-                for psi in yaws:
-                    c, s = math.cos(psi), math.sin(psi)
-                    for bx, by, a, b in boxes:
-                        a2, b2 = a + dil, b + dil
-                        cx, cy = c * bx - s * by, s * bx + c * by
-                        ex, ey = qx - cx, qy - cy
-                        hit = (np.abs(ex) <= h + a2 * abs(c) + b2 * abs(s)) \
-                            & (np.abs(ey) <= h + a2 * abs(s) + b2 * abs(c)) \
-                            & (np.abs(ex * c + ey * s) <= a2 + h * (abs(c) + abs(s))) \
-                            & (np.abs(-ex * s + ey * c) <= b2 + h * (abs(s) + abs(c)))
-                        mask |= hit
-                counts.append(int(mask.sum()))
-                outer = max(outer, float(centre_dist[mask].max()))
-                inner = min(inner, float(centre_dist[~mask].min()))
-                runs = _mask_to_runs(mask, n)
-                runs_all.append(runs)
-                offsets.append(offsets[-1] + len(runs))
+    g = dc.shape[0]
+    box_arr = np.asarray(boxes, dtype=float) + np.array([0.0, 0.0, dil, dil])
+    masks = _raster_masks(heading_bins, subcell, yaw_samples, n, res, h, box_arr)
+    flat = masks.reshape(-1, g, g)  # mask index = (k * subcell + sy) * subcell + sx
+    counts = flat.sum(axis=(1, 2))
+    outer = float(max(centre_dist[m].max() for m in flat))
+    inner = float(min(centre_dist[~m].min() for m in flat))
+    # row runs, vectorised: rising and falling edges along each row, in (mask, row, col) order
+    padded = np.zeros((flat.shape[0], g, g + 2), dtype=np.int8)
+    padded[:, :, 1:-1] = flat
+    diff = np.diff(padded, axis=2)
+    mi, ri, c0 = np.nonzero(diff == 1)
+    _, _, c1 = np.nonzero(diff == -1)
+    runs = np.column_stack([ri - n, c0 - n, c1 - 1 - n]).astype(np.int32)
+    per_mask = np.bincount(mi, minlength=flat.shape[0])
+    offsets = np.concatenate([[0], np.cumsum(per_mask)]).astype(np.int64)
     return FootprintMasks(
         heading_bins=heading_bins, subcell=subcell, resolution=res,
         dilation_m=math.sqrt(2.0) * res / subcell + 2.0 * rc * math.sin(bin_w / 2) + dil,
-        runs=np.ascontiguousarray(np.vstack(runs_all).astype(np.int32)),
-        offsets=np.asarray(offsets, dtype=np.int64), cells_per_mask=np.asarray(counts, dtype=np.int64),
+        runs=np.ascontiguousarray(runs), offsets=offsets, cells_per_mask=counts.astype(np.int64),
         outer_cells=outer, inner_cells=inner,
     )
 
 
-def _mask_to_runs(mask: np.ndarray, n: int) -> np.ndarray:
-    out = []
-    for i in range(mask.shape[0]):
-        row = mask[i]
-        if not row.any():
-            continue
-        padded = np.concatenate([[False], row, [False]])
-        edges = np.flatnonzero(padded[1:] != padded[:-1])
-        for a, b in zip(edges[0::2], edges[1::2], strict=True):
-            out.append((i - n, a - n, b - 1 - n))
-    return np.asarray(out, dtype=np.int32).reshape(-1, 3)
+@njit(cache=True, nogil=True)
+def _raster_masks(bins, subcell, yaw_samples, n, res, h, boxes):
+    """masks[k, sub, row, col]: separating-axis overlap of the cell (grown by a sub-cell) with any
+    part (centre x, centre y, half length, half width; already dilated) at any sample heading."""
+    g = 2 * n + 1
+    masks = np.zeros((bins, subcell * subcell, g, g), dtype=np.bool_)
+    bin_w = 2.0 * math.pi / bins
+    for k in range(bins):
+        for j in range(yaw_samples):
+            psi = k * bin_w - bin_w / 2 + (j + 0.5) * bin_w / yaw_samples
+            c = math.cos(psi)
+            s = math.sin(psi)
+            ac = abs(c)
+            as_ = abs(s)
+            for p in range(boxes.shape[0]):
+                bx, by, a2, b2 = boxes[p, 0], boxes[p, 1], boxes[p, 2], boxes[p, 3]
+                cx = c * bx - s * by
+                cy = s * bx + c * by
+                lim_x = h + a2 * ac + b2 * as_
+                lim_y = h + a2 * as_ + b2 * ac
+                lim_u = a2 + h * (ac + as_)
+                lim_v = b2 + h * (as_ + ac)
+                for sy in range(subcell):
+                    for sx in range(subcell):
+                        sub = sy * subcell + sx
+                        offx = -(2 * sx + 1) * res / (2 * subcell) + 0.5 * res
+                        offy = -(2 * sy + 1) * res / (2 * subcell) + 0.5 * res
+                        for r in range(g):
+                            ey = (r - n) * res + offy - cy
+                            if abs(ey) > lim_y:
+                                continue
+                            for q in range(g):
+                                ex = (q - n) * res + offx - cx
+                                if abs(ex) > lim_x:
+                                    continue
+                                if abs(ex * c + ey * s) <= lim_u and abs(-ex * s + ey * c) <= lim_v:
+                                    masks[k, sub, r, q] = True
+    return masks
 
 
 @njit(cache=True, nogil=True)
@@ -303,6 +318,10 @@ class FootprintChecker:
         np.cumsum(lethal, axis=1, dtype=np.int32, out=row_sums[:, 1:])
         self.prefix = row_sums
         self.clearance = self._distance_field(lethal)
+        self._heading_bins, self._subcell = heading_bins, subcell
+        self._thresholds()
+
+    def _thresholds(self) -> None:
         res = self.resolution
         # Early outs that agree exactly with the masks (distances are between cell centres): beyond
         # the farthest mask cell nothing can be hit; a lethal cell nearer than the nearest cell
@@ -312,8 +331,17 @@ class FootprintChecker:
         # Covering discs along the body (they cover the footprint's bounding box): when every disc
         # centre is farther from lethal cells than radius + the masks' worst-case over-approximation
         # + the cell quantisation, no mask cell can be lethal, so the full test would say free.
-        self.discs, radius = covering_discs(params)
+        self.discs, radius = covering_discs(self.params)
         self._disc_free_d = radius + self.masks.dilation_m + math.sqrt(2.0) * res + 1e-9
+
+    def with_margin(self, margin_m: float) -> FootprintChecker:
+        """The same map with another margin, sharing the prefix sums and the distance field."""
+        other = copy.copy(self)
+        other.margin_m = float(margin_m)
+        other.masks = build_masks(self.params, self.resolution, self._heading_bins, self._subcell,
+                                  float(margin_m))
+        other._thresholds()
+        return other
 
     def _distance_field(self, lethal: np.ndarray) -> np.ndarray:
         """Metres from each cell centre to the nearest lethal cell centre (map border lethal if asked)."""

@@ -229,8 +229,8 @@ class _Prepared:
         # swept checks: primitives move footprint points at most one cell between samples, so half a
         # cell of margin covers the area between samples; poses themselves (start, goal) are
         # checked without margin.
-        self.checker = FootprintChecker(pmap.lethal, res, Pose2D(), params, margin_m=0.5 * res)
         self.strict = FootprintChecker(pmap.lethal, res, Pose2D(), params)
+        self.checker = self.strict.with_margin(0.5 * res)
         self.prims: PrimitiveSet = build_primitives(params, res, cfg.heading_bins, cfg.step_m, cfg.arc_bins,
                                                     cfg.pivot_bins, cfg.allow_reverse)
         h, w = pmap.lethal.shape
