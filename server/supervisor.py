@@ -30,6 +30,8 @@ from robot.runtime.interface import Command, RobotError, RobotState, SetInitialP
 log = logging.getLogger("forklift.supervisor")
 
 DEFAULT_TARGET = "robot.runtime.process:run_robot_process"
+QUICK_DEATH_S = 10.0  # a process that dies sooner than this after its start counts as a crash loop
+MAX_RESTART_DELAY_S = 30.0
 StateListener = Callable[[RobotState], None]
 EventListener = Callable[[str, str], None]  # (kind, message): "died", "restarted", "started"
 
@@ -72,6 +74,8 @@ class RobotSupervisor:
         self.config = config  # a robot.runtime.config.RuntimeConfig (anything with .map_yaml/.with_)
         self.target = resolve_target(target)
         self.restart_delay_s = restart_delay_s
+        self._spawned_at = 0.0
+        self._quick_deaths = 0  # consecutive deaths soon after start: back off (a crash loop)
         self.poll_s = poll_s
         self._ctx = mp.get_context("spawn")
         self._lock = threading.RLock()
@@ -124,6 +128,7 @@ class RobotSupervisor:
         )
         proc.start()
         self._proc = proc
+        self._spawned_at = time.monotonic()
         log.info("robot process started, pid %s, map %s", proc.pid, getattr(self.config, "map_yaml", "?"))
 
     def _terminate(self, timeout: float) -> None:
@@ -232,17 +237,26 @@ class RobotSupervisor:
                 except Exception:  # a listener's bug must not stop supervision
                     log.exception("state listener failed")
 
+    def next_restart_delay(self) -> float:
+        """``restart_delay_s``, doubled for each further consecutive death within QUICK_DEATH_S of a start."""
+        return min(self.restart_delay_s * 2 ** min(max(self._quick_deaths - 1, 0), 10), MAX_RESTART_DELAY_S)
+
     def _handle_death(self, proc: mp.process.BaseProcess) -> None:
+        lived = time.monotonic() - self._spawned_at
+        self._quick_deaths = self._quick_deaths + 1 if lived < QUICK_DEATH_S else 0
+        delay = self.next_restart_delay()
         last = self.latest()
         reason = f"robot process {describe_exit(proc.exitcode)}"
         fatal = [e for e in (last.errors if last else []) if e.level == "fatal"]
         if fatal:
             reason += f" (last fatal error: {fatal[-1].code}: {fatal[-1].message})"
-        self.deaths.append({"at": time.time(), "exitcode": proc.exitcode, "reason": reason})
+        self.deaths.append(
+            {"at": time.time(), "exitcode": proc.exitcode, "reason": reason, "restart_in_s": delay}
+        )
         log.error(
             "%s; restarting in %.1f s with map %s",
             reason,
-            self.restart_delay_s,
+            delay,
             getattr(self.config, "map_yaml", "?"),
         )
         with self._lock:
@@ -255,7 +269,7 @@ class RobotSupervisor:
                     q.close()
             self._proc = None
         self._emit("died", reason)
-        if self._stopping.wait(self.restart_delay_s):
+        if self._stopping.wait(delay):
             return
         with self._lock:
             self._spawn()

@@ -1,0 +1,192 @@
+"""End to end over real HTTP: uvicorn on loopback, the real robot process (simulated forklift, AMCL,
+planner, controller) on the default service-station map, a real SQLite file.
+
+Claims are checked against the simulator's ground truth (``sim_truth``), not the estimate alone.
+The simulated world runs 5x real time with the direct drive-train backend (the CANopen bus at 5x
+would only add load on a 2-core machine; the CAN path has its own tests).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import threading
+import time
+
+import httpx
+import pytest
+import uvicorn
+from server_support import ADMIN, auth, wait_until
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+
+from server.app import create_app
+from server.settings import REPO_ROOT, Settings
+from server.station import Station
+
+SIM_SPEED = 5.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    d = tmp_path_factory.mktemp("live")
+    port = free_port()
+    s = Settings(
+        data_dir=d / "data",
+        map=REPO_ROOT / "maps" / "service_station.yaml",
+        viser_port=0,
+        admin_token=ADMIN,
+        sim_speed=SIM_SPEED,
+        backend="direct",
+        port=port,
+        restart_delay_s=0.5,
+    )
+    station = Station(s)
+    server = uvicorn.Server(
+        uvicorn.Config(create_app(station), host="127.0.0.1", port=port, log_level="warning")
+    )
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    wait_until(lambda: server.started, timeout=30, what="uvicorn started")
+    client = httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=auth(), timeout=30)
+    wait_until(
+        lambda: client.get("/api/health").json()["state_age_s"] is not None,
+        timeout=120,
+        what="first robot state",
+    )
+    yield station, client, port
+    client.close()
+    server.should_exit = True
+    thread.join(30)
+
+
+def state(client) -> dict:
+    return client.get("/api/robot/state").json()
+
+
+def dist(a: dict, b: dict) -> float:
+    return math.hypot(a["x"] - b["x"], a["y"] - b["y"])
+
+
+def wait_mission(client, mid: int, timeout: float = 240.0) -> dict:
+    return wait_until(
+        lambda: (
+            (m := client.get(f"/api/missions/{mid}").json())["status"] in ("succeeded", "failed", "canceled")
+            and m
+        ),
+        timeout=timeout,
+        what=f"mission {mid} to end",
+    )
+
+
+def test_starts_localized_at_the_start_station_with_ground_truth(live):
+    _, client, _ = live
+    stations = {s["name"]: s for s in client.get("/api/stations").json()}
+    s = state(client)
+    assert s["localized"] is True
+    assert "sim_truth" in s
+    assert dist(s["sim_truth"], stations["start"]) < 0.05
+    assert dist(s["pose"], s["sim_truth"]) < 0.10
+
+
+def test_set_pose_then_two_step_mission_succeeds_and_is_recorded(live):
+    _, client, _ = live
+    stations = {s["name"]: s for s in client.get("/api/stations").json()}
+    truth = state(client)["sim_truth"]
+    r = client.post(
+        "/api/robot/initial-pose",
+        json={
+            "x": truth["x"],
+            "y": truth["y"],
+            "yaw": truth["yaw"],
+            "covariance": [[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]],
+        },
+    )
+    assert r.status_code == 200
+    wait_until(lambda: state(client)["localized"], what="localized")
+    r = client.post(
+        "/api/missions",
+        json={
+            "name": "two bays",
+            "steps": [
+                {"type": "navigate", "station": "bay_1", "xy_tolerance": 0.10, "yaw_tolerance": 0.05},
+                {"type": "navigate", "station": "bay_2", "xy_tolerance": 0.10, "yaw_tolerance": 0.05},
+            ],
+        },
+    )
+    assert r.status_code == 201, r.text
+    m = wait_mission(client, r.json()["id"])
+    assert m["status"] == "succeeded", m
+    s = state(client)
+    # measured against the simulator's ground truth: the tolerance plus the localization error
+    assert dist(s["sim_truth"], stations["bay_2"]) < 0.10 + 0.05, s["sim_truth"]
+    run = client.get(f"/api/runs/{m['run_id']}").json()
+    assert run["outcome"] == "succeeded"
+    est, tru = run["trajectory"]["estimate"], run["trajectory"]["truth"]
+    assert len(est) >= 10 and len(tru) == len(est)
+    # the recorded path visits bay_1 and ends at bay_2, in ground truth
+    assert min(math.hypot(x - stations["bay_1"]["x"], y - stations["bay_1"]["y"]) for x, y, _ in tru) < 0.2
+    assert math.hypot(tru[-1][0] - stations["bay_2"]["x"], tru[-1][1] - stations["bay_2"]["y"]) < 0.15
+    assert run["distance_m"] > 4.0 and run["max_error_m"] is not None and run["max_error_m"] < 0.25
+    assert [e["kind"] for e in run["events"]].count("step") == 2
+
+
+def test_websocket_streams_live_state_with_scan(live):
+    _, _, port = live
+    with connect(f"ws://127.0.0.1:{port}/api/ws?token={ADMIN}", open_timeout=10) as ws:
+        msgs = [json.loads(ws.recv(timeout=10)) for _ in range(3)]
+    assert all(m["type"] == "state" for m in msgs)
+    assert len(msgs[-1]["state"]["scan_points"]) > 10
+    assert msgs[-1]["state"]["stamp"] > msgs[0]["state"]["stamp"]
+    with (
+        pytest.raises(InvalidStatus, match="403"),
+        connect(f"ws://127.0.0.1:{port}/api/ws?token=wrong", open_timeout=10) as ws,
+    ):
+        ws.recv(timeout=5)
+
+
+def test_killed_mid_mission_reported_restarted_and_failed(live):
+    station, client, _ = live
+    r = client.post("/api/missions", json={"steps": [{"type": "navigate", "station": "bay_3"}]})
+    assert r.status_code == 201, r.text
+    mid = r.json()["id"]
+    wait_until(
+        lambda: state(client)["navigation"]["state"] in ("following", "recovering"),
+        timeout=60,
+        what="robot under way",
+    )
+    pid = state(client)["process"]["pid"]
+    os.kill(pid, signal.SIGKILL)
+    m = wait_mission(client, mid, timeout=30)
+    assert m["status"] == "failed" and "killed by signal SIGKILL" in m["reason"]
+    wait_until(
+        lambda: (
+            (s := state(client))["process"]["alive"]
+            and s["process"]["pid"] != pid
+            and s.get("stamp") is not None
+            and s["process"]["restarts"] == 1
+        ),
+        timeout=120,
+        what="restart",
+    )
+    time.sleep(0.5)
+    s = state(client)
+    assert s["localized"] is False and "not_localized" in [e["code"] for e in s["errors"]]
+    assert client.post("/api/missions", json={"steps": [{"type": "wait", "seconds": 1}]}).status_code == 409
+    # the new simulated world starts at the start station again; tell the robot so
+    start = next(x for x in client.get("/api/stations").json() if x["name"] == "start")
+    assert (
+        client.post("/api/robot/initial-pose", json={k: start[k] for k in ("x", "y", "yaw")}).status_code
+        == 200
+    )
+    wait_until(lambda: state(client)["localized"], timeout=30, what="localized after restart")
+    assert station.supervisor.restarts == 1
