@@ -298,3 +298,34 @@ def test_can_drive_train_protocol_quick_stop_and_reset():
     finally:
         dt.close()
         sim.stop()
+
+
+def test_silent_drive_is_reported_and_reinitialised():
+    """A drive that stops answering (NMT-stopped by another node) is a fault; reset re-initialises it."""
+    channel = f"t-{uuid.uuid4().hex[:10]}"
+    clock = SteppedClock(0.005)
+    dt, sim = start_simulated_can_drivetrain(channel, clock, start_angle_rad=math.radians(5.0), seed=8)
+    other = can.Bus(interface="virtual", channel=channel)
+    try:
+        offset = dt.master.steering.units.steering_offset_increments
+        other.send(can.Message(arbitration_id=0, data=[0x02, 2], is_extended_id=False))  # NMT stop node 2
+        clock.sleep(0.01)
+        fb = dt.feedback()
+        assert not fb.ok
+        assert "steering: no feedback" in fb.faults
+        dt.reset()
+        reports = dt.master.fault_reports
+        assert reports[-1].drive == "steering" and reports[-1].reinitialised
+        assert sim.controllers["steering"].nmt_state == NMT_OPERATIONAL
+        for _ in range(100):
+            dt.command(0.0, math.radians(15.0))
+            fb = dt.feedback()
+            clock.sleep(0.01)
+        assert fb.ok, fb.faults
+        # Reset communication keeps the encoder, so the homed zero still holds.
+        assert dt.master.steering.units.steering_offset_increments == offset
+        assert math.degrees(sim.steering.angle_rad_true) == pytest.approx(15.0, abs=0.1)
+    finally:
+        other.shutdown()
+        dt.close()
+        sim.stop()

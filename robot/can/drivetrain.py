@@ -10,8 +10,10 @@ quick-stop by themselves).
 
 from __future__ import annotations
 
+import contextlib
+
 from robot.can.homing import HomingConfig, HomingResult, home_steering
-from robot.can.master import DriveMaster, MasterConfig
+from robot.can.master import DriveError, DriveMaster, MasterConfig
 from robot.can.units import check_lift_command, check_wheel_command
 from robot.messages import DriveFeedback
 from robot.params import DEFAULT_PARAMS, RobotParams
@@ -80,18 +82,21 @@ class CanDriveTrain:
         self.master.exchange()
 
     def reset(self) -> None:
+        """Release a quick stop and recover faulted or silent drives (fault reset or re-initialisation)."""
         m = self.master
         m.traction.set_rpm = 0
         m.steering.target_increments = m.steering.position_increments
         m.lift.target_increments = m.lift.position_increments
         m.release_quick_stop()
-        m.exchange()
+        with contextlib.suppress(DriveError):  # a silent drive is re-initialised by recover()
+            m.exchange()
         m.recover()
         self._stopped = False
 
     def feedback(self) -> DriveFeedback:
         m = self.master
-        m.exchange()
+        with contextlib.suppress(DriveError):  # reported below as "no feedback"; the last values stay
+            m.exchange()
         faults = m.active_faults()
         if self._stopped:
             faults.append("quick stop active")

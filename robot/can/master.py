@@ -54,7 +54,7 @@ class MasterConfig:
     heartbeat_timeout_s: float = 0.10  # what the drives are told to tolerate
     drive_heartbeat_period_s: float = 0.10  # drives' producer
     boot_timeout_s: float = 3.0  # wall time
-    feedback_timeout_s: float = 0.5  # wall time to wait for the TPDOs of one SYNC
+    feedback_timeout_s: float = 0.25  # wall time to wait for the TPDOs of one SYNC
 
     def __post_init__(self) -> None:
         ids = [*self.node_ids.values(), self.host_node_id]
@@ -101,6 +101,7 @@ class DriveMaster:
         self.emcy_log: list[EmcyEvent] = []
         self.fault_reports: list[DriveFaultReport] = []
         self._pending_emcy: dict[str, EmcyEvent] = {}
+        self.silent: set[str] = set()  # drives whose TPDOs did not come in the last exchange
         self._boot_events: dict[int, threading.Event] = {}
         self._hb_next = 0.0
         self._hb_enabled = False
@@ -271,21 +272,25 @@ class DriveMaster:
                         break
                     left = deadline - time.monotonic()
                     if left <= 0:
+                        self.silent = set(missing)
                         raise DriveError(f"no PDO feedback from {', '.join(missing)} within "
                                          f"{self.config.feedback_timeout_s} s")
                     self._cond.wait(left)
+        self.silent = set()
         self.cycles += 1
 
     # --- faults ----------------------------------------------------------------------------
     def faulted(self) -> list[str]:
         """Drives that are not in Operation Enabled or have an unanswered EMCY."""
         return [k for k, d in self.drives.items()
-                if d.state != State.OPERATION_ENABLED or k in self._pending_emcy]
+                if d.state != State.OPERATION_ENABLED or k in self._pending_emcy or k in self.silent]
 
     def active_faults(self) -> list[str]:
         out = []
         for kind, d in self.drives.items():
-            if kind in self._pending_emcy:
+            if kind in self.silent:
+                out.append(f"{kind}: no feedback")
+            elif kind in self._pending_emcy:
                 out.append(f"{kind}: {self._pending_emcy[kind].description}")
             elif d.state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
                 out.append(f"{kind}: fault")
@@ -309,6 +314,8 @@ class DriveMaster:
         for kind in self.faulted():
             drive = self.drives[kind]
             try:
+                if kind in self.silent:
+                    raise DriveError("no PDO feedback")
                 report = self.read_error(drive)
                 self.enable(drive)
                 report.recovered = True
@@ -319,6 +326,7 @@ class DriveMaster:
                 report.recovered = True
                 report.reinitialised = True
             self._pending_emcy.pop(kind, None)
+            self.silent.discard(kind)
             if kind == "traction":
                 self.traction.set_rpm = 0
             elif kind in ("steering", "lift"):
