@@ -13,8 +13,10 @@ scaled by ``sim_speed`` with the simulator stepping itself in its own thread.
 
 from __future__ import annotations
 
+import itertools
+import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from robot.drivetrain import DriveTrain
@@ -27,7 +29,8 @@ from robot.sim.physics import DEFAULT_SLIP, IDEAL
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import Box, Circle, World
 
-SIM_STEP_S = 0.005
+SIM_STEP_S = 0.005  # real time: the simulator thread's step
+FAST_STEP_S = 0.01  # stepped clock: 10 ms sub-steps (drive lags are 30-50 ms; 5 mm of travel per step)
 
 
 class NewScans:
@@ -53,6 +56,7 @@ class SimHandles:
     clock: Clock
     start_pose: Pose2D
     extra: Any = None  # backend resources to release (e.g. the CAN network)
+    warnings: list[str] = field(default_factory=list)  # start-up problems, reported in RobotState.errors
 
     def truth(self) -> Pose2D:
         return self.simulator.ground_truth()
@@ -94,24 +98,60 @@ def build_simulation(config: RuntimeConfig, bundle: MapBundle) -> SimHandles:
     )
     clock: Clock
     if config.fast:
-        clock = SteppedClock(max_step=SIM_STEP_S)
+        clock = SteppedClock(max_step=FAST_STEP_S)
         sim.attach(clock)
     else:
         clock = RealTimeClock(config.sim_speed or 1.0)
+    if not config.fast:
+        sim.run_realtime(clock, SIM_STEP_S)
     extra = None
+    warnings: list[str] = []
     if config.resolved_backend == "direct":
         drivetrain: DriveTrain = sim.make_direct_drivetrain()
     else:
-        drivetrain, extra = _can_drivetrain(config, sim, clock)
-    if not config.fast:
-        sim.run_realtime(clock, SIM_STEP_S)
-    return SimHandles(sim, drivetrain, NewScans(sim.scan_source(config.sensor)), clock, start, extra)
+        try:
+            drivetrain, extra = _can_drivetrain(config, sim, clock)
+        except Exception as exc:
+            if config.backend != "auto":
+                sim.stop()
+                raise
+            # "auto" prefers CANopen; if its start-up fails (e.g. the host heartbeat cannot be kept
+            # on an overloaded machine) the robot still comes up, on the same drive models, and
+            # says so in its state instead of leaving the station without a robot.
+            warnings.append(f"CANopen backend failed to start ({exc}); running on the direct backend")
+            drivetrain = sim.make_direct_drivetrain()
+    scans = NewScans(sim.scan_source(config.sensor))
+    return SimHandles(sim, drivetrain, scans, clock, start, extra, warnings)
+
+
+_channel_counter = itertools.count()
+
+
+class _Closer:
+    def __init__(self, *fns: Callable[[], None]) -> None:
+        self._fns = fns
+
+    def close(self) -> None:
+        for fn in self._fns:
+            fn()
 
 
 def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock) -> tuple[DriveTrain, Any]:
-    """CANopen over the configured python-can bus, with the simulated slaves on the same bus."""
-    try:
-        from robot.sim.canopen_drives import start_simulated_drives  # type: ignore[attr-defined]
-    except ImportError as exc:
-        raise ValueError(f"the CANopen backend is not available yet ({exc}); use backend 'direct'") from exc
-    return start_simulated_drives(config, sim, clock)
+    """CANopen over python-can's virtual bus, with simulated controllers around the simulator's drives.
+
+    The host side is the same ``CanDriveTrain`` that drives real controllers; start-up includes
+    the steering homing on the end switches, as on the robot. Each stack gets its own virtual
+    channel (``<channel>.<pid>.<n>``) so that several simulated robots in one process never
+    hear each other.
+    """
+    from robot.can.bus import CanBusConfig as BusConfig
+    from robot.can.master import MasterConfig
+    from robot.sim.canopen_drives import attach_can_drivetrain
+
+    if config.can.interface != "virtual":
+        raise ValueError("the simulated drives live on python-can's virtual bus, not "
+                         f"{config.can.interface!r}; set sim=False to use real drives")
+    channel = f"{config.can.channel}.{os.getpid()}.{next(_channel_counter)}"
+    master_cfg = MasterConfig(bus=BusConfig("virtual", channel, config.can.bitrate))
+    drivetrain, drives = attach_can_drivetrain(sim, clock, channel=channel, home=True, config=master_cfg)
+    return drivetrain, _Closer(drives.stop)

@@ -38,6 +38,22 @@ LOCALIZED_MAX_STD_M = 0.5
 ALIGN_STOP_RAD = math.radians(30.0)
 
 
+def _open_hardware(config: RuntimeConfig) -> tuple[DriveTrain, Clock]:
+    """The real drives over the configured CAN adapter (homed), on wall-clock time.
+
+    No laser driver exists yet: without a scan source AMCL holds the set pose and the collision
+    monitor reports stale scans, so nothing moves until a scan source is given to the stack.
+    """
+    from robot.can.bus import CanBusConfig as BusConfig
+    from robot.can.drivetrain import CanDriveTrain
+    from robot.can.master import MasterConfig
+    from robot.sim.clock import RealTimeClock
+
+    clock = RealTimeClock(1.0)
+    bus = BusConfig(config.can.interface, config.can.channel, config.can.bitrate)
+    return CanDriveTrain.open(clock, MasterConfig(bus=bus), config.params, home=True), clock
+
+
 def steering_alignment_factor(error_rad: float) -> float:
     """Share of the wheel speed allowed while the wheel still swings towards its set point.
 
@@ -83,10 +99,14 @@ class RobotStack:
 
             self._sim = build_simulation(config, self.bundle)
             drivetrain = self._sim.drivetrain
+            for w in self._sim.warnings:
+                self.record_error("backend_fallback", w)
             scan_source = self._sim.scan_source
             clock = self._sim.clock
+        if not config.sim and drivetrain is None:
+            drivetrain, clock = _open_hardware(config)
         if drivetrain is None or clock is None:
-            raise ValueError("on hardware a drivetrain and a clock must be given to RobotStack")
+            raise ValueError("RobotStack needs a drivetrain and a clock (given, or built from the config)")
         self.drivetrain = drivetrain
         self.scan_source: ScanSource = scan_source or (lambda: None)
         self.clock = clock
@@ -428,8 +448,8 @@ class RobotStack:
         """Stop simulation threads and release the bus."""
         if self.navigator is not None:
             self.navigator.close()
-        if self._sim is not None:
-            self._sim.close()
         close = getattr(self.drivetrain, "close", None)
         if callable(close):
             close()
+        if self._sim is not None:
+            self._sim.close()
