@@ -329,3 +329,38 @@ def test_silent_drive_is_reported_and_reinitialised():
         other.shutdown()
         dt.close()
         sim.stop()
+
+
+def test_steering_pushing_a_stop_in_position_mode_is_a_following_error(rig):
+    master, sim, _clock, _ = rig
+    master.steering.target_increments = master.steering.position_increments + round(150 * INC_PER_DEG)
+    for _ in range(300):
+        master.exchange()
+        master.sleep(0.01)
+        if master.steering.state == State.FAULT:
+            break
+    assert math.degrees(sim.steering.angle_rad_true) == pytest.approx(105.0)
+    assert master.steering.state == State.FAULT
+    assert any(e.drive == "steering" and e.code == odx.EMCY_FOLLOWING_ERROR for e in master.emcy_log)
+    assert master.steering.statusword & 0x2000  # following error bit
+    master.steering.target_increments = master.steering.position_increments
+    reports = master.recover()
+    assert [(r.drive, r.code) for r in reports] == [("steering", odx.EMCY_FOLLOWING_ERROR)]
+    assert master.steering.state == State.OPERATION_ENABLED
+
+
+def test_close_leaves_the_drives_disabled():
+    channel = f"t-{uuid.uuid4().hex[:10]}"
+    clock = SteppedClock(0.005)
+    sim = start_simulated_drives(channel, clock, seed=2)
+    master = DriveMaster(MasterConfig(bus=CanBusConfig(channel=channel)), clock)
+    try:
+        master.start()
+        master.close()
+        clock.sleep(0.01)
+        assert {c.state for c in sim.controllers.values()} == {State.READY_TO_SWITCH_ON}
+        clock.sleep(1.0)  # the host is gone (no heartbeat): still nothing is enabled
+        assert all(c.state != State.OPERATION_ENABLED for c in sim.controllers.values())
+        assert not any(m.enabled for m in (sim.traction, sim.steering, sim.lift))
+    finally:
+        sim.stop()

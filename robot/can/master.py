@@ -17,6 +17,7 @@ calling (a hung control loop) really does fall silent.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -370,8 +371,12 @@ class DriveMaster:
             self._thread = None
         if self.network is not None:
             try:
-                for d in self.drives.values():
-                    d.controlword = 0x06 if d.enabled else d.controlword
+                # Best effort: leave the drives disabled (shutdown), not running without a host.
+                if self._hb_enabled:
+                    for d in self.drives.values():
+                        d.controlword = 0x06
+                        with contextlib.suppress(Exception):
+                            d.send_rpdos()
                 self.network.disconnect()
             finally:
                 self.network = None
