@@ -37,7 +37,8 @@ def room(tmp_path_factory) -> Path:
 
 
 def make_stack(room: Path, **kw) -> RobotStack:
-    cfg = RuntimeConfig(str(room), sim=True, backend="direct", sim_speed=None, seed=1, **kw)
+    kw.setdefault("backend", "direct")
+    cfg = RuntimeConfig(str(room), sim=True, sim_speed=None, seed=1, **kw)
     return RobotStack(cfg)
 
 
@@ -192,4 +193,23 @@ def test_reversing_blind_into_an_unknown_obstacle_is_a_collision(room):
     run(stack, 6.0, teleop=(-0.3, 0.0))
     assert stack.sim_collision()
     assert stack.state().sim_truth.x - 0.85 < 0.8 + 0.05  # the rear reached the box's face
+    stack.close()
+
+
+@pytest.mark.slow
+def test_canopen_backend_homes_drives_and_stops_on_estop(room):
+    """The default real-time backend, here on a stepped clock: CANopen over the virtual bus."""
+    stack = make_stack(room, backend="can")
+    s = stack.state()
+    assert s.homed and s.drives_ok and not s.errors  # homing on the end switches ran at start-up
+    assert s.stamp > 1.0  # ... and took simulated time
+    x0 = s.sim_truth.x
+    run(stack, 3.0, teleop=(0.4, 0.0))
+    s = stack.state()
+    assert s.sim_truth.x - x0 > 0.5 and s.v > 0.1
+    assert s.pose.distance_to(s.sim_truth) < 0.10
+    stack.handle(ri.EStop())
+    run(stack, 1.0)
+    s = stack.state()
+    assert s.estop and abs(s.v) < 0.01
     stack.close()
