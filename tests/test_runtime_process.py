@@ -94,3 +94,29 @@ def test_full_state_queue_keeps_the_newest(room):
         if proc.is_alive():
             proc.kill()
             proc.join(5.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sim_speed", [5.0, None])
+def test_process_navigates_to_a_goal(room, sim_speed):
+    """Real time (planning in the navigator's thread) and as fast as possible (planning inline)."""
+    ctx = mp.get_context("spawn")
+    commands, states = ctx.Queue(), ctx.Queue(maxsize=8)
+    cfg = RuntimeConfig(str(room), sim=True, backend="direct", sim_speed=sim_speed, seed=5)
+    proc = ctx.Process(target=run_robot_process, args=(cfg, commands, states), daemon=True)
+    proc.start()
+    goal = Pose2D(4.0, 2.6, 0.3)
+    try:
+        latest(states, timeout=60.0)
+        commands.put(ri.NavigateTo(goal, 0.05, 0.035))
+        s = wait_for(states, lambda s: s.nav_state in ("succeeded", "aborted", "canceled"), timeout=120.0)
+        assert s.nav_state == "succeeded", s.nav_reason
+        assert s.sim_truth.distance_to(goal) < 0.06
+        assert s.goal == goal and s.global_path is not None and s.global_path.shape[1] == 4
+        commands.put(Shutdown())
+        proc.join(timeout=20.0)
+        assert proc.exitcode == 0
+    finally:
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5.0)
