@@ -36,6 +36,13 @@ StateListener = Callable[[RobotState], None]
 EventListener = Callable[[str, str], None]  # (kind, message): "died", "restarted", "started"
 
 
+def _robot_entry(target: Callable[..., Any], config: Any, commands: Any, states: Any) -> None:
+    """The child's entry: ignore Ctrl+C (the terminal sends it to the whole process group; the
+    server stops the robot itself, with a Shutdown command), then run the robot process."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    target(config, commands, states)
+
+
 class RobotUnavailable(RuntimeError):
     """The robot process is not running (starting, restarting or stopped)."""
 
@@ -115,14 +122,17 @@ class RobotSupervisor:
 
                     self._cmd_q.put(Shutdown())
                     self._proc.join(timeout)
+            proc = self._proc
             self._terminate(timeout)
+            if proc is not None:
+                log.info("robot process stopped, %s", describe_exit(proc.exitcode))
 
     def _spawn(self) -> None:
         self._cmd_q = self._ctx.Queue()
         self._state_q = self._ctx.Queue()
         proc = self._ctx.Process(
-            target=self.target,
-            args=(self.config, self._cmd_q, self._state_q),
+            target=_robot_entry,
+            args=(self.target, self.config, self._cmd_q, self._state_q),
             name="forklift-robot",
             daemon=True,
         )

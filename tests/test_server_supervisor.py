@@ -175,3 +175,13 @@ def test_crash_loop_backs_off_and_reports_the_exit_code(tmp_path):
         assert [d["restart_in_s"] for d in sup.deaths[:4]] == pytest.approx([0.05, 0.1, 0.2, 0.4])
     finally:
         sup.stop()
+
+
+def test_ctrl_c_in_the_terminal_does_not_kill_the_robot(station):
+    """Ctrl+C reaches the whole process group; only the server may stop the robot (cleanly)."""
+    sup = station.supervisor
+    pid = sup.pid
+    os.kill(pid, signal.SIGINT)
+    n = sup.states_received
+    wait_until(lambda: sup.states_received > n + 20, what="states keep coming")
+    assert sup.alive and sup.pid == pid and sup.deaths == []
