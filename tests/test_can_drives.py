@@ -359,8 +359,9 @@ def test_close_leaves_the_drives_disabled():
         master.close()
         clock.sleep(0.01)
         assert {c.state for c in sim.controllers.values()} == {State.READY_TO_SWITCH_ON}
-        clock.sleep(1.0)  # the host is gone (no heartbeat): still nothing is enabled
-        assert all(c.state != State.OPERATION_ENABLED for c in sim.controllers.values())
+        clock.sleep(1.0)  # the host left on purpose: no heartbeat fault, nothing enabled
+        assert all(c.state == State.READY_TO_SWITCH_ON for c in sim.controllers.values())
+        assert not any(c.faults for c in sim.controllers.values())
         assert not any(m.enabled for m in (sim.traction, sim.steering, sim.lift))
     finally:
         sim.stop()

@@ -377,6 +377,8 @@ class DriveMaster:
                         d.controlword = 0x06
                         with contextlib.suppress(Exception):
                             d.send_rpdos()
+                            # A host leaving on purpose ends the heartbeat watch (no spurious fault).
+                            d.node.sdo[odx.CONSUMER_HEARTBEAT][1].raw = 0
                 self.network.disconnect()
             finally:
                 self.network = None
