@@ -25,7 +25,7 @@ from robot.sim.clock import SteppedClock
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World
 
-CONTROLLERS = ["rpp", "dwa"]
+CONTROLLERS = ["rpp", "dwa", "mppi"]
 
 
 def line(x0: float, y0: float, x1: float, y1: float, direction: float, n: int = 40) -> np.ndarray:
@@ -105,14 +105,18 @@ def cusp_path() -> np.ndarray:
 
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_cusp_stops_before_changing_gear(name: str) -> None:
-    """Forward, stop, reverse on an arc: the wheel speed never changes sign while moving."""
+    """Forward, stop, reverse on an arc: the wheel speed never changes sign while moving.
+
+    Only drive commands count (wheel within 85 deg): a pivot's speed sign is a turning sense.
+    """
     path = cusp_path()
     r = drive(name, free_grid(), Pose2D(0.0, 0.0, 0.0), path)
     assert r["out"].at_goal
     assert r["xy_err"] < 0.05 and r["yaw_err"] < math.radians(2.0)
     tr = r["trace"]
     cmd = tr[:, 6]
-    nz = np.flatnonzero(np.abs(cmd) > 1e-9)
+    driving = np.abs(tr[:, 7]) < math.radians(85.0)  # pivots (final yaw fix) turn either way
+    nz = np.flatnonzero((np.abs(cmd) > 1e-9) & driving)
     flips = nz[1:][np.sign(cmd[nz[1:]]) != np.sign(cmd[nz[:-1]])]
     assert len(flips) == 1  # exactly one gear change
     i = flips[0]

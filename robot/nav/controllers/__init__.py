@@ -6,7 +6,7 @@
 - ``mppi``: model predictive path integral control over the same model (steering angle as state).
 """
 
-from robot.nav.controllers import dwa, rpp  # noqa: F401  (register the controllers)
+from robot.nav.controllers import dwa, mppi, rpp  # noqa: F401  (register the controllers)
 from robot.nav.controllers.base import (
     Controller,
     ControlOutput,

@@ -86,6 +86,7 @@ COMMON_DEFAULTS: dict[str, float] = {
     "docking_zone_m": 1.0,
     "safety_margin_m": 0.03,  # footprint clearance below this counts as a collision
     "field_radius_m": 2.2,  # half-size of the local clearance field around the robot
+    "outline_spacing_m": 0.04,  # footprint outline sample spacing for clearance checks
     "final_yaw_correction": 1.0,  # 1: pivot at the end when the yaw is off by more than half the tol
     "curvature_window_m": 1.0,  # look this far ahead on the path for tight arcs ...
     "curve_radius_m": 1.5,  # ... and slow down in proportion below this radius
@@ -130,7 +131,7 @@ class Controller(ABC):
                 raise ValueError(f"controller option {k} must be a finite number, got {v!r}")
         self.params = params
         self.cfg: dict[str, float] = {**allowed, **{k: float(v) for k, v in cfg.items()}}
-        self.outline = outline_points(params)
+        self.outline = outline_points(params, self.cfg["outline_spacing_m"])
         self._legs: list[Leg] | None = None
         self.goal: np.ndarray | None = None
         self.xy_tol = params.goal_xy_tolerance_m

@@ -23,7 +23,7 @@ from robot.geometry import Pose2D
 from robot.grid import OccupancyGrid
 from robot.params import RobotParams
 
-CLEARANCE_CAP_M = 0.6
+CLEARANCE_CAP_M = 0.45
 """Distances beyond this are reported as this (the crop is sized so values below it are exact)."""
 
 
@@ -44,9 +44,19 @@ def _clearance(poses: np.ndarray, pts: np.ndarray, field: np.ndarray, res: float
     n = poses.shape[0]
     m = pts.shape[0]
     h, w = field.shape
+    reach = 0.0
+    for j in range(m):
+        reach = max(reach, math.sqrt(pts[j, 0] ** 2 + pts[j, 1] ** 2))
     out = np.empty(n)
     for i in range(n):
         px, py, pyaw = poses[i, 0], poses[i, 1], poses[i, 2]
+        # early out: base_link's own clearance minus the footprint's reach bounds every point's
+        bx, by = px - ox, py - oy
+        bcol = math.floor((oc * bx + osn * by) / res) - c0
+        brow = math.floor((-osn * bx + oc * by) / res) - r0
+        if 0 <= bcol < w and 0 <= brow < h and field[brow, bcol] - reach >= cap:
+            out[i] = cap
+            continue
         c, s = math.cos(pyaw), math.sin(pyaw)
         best = cap
         for j in range(m):

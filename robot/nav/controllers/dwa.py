@@ -32,8 +32,8 @@ class DynamicWindow(Controller):
         "window_s": 0.5,
         "horizon_s": 2.0,
         "dt_s": 0.1,
-        "n_speed": 6,
-        "n_steer": 25,
+        "n_speed": 5,
+        "n_steer": 19,
         "phi_drive_max_rad": math.radians(80.0),
         "w_path": 12.0,
         "w_heading": 2.0,
@@ -61,7 +61,9 @@ class DynamicWindow(Controller):
         v_lo = max(0.0, v_now - prm.max_accel_mps2 * tw)
         v_hi = max(min(v_ref, v_now + prm.max_accel_mps2 * tw), min(v_ref, c["v_creep"]))
         v_lo = min(v_lo, v_hi)
-        speeds = np.unique(np.concatenate([np.linspace(v_lo, v_hi, int(c["n_speed"])), [0.0]]))
+        speeds = np.unique(np.linspace(v_lo, v_hi, int(c["n_speed"])))
+        if v_hi > 0.0:
+            speeds = speeds[speeds > 0.0]  # standing still is never chosen while v_ref > 0
         pmax = c["phi_drive_max_rad"]
         reach = prm.steering_rate_rad_s * tw
         p_lo, p_hi = max(ctx.phi - reach, -pmax), min(ctx.phi + reach, pmax)
@@ -87,8 +89,9 @@ class DynamicWindow(Controller):
         t_hit = np.where(hit.any(axis=1), (np.argmax(hit, axis=1) + 1) * c["dt_s"], np.inf)
         t_stop = np.abs(ss) / c["decel"] + c["stop_lag_s"]
         valid = t_hit > np.minimum(t_stop, c["horizon_s"] - 1e-9)
-        first = np.minimum(np.where(np.isfinite(t_hit), t_hit / c["dt_s"] - 1, steps), steps).astype(int)
-        clr = np.array([clr_t[i, :max(first[i], 1)].min() for i in range(k)])
+        before_hit = np.cumsum(hit, axis=1) == 0  # steps before the first contact
+        clr = np.where(before_hit, clr_t, np.inf).min(axis=1)
+        clr = np.where(np.isfinite(clr), clr, clr_t[:, 0])
         late_hit = np.isfinite(t_hit) & valid
         moving = np.abs(ss) > 1e-9
         n_ok = int(np.count_nonzero(valid & moving))
@@ -100,10 +103,11 @@ class DynamicWindow(Controller):
         s0 = ctx.proj.s
         reach_m = max(v_ref, v_now) * c["horizon_s"] + 0.3
         ends = traj[:, -1, :]
-        s_end, d_end, yaw_end = project_many(ctx.leg, ends[:, :2], s0 - 0.3, s0 + reach_m)
-        d_mid = np.zeros(k)
-        for q in (steps // 4, steps // 2, (3 * steps) // 4):
-            d_mid += project_many(ctx.leg, traj[:, q, :2], s0 - 0.3, s0 + reach_m)[1] / 1.5
+        qs = [steps // 4, steps // 2, (3 * steps) // 4, steps - 1]
+        pts = traj[:, qs, :2].transpose(1, 0, 2).reshape(-1, 2)
+        s_all, d_all, yaw_all = project_many(ctx.leg, pts, s0 - 0.3, s0 + reach_m)
+        s_end, d_end, yaw_end = s_all[-k:], d_all[-k:], yaw_all[-k:]
+        d_mid = d_all[:-k].reshape(3, k).sum(axis=0) / 1.5
         heading = np.abs(wrap_angles(ends[:, 2] - yaw_end))
         rem_arc = max(ctx.leg.length - s0, 0.0)
         progress = np.clip(s_end - s0, -1.0, rem_arc) / max(v_ref * c["horizon_s"], 0.05)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from robot.geometry import wrap_angle, wrap_angles
@@ -121,6 +122,30 @@ def project(leg: Leg, x: float, y: float, hint_s: float = 0.0, back_m: float = 0
     return Projection(s, idx, float(lateral), math.sqrt(float(d2[k])), yaw)
 
 
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _project_points(xy: np.ndarray, poses: np.ndarray, arc: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    n = xy.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        x, y = xy[i, 0], xy[i, 1]
+        best, bs, byaw = np.inf, 0.0, 0.0
+        for j in range(lo, hi):
+            ax, ay = poses[j, 0], poses[j, 1]
+            dx, dy = poses[j + 1, 0] - ax, poses[j + 1, 1] - ay
+            l2 = max(dx * dx + dy * dy, 1e-12)
+            t = min(max(((x - ax) * dx + (y - ay) * dy) / l2, 0.0), 1.0)
+            ex, ey = x - ax - t * dx, y - ay - t * dy
+            d2 = ex * ex + ey * ey
+            if d2 < best:
+                best = d2
+                bs = arc[j] + t * (arc[j + 1] - arc[j])
+                byaw = poses[j, 2] + t * (poses[j + 1, 2] - poses[j, 2])
+        out[i, 0] = bs
+        out[i, 1] = math.sqrt(best)
+        out[i, 2] = byaw
+    return out
+
+
 def project_many(leg: Leg, xy: np.ndarray, s_lo: float, s_hi: float) -> tuple[np.ndarray, np.ndarray,
                                                                                np.ndarray]:
     """Vectorised projection of (P, 2) points on the leg between arc lengths s_lo and s_hi.
@@ -128,24 +153,11 @@ def project_many(leg: Leg, xy: np.ndarray, s_lo: float, s_hi: float) -> tuple[np
     Returns (arc length, distance, path yaw) of each point's closest point.
     """
     arc = leg.arc
-    p = leg.poses
     lo = max(int(np.searchsorted(arc, s_lo)) - 1, 0)
-    hi = min(int(np.searchsorted(arc, s_hi)) + 1, len(p) - 1)
+    hi = min(int(np.searchsorted(arc, s_hi)) + 1, len(arc) - 1)
     hi = max(hi, lo + 1)
-    a = p[lo:hi, :2][None]
-    ab = (p[lo + 1:hi + 1, :2] - p[lo:hi, :2])[None]
-    l2 = np.maximum(np.sum(ab * ab, axis=2), 1e-12)
-    rel = xy[:, None, :] - a
-    t = np.clip(np.sum(rel * ab, axis=2) / l2, 0.0, 1.0)
-    diff = rel - t[..., None] * ab
-    d2 = np.sum(diff * diff, axis=2)
-    k = np.argmin(d2, axis=1)
-    rows = np.arange(len(xy))
-    idx = lo + k
-    tk = t[rows, k]
-    s = arc[idx] + tk * (arc[idx + 1] - arc[idx])
-    yaw = p[idx, 2] + tk * (p[idx + 1, 2] - p[idx, 2])
-    return s, np.sqrt(d2[rows, k]), yaw
+    res = _project_points(np.ascontiguousarray(xy, dtype=float), leg.poses, arc, lo, hi)
+    return res[:, 0], res[:, 1], res[:, 2]
 
 
 def point_at(leg: Leg, s: float) -> np.ndarray:
