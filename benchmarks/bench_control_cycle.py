@@ -3,7 +3,7 @@
 One cycle is ``CanDriveTrain.command`` (traction and steering RPDOs) plus ``feedback`` (all RPDOs,
 SYNC, and the wait for the four TPDOs the SYNC triggers, decoded to SI), over the real canopen
 stack and python-can's virtual bus against the simulated Ott controllers. For comparison, the
-thesis' way: the same set points and feedback by confirmed SDO transfers (2 writes, 2 reads).
+thesis' way: the same set points and feedback by confirmed SDO transfers (3 writes, 8 reads).
 The simulation step between cycles (clock.sleep) is not timed. Prints medians over runs.
 
     python3 benchmarks/bench_control_cycle.py [--cycles 500] [--runs 5]
@@ -41,10 +41,18 @@ def run_once(cycles: int, seed: int) -> tuple[float, float]:
             m.sleep(0.02)
         for i in range(cycles // 5 + 5):
             t0 = time.perf_counter()
+            # The same content as one PDO cycle: 3 set points out; statuswords, velocity, positions,
+            # switches and current in (the thesis read what it needed one SDO at a time).
             m.traction.node.sdo[odx.MANUFACTURER_VELOCITY_SET].raw = 100 + i
             m.steering.node.sdo[odx.TARGET_POSITION].raw = m.steering.target_increments
+            m.lift.node.sdo[odx.TARGET_POSITION].raw = m.lift.target_increments
+            for d in (m.traction, m.steering, m.lift):
+                _ = d.node.sdo[odx.STATUSWORD].raw
             _ = m.traction.node.sdo[odx.MANUFACTURER_VELOCITY_MEASURED].raw
             _ = m.steering.node.sdo[odx.POSITION_ACTUAL].raw
+            _ = m.steering.node.sdo[odx.DIGITAL_INPUTS].raw
+            _ = m.steering.node.sdo[odx.CURRENT_ACTUAL].raw
+            _ = m.lift.node.sdo[odx.POSITION_ACTUAL].raw
             t1 = time.perf_counter()
             if i >= 5:
                 sdo_times.append(t1 - t0)
@@ -68,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"run {r}: PDO cycle median {p * 1e3:.3f} ms, SDO cycle median {s * 1e3:.3f} ms")
     print(f"control cycle on the CANopen path (command + feedback, PDO/SYNC): median "
           f"{statistics.median(pdo) * 1e3:.3f} ms over {args.runs} runs x {args.cycles} cycles")
-    print(f"same set points and feedback by SDO (thesis style, 2 writes + 2 reads): median "
+    print(f"same set points and feedback by SDO (thesis style, 3 writes + 8 reads): median "
           f"{statistics.median(sdo) * 1e3:.3f} ms")
     return 0
 
