@@ -1,0 +1,155 @@
+// The console shell: sign-in, role, navigation between views, top bar status, e-stop, 3-D link.
+import { ApiError, get, getToken, post, setToken } from "./api.js";
+import { Live } from "./live.js";
+import { decodeGrid } from "./mapview.js";
+import { setFootprint } from "./footprint.js";
+import { act, toast } from "./ui.js";
+import * as dashboard from "./views/dashboard.js";
+import * as livemap from "./views/livemap.js";
+import * as missions from "./views/missions.js";
+import * as teleop from "./views/teleop.js";
+import * as editor from "./views/editor.js";
+import * as history from "./views/history.js";
+
+const VIEWS = { dashboard, map: livemap, missions, teleop, editor, history };
+const RANK = { viewer: 0, operator: 1, admin: 2 };
+const $ = (id) => document.getElementById(id);
+
+/** What every view gets: the live state, the signed-in user and the shared map data. */
+const ctx = {
+  live: new Live(),
+  me: null,
+  health: null,
+  can(role) { return !!this.me && RANK[this.me.role] >= RANK[role]; },
+  _grids: new Map(),
+  _active: null,
+  /** The active map: {name, version, version_id, grid(decoded), stations, zones}. */
+  async activeMap(force = false) {
+    if (this._active && !force) return this._active;
+    const maps = await get("/api/maps");
+    const m = maps.find((x) => x.active) || maps[0];
+    if (!m) throw new Error("the station has no map");
+    const info = await get(`/api/maps/${encodeURIComponent(m.name)}`);
+    const vid = m.active_version_id || m.head_version_id;
+    const v = info.versions.find((x) => x.id === vid) || info.versions[info.versions.length - 1];
+    const grid = await this.grid(m.name, v.version);
+    this._active = { name: m.name, version: v.version, version_id: v.id, grid, stations: grid.stations, zones: grid.zones };
+    return this._active;
+  },
+  async grid(name, version) {
+    const key = `${name}@${version}`;
+    if (!this._grids.has(key)) {
+      const g = decodeGrid(await get(`/api/maps/${encodeURIComponent(name)}/grid?version=${version}`));
+      this._grids.set(key, g);
+    }
+    return this._grids.get(key);
+  },
+  invalidateMaps() { this._active = null; },
+};
+
+let current = null;
+
+async function signIn(token, remember) {
+  setToken(token, remember);
+  const me = await get("/api/auth/me");
+  ctx.me = me;
+  try { ctx.health = await get("/api/health"); } catch { ctx.health = null; }
+  try {
+    const info = await get("/api/robot/info");
+    if (info && info.footprint) setFootprint(info.footprint);
+    if (info && info.viser_url) ctx.viserUrl = info.viser_url;
+  } catch { /* older servers: the footprint comes from robot/params figures */ }
+  return me;
+}
+
+function showShell() {
+  $("signin").hidden = true;
+  $("shell").hidden = false;
+  $("user-name").textContent = ctx.me.name;
+  $("user-role").textContent = ctx.me.role;
+  document.body.dataset.role = ctx.me.role;
+  const link = $("link-3d");
+  const port = ctx.health?.viser_port;
+  const url = ctx.viserUrl || (port ? `${location.protocol}//${location.hostname}:${port}/` : "");
+  if (url) { link.href = url; link.classList.remove("disabled"); link.title = `live 3-D view at ${url}`; }
+  else { link.removeAttribute("href"); link.title = "the 3-D view is off on this server (viser_port 0)"; link.textContent = "3-D view off"; }
+  ctx.live.start();
+  ctx.live.refresh();
+  route();
+}
+
+function showSignIn(message = "") {
+  ctx.live.stop();
+  if (current?.unmount) current.unmount();
+  current = null;
+  $("shell").hidden = true;
+  $("signin").hidden = false;
+  $("signin-error").textContent = message;
+  $("signin-token").focus();
+}
+
+function route() {
+  if (!ctx.me) return;
+  const name = (location.hash.replace(/^#\/?/, "") || "dashboard").split("?")[0];
+  const view = VIEWS[name] || dashboard;
+  const key = VIEWS[name] ? name : "dashboard";
+  for (const a of document.querySelectorAll("#rail a")) a.classList.toggle("current", a.dataset.view === key);
+  if (current?.unmount) current.unmount();
+  const el = $("view");
+  el.replaceChildren();
+  el.dataset.view = key;
+  current = view;
+  view.mount(el, ctx);
+}
+
+function updateTop(s, live) {
+  const chip = (id, text, kind) => { const c = $(id); c.textContent = text; c.className = `chip ${kind}`; };
+  chip("chip-conn", live.connected ? "live" : "reconnecting…", live.connected ? "ok" : "bad");
+  if (!s) return;
+  if (s.available === false && !s.pose) chip("chip-loc", "robot offline", "bad");
+  else chip("chip-loc", s.localized ? `localized ${Math.round((s.localization_score || 0) * 100)}%` : "not localized", s.localized ? "ok" : "warn");
+  const nav = s.navigation?.state || "—";
+  chip("chip-nav", `nav ${nav}`, nav === "aborted" ? "bad" : ["following", "planning", "recovering"].includes(nav) ? "info" : "");
+  const m = s.mission;
+  chip("chip-mission", m ? `mission #${m.id} · step ${m.step + 1} · ${m.status}` : "no mission", m ? "info" : "");
+  $("estop-banner").hidden = !s.estop;
+  $("btn-estop").classList.toggle("engaged", !!s.estop);
+  $("btn-estop-reset").hidden = !ctx.can("operator");
+}
+
+$("signin-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const btn = $("signin-submit");
+  btn.disabled = true;
+  $("signin-error").textContent = "";
+  try {
+    await signIn($("signin-token").value.trim(), $("signin-remember").checked);
+    $("signin-token").value = "";
+    showShell();
+  } catch (e) {
+    setToken("");
+    $("signin-error").textContent = e instanceof ApiError && e.status === 401 ? "This token is unknown or revoked." : e.message;
+  } finally {
+    btn.disabled = false;
+  }
+});
+
+$("btn-signout").addEventListener("click", () => { setToken(""); ctx.me = null; showSignIn(); });
+$("btn-estop").addEventListener("click", (ev) => act(ev.currentTarget, () => post("/api/robot/estop"), "E-stop sent"));
+$("btn-estop-reset").addEventListener("click", (ev) => act(ev.currentTarget, () => post("/api/robot/reset"), "E-stop released"));
+window.addEventListener("hashchange", route);
+ctx.live.on(updateTop);
+
+(async () => {
+  if (getToken()) {
+    try { await signIn(getToken(), !!localStorage.getItem("fk_token")); showShell(); return; } catch (e) {
+      setToken("");
+      showSignIn(e.status === 401 ? "Your session has ended: sign in again." : e.message);
+      return;
+    }
+  }
+  showSignIn();
+})();
+
+window.addEventListener("unhandledrejection", (ev) => toast(ev.reason?.message || String(ev.reason), "bad"));
+export { ctx };

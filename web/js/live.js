@@ -1,0 +1,54 @@
+// Live robot state over the server's WebSocket (/api/ws?token=...), with reconnect and a REST fallback.
+import { get, getToken } from "./api.js";
+
+export class Live {
+  constructor() {
+    this.state = null;
+    this.connected = false;
+    this.listeners = new Set();
+    this.ws = null;
+    this._retry = 500;
+    this._stopped = true;
+  }
+
+  on(fn) { this.listeners.add(fn); if (this.state) fn(this.state); return () => this.listeners.delete(fn); }
+
+  _emit() { for (const fn of this.listeners) { try { fn(this.state, this); } catch (e) { console.error(e); } } }
+
+  start() {
+    this._stopped = false;
+    this._open();
+  }
+
+  stop() {
+    this._stopped = true;
+    if (this.ws) this.ws.close();
+    this.ws = null;
+  }
+
+  _open() {
+    if (this._stopped) return;
+    const proto = location.protocol === "https:" ? "wss" : "ws";
+    const ws = new WebSocket(`${proto}://${location.host}/api/ws?token=${encodeURIComponent(getToken())}`);
+    this.ws = ws;
+    ws.onopen = () => { this.connected = true; this._retry = 500; this._emit(); };
+    ws.onmessage = (ev) => {
+      try {
+        const msg = JSON.parse(ev.data);
+        if (msg.type === "state") { this.state = msg.state; this._emit(); }
+      } catch (e) { console.error("bad live message", e); }
+    };
+    ws.onclose = () => {
+      this.connected = false;
+      this._emit();
+      if (this._stopped) return;
+      setTimeout(() => this._open(), this._retry);
+      this._retry = Math.min(this._retry * 2, 5000);
+    };
+  }
+
+  /** One REST read of the state (used right after sign-in so the page fills before the socket). */
+  async refresh() {
+    try { this.state = await get("/api/robot/state?full=true"); this._emit(); } catch { /* socket will follow */ }
+  }
+}

@@ -1,0 +1,102 @@
+// Dashboard: the robot at a glance, errors with levels, the current mission, a live mini map.
+import { get, post } from "../api.js";
+import { MapView } from "../mapview.js";
+import { liveOverlay } from "../overlays.js";
+import { act, badge, clear, fmt, h, stepLabel } from "../ui.js";
+
+let off = null;
+let view = null;
+let timer = 0;
+
+export function mount(el, ctx) {
+  const kpis = h("div.grid.kpis#kpis");
+  const errors = h("ul.errors#errors");
+  const mission = h("div#dash-mission");
+  const clearBtn = h("button.btn#btn-clear-errors", {
+    type: "button",
+    disabled: !ctx.can("operator"),
+    title: ctx.can("operator") ? "clear drive faults and release the e-stop" : "needs the operator role",
+    onclick: (ev) => act(ev.currentTarget, () => post("/api/robot/reset"), "Faults cleared"),
+  }, "Clear faults");
+  const mapBox = h("div.mapbox", { style: { height: "360px" } });
+  el.append(
+    h("div.page-head", h("h2", "Dashboard"), h("span.spacer"), h("span.muted#dash-stamp")),
+    kpis,
+    h("div.split", { style: { marginTop: "14px" } },
+      h("div.card", { style: { padding: "0" } }, mapBox),
+      h("div.col",
+        h("div.card", h("div.row", h("h3", { style: { flex: 1, margin: 0 } }, "Errors"), clearBtn), errors),
+        h("div.card", h("h3", "Current mission"), mission))),
+  );
+  view = new MapView(mapBox, { interactive: true });
+  let map = null;
+  ctx.activeMap().then((m) => { map = m; view.setGrid(m.grid); }).catch(() => {});
+  view.overlays.push(liveOverlay(view, () => ctx.live.state, () => map));
+
+  let missionCache = null;
+  const refreshMission = async () => {
+    const s = ctx.live.state;
+    if (s?.mission?.id) {
+      try { missionCache = await get(`/api/missions/${s.mission.id}`); } catch { missionCache = null; }
+    } else missionCache = null;
+    renderMission(mission, missionCache);
+  };
+  timer = setInterval(refreshMission, 1000);
+  refreshMission();
+
+  off = ctx.live.on((s) => {
+    renderKpis(kpis, s);
+    renderErrors(errors, s);
+    el.querySelector("#dash-stamp").textContent = s?.stamp !== undefined ? `robot clock ${s.stamp.toFixed(1)} s` : "";
+    view.redraw();
+  });
+}
+
+export function unmount() {
+  if (off) off();
+  clearInterval(timer);
+  if (view) view.destroy();
+  off = view = null;
+}
+
+function kpi(id, title, value, sub, kind = "", bar = null) {
+  return h("div.card.kpi", { id },
+    h("h3", title),
+    h("div.value", { class: `value ${kind}` }, value),
+    h("div.sub", sub),
+    bar === null ? null : h("div.bar", h("i", { style: { width: `${Math.round(bar * 100)}%`, background: bar > 0.6 ? "#1a9a5a" : bar > 0.3 ? "#d48806" : "#d0342c" } })));
+}
+
+function renderKpis(el, s) {
+  if (!s) { clear(el, h("div.empty", "waiting for the robot…")); return; }
+  const p = s.pose;
+  const nav = s.navigation || {};
+  clear(el,
+    kpi("kpi-loc", "Localization", s.localized ? "Localized" : "Not localized",
+      p ? `score ${fmt.pct(s.localization_score)} · x ${fmt.num(p.x)} y ${fmt.num(p.y)} θ ${fmt.deg(p.yaw)}` : "no pose", "", s.localization_score ?? 0),
+    kpi("kpi-nav", "Navigation", nav.state || "—", nav.reason || (nav.goal ? `goal (${fmt.num(nav.goal.x)}, ${fmt.num(nav.goal.y)})` : "no goal")),
+    kpi("kpi-drives", "Drives", s.drives_ok ? "OK" : (s.available === false ? "Offline" : "Fault"),
+      `${s.homed ? "steering homed" : "steering not homed"}${s.estop ? " · e-stop" : ""}`),
+    kpi("kpi-battery", "Battery", s.battery_percent !== undefined ? fmt.pct(s.battery_percent / 100) : "n/a",
+      s.battery_percent !== undefined ? "" : "not reported by this robot"),
+    kpi("kpi-mission", "Mission", s.mission ? `#${s.mission.id}` : "Idle",
+      s.mission ? `step ${s.mission.step + 1} · ${s.mission.status}` : "no mission running"),
+    kpi("kpi-speed", "Speed", s.velocity ? `${s.velocity.v.toFixed(2)} m/s` : "—",
+      s.velocity ? `yaw rate ${fmt.deg(s.velocity.w)}/s · steer ${fmt.deg(s.steering_rad)} · lift ${fmt.m(s.lift_height_m)}` : ""),
+  );
+}
+
+function renderErrors(el, s) {
+  const errs = s?.errors || [];
+  if (!errs.length) { clear(el, h("li.muted", "✓ no errors")); return; }
+  clear(el, errs.map((e) => h("li", badge(e.level, e.level), h("div", h("b", e.code), h("div.muted", e.message)))));
+}
+
+function renderMission(el, m) {
+  if (!m) { clear(el, h("div.muted", "No mission is running. Compose one under Missions.")); return; }
+  const done = m.steps.filter((s) => s.status === "succeeded").length;
+  clear(el,
+    h("div.row", h("b", `#${m.id} ${m.name || ""}`), badge(m.status)),
+    h("div.progress", h("i", { style: { width: `${(100 * done) / m.steps.length}%` } })),
+    h("ol.steps-mini", m.steps.map((s) => h("li", badge(s.status), " ", stepLabel(s)))));
+}
