@@ -144,6 +144,20 @@ class MissionExecutor:
         a = self._active
         return (a.mission_id, a.index) if a and a.index >= 0 else None
 
+    def active_summary(self) -> dict[str, Any] | None:
+        """The running mission from memory (no database read): id, step index and type, status."""
+        a = self._active
+        if a is None:
+            return None
+        step = a.steps[a.index]["type"] if 0 <= a.index < len(a.steps) else None
+        return {
+            "id": a.mission_id,
+            "step": max(a.index, 0),
+            "step_type": step,
+            "steps": len(a.steps),
+            "status": "paused" if a.paused_since is not None else "running",
+        }
+
     def busy(self) -> bool:
         """True while a mission is running or paused, or one is queued and about to start."""
         if self._active is not None:

@@ -108,3 +108,18 @@ def goal(*, body: GoalIn, station: StationDep, who: Operator) -> dict:
 @router.get("/stations", tags=["maps"])
 def stations(*, station: StationDep, _: Viewer) -> list[dict]:
     return [{"name": k, "x": p.x, "y": p.y, "yaw": p.yaw} for k, p in sorted(station.stations().items())]
+
+
+@router.get("/robot/timing", tags=["robot"])
+def timing(*, window_s: float = 10.0, station: StationDep, _: Viewer) -> dict:
+    """Diagnostics: how regularly robot states arrive at the server (wall intervals vs. the
+    expected control period), plus frames drawn by the 3-D view."""
+    if not 0.5 <= window_s <= 60.0:
+        raise HTTPException(422, "window_s must lie in 0.5..60")
+    cfg = station.supervisor.config
+    out = station.supervisor.timing(window_s)
+    speed = getattr(cfg, "sim_speed", None)
+    period = getattr(cfg, "control_period_s", None)
+    out["expected_wall_period_s"] = (period / speed) if (period and speed) else None
+    out["view3d_frames"] = station.view3d.frames_drawn if station.view3d is not None else None
+    return out

@@ -48,7 +48,7 @@ class Settings(BaseSettings):
     sensor: str = ""  # laser | depth
     # the live 3-D view (viser) on its own port; 0 disables it
     viser_port: int = Field(8001, ge=0, le=65535)
-    viser_rate_hz: float = Field(10.0, gt=0)
+    viser_rate_hz: float = Field(12.0, gt=0, le=60)
     # the first admin token; empty: generate one once and print it
     admin_token: str = ""
     # robot process supervision

@@ -78,6 +78,7 @@ class Station:
         self.robot_events: list[dict[str, Any]] = []
         self.view3d = None
         self._started = False
+        self._arrays_cache: tuple[RobotState, dict[str, Any]] | None = None
         self._lock = threading.Lock()
 
     def _ensure_map(self) -> None:
@@ -138,12 +139,7 @@ class Station:
             "state_age_s": None if math.isinf(sup.state_age_s()) else round(sup.state_age_s(), 3),
             "last_death": sup.deaths[-1]["reason"] if sup.deaths else None,
         }
-        active = self.missions.active_step()
-        mission = None
-        if active is not None:
-            mid, idx = active
-            m = self.store.get("missions", mid)
-            mission = {"id": mid, "step": idx, "status": m["status"] if m else None}
+        mission = self.missions.active_summary()
         if s is None:
             return {
                 "available": False,
@@ -184,10 +180,16 @@ class Station:
         if s.sim_truth is not None:
             d["sim_truth"] = _pose(s.sim_truth)
         if full:
-            d["scan_points"] = _arr(s.scan_points)
-            d["global_path"] = _arr(s.global_path)
-            d["local_path"] = _arr(s.local_path)
-            d["particles"] = _arr(s.particles)
+            cached = self._arrays_cache
+            if cached is None or cached[0] is not s:  # once per snapshot, however many clients ask
+                arrays = {
+                    "scan_points": _arr(s.scan_points),
+                    "global_path": _arr(s.global_path),
+                    "local_path": _arr(s.local_path),
+                    "particles": _arr(s.particles),
+                }
+                self._arrays_cache = cached = (s, arrays)
+            d.update(cached[1])
         return d
 
     def stations(self) -> dict[str, Pose2D]:

@@ -13,6 +13,7 @@ starts from a guess, and a guess must not be shown as knowledge.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import importlib
@@ -24,6 +25,8 @@ import threading
 import time
 from collections.abc import Callable
 from typing import Any
+
+import numpy as np
 
 from robot.runtime.interface import Command, RobotError, RobotState, SetInitialPose, SetMap
 
@@ -99,6 +102,7 @@ class RobotSupervisor:
         self.restarts = 0
         self.deaths: list[dict[str, Any]] = []
         self.states_received = 0
+        self.arrivals: collections.deque[tuple[float, float]] = collections.deque(maxlen=4000)
 
     # --- lifecycle ----------------------------------------------------------------------
     def start(self) -> None:
@@ -188,6 +192,26 @@ class RobotSupervisor:
         with self._lock:
             return time.monotonic() - self._latest_wall if self._latest is not None else float("inf")
 
+    def timing(self, last_s: float = 10.0) -> dict[str, Any]:
+        """How regularly states arrive (wall intervals) and how far the robot clock moved between
+        them, over the last ``last_s`` seconds: the control loop's timing as the server sees it."""
+        with self._lock:
+            now = time.monotonic()
+            pts = [(w, t) for w, t in self.arrivals if now - w <= last_s]
+        out: dict[str, Any] = {"n": len(pts), "window_s": last_s}
+        if len(pts) < 3:
+            return out
+        w = np.diff([p[0] for p in pts])
+        t = np.diff([p[1] for p in pts])
+        out["wall_interval_s"] = {
+            "mean": float(w.mean()),
+            "std": float(w.std()),
+            "p99": float(np.percentile(w, 99)),
+            "max": float(w.max()),
+        }
+        out["robot_interval_s"] = {"mean": float(t.mean()), "std": float(t.std()), "max": float(t.max())}
+        return out
+
     @property
     def needs_pose(self) -> bool:
         return self._needs_pose
@@ -216,31 +240,32 @@ class RobotSupervisor:
     # --- monitor thread -------------------------------------------------------------------
     def _monitor(self) -> None:
         while not self._stopping.is_set():
-            got_any = self._drain()
+            self._drain(block_s=self.poll_s)
             proc = self._proc
             if proc is not None and not proc.is_alive() and not self._stopping.is_set():
                 self._drain()
                 self._handle_death(proc)
-                continue
-            if not got_any:
-                time.sleep(self.poll_s)
 
-    def _drain(self) -> bool:
+    def _drain(self, block_s: float = 0.0) -> bool:
+        """Hand every queued snapshot to the listeners; wait up to ``block_s`` for the first one
+        (a blocking get wakes at once when a state arrives, so arrival times are not quantised)."""
         q = self._state_q
         got = False
         while True:
             try:
-                state = q.get_nowait()
+                state = q.get(timeout=block_s) if (block_s > 0 and not got) else q.get_nowait()
             except queue.Empty:
                 return got
             except (OSError, ValueError, EOFError):
                 return got
             got = True
+            now = time.monotonic()
             adjusted = self._adjust(state)
             with self._lock:
                 self._latest = adjusted
-                self._latest_wall = time.monotonic()
+                self._latest_wall = now
                 self.states_received += 1
+                self.arrivals.append((now, float(state.stamp)))
             for listener in list(self.state_listeners):
                 try:
                     listener(adjusted)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -297,7 +298,14 @@ class View3D:
     def _loop(self) -> None:
         period = 1.0 / self.rate_hz
         last_stamp = None
-        while not self._stop.wait(period):
+        next_t = time.monotonic()
+        while True:
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay < -period:  # fell far behind (machine busy): do not try to catch up
+                next_t, delay = time.monotonic(), 0.0
+            if self._stop.wait(max(delay, 0.0)):
+                return
             try:
                 self._draw_map()
                 s = self.station.supervisor.latest()

@@ -1,0 +1,39 @@
+# forklift-station: the station server with the robot process (simulated forklift by default).
+#   docker build -t forklift-station .
+#   docker run -p 8000:8000 -p 8001:8001 -v forklift-data:/data forklift-station
+# The first admin token is printed in the log on first start (or set FORKLIFT_ADMIN_TOKEN).
+# For a real CAN adapter: --network host (socketcan) and FORKLIFT_SIM=false FORKLIFT_CAN_INTERFACE=...
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    NUMBA_CACHE_DIR=/tmp/numba \
+    MPLCONFIGDIR=/tmp/matplotlib \
+    FORKLIFT_HOST=0.0.0.0 \
+    FORKLIFT_PORT=8000 \
+    FORKLIFT_VISER_PORT=8001 \
+    FORKLIFT_DATA_DIR=/data
+
+RUN groupadd --gid 1000 forklift && useradd --uid 1000 --gid forklift --create-home forklift
+
+WORKDIR /app
+# Dependencies first (cached layer), then the code. Editable install: the server finds
+# migrations/, maps/ and web/ beside its package.
+COPY pyproject.toml README.md ./
+COPY robot ./robot
+COPY server ./server
+COPY migrations ./migrations
+COPY maps ./maps
+COPY web ./web
+RUN pip install -e . && mkdir -p /data && chown forklift:forklift /data
+
+USER forklift
+VOLUME ["/data"]
+EXPOSE 8000 8001
+
+# Healthy when the API answers and the robot process is alive and publishing.
+HEALTHCHECK --interval=15s --timeout=5s --start-period=60s --retries=3 \
+    CMD python -c "import json, sys, urllib.request as u; h = json.load(u.urlopen('http://127.0.0.1:8000/api/health', timeout=4)); sys.exit(0 if h['status'] == 'ok' else 1)"
+
+CMD ["forklift", "serve"]
