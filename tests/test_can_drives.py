@@ -7,6 +7,7 @@ in simulated seconds and deterministic.
 from __future__ import annotations
 
 import math
+import time
 import uuid
 
 import can
@@ -365,3 +366,21 @@ def test_close_leaves_the_drives_disabled():
         assert not any(m.enabled for m in (sim.traction, sim.steering, sim.lift))
     finally:
         sim.stop()
+
+
+def test_event_driven_tpdo_configured_by_sdo(rig):
+    """The slave honours a PDO layout written by SDO: steering TPDO2 made event-driven (type 255)."""
+    master, sim, _clock, _ = rig
+    st = master.steering
+    st.node.nmt.state = "PRE-OPERATIONAL"
+    tpdo2 = st.node.tpdo.map[2]
+    tpdo2.trans_type = 255
+    tpdo2.event_timer = 50  # ms
+    tpdo2.save()
+    st.node.nmt.state = "OPERATIONAL"
+    arrivals = []
+    tpdo2.add_callback(lambda pdo: arrivals.append(pdo.timestamp))
+    master.sleep(1.0)  # no exchange, hence no SYNC: only the event timer sends it
+    time.sleep(0.3)  # (wall time) let the host's notifier thread catch up with the fast clock
+    assert 19 <= len(arrivals) <= 21  # every 50 ms of simulated time
+    assert sim.controllers["steering"]._tpdos[1].trans_type == 255

@@ -95,3 +95,12 @@ def test_cli_home_json(capsys):
 def test_cli_rejects_impossible_start(capsys):
     assert can_main(["home", "--start-deg", "130", "--json"]) == 2
     assert "mechanical stops" in capsys.readouterr().out
+
+
+def test_homing_over_the_bus_is_deterministic():
+    """Stepped clock + frames taken off the bus before every step: same seed, same run."""
+    a = _home(33.0, seed=4)[0]
+    b = _home(33.0, seed=4)[0]
+    assert a.ok and b.ok
+    assert (a.plus_switch_increments, a.minus_switch_increments, a.duration_s) == (
+        b.plus_switch_increments, b.minus_switch_increments, b.duration_s)
