@@ -668,15 +668,20 @@ def start_simulated_can_drivetrain(channel: str, clock: Clock, start_angle_rad: 
 
 
 def attach_can_drivetrain(simulator: Any, clock: Clock, channel: str = "forklift", home: bool = True,
-                          background: bool | None = None, config: Any = None) -> tuple[Any, SimulatedDrives]:
+                          background: bool | None = None, config: Any = None,
+                          host_params: RobotParams | None = None) -> tuple[Any, SimulatedDrives]:
     """The CANopen backend for a simulator that owns (and steps) its drive models.
 
     ``simulator`` needs ``traction``, ``steering``, ``lift`` (``robot.sim.drives`` models) and
     ``params``, like ``robot.sim.simulator.ForkliftSimulator``. The controllers are put on the
     virtual ``channel`` around those very models, a ``DriveMaster`` is started on it (heartbeat
     thread when ``background``, default: when the clock cannot be stepped) and, if ``home``,
-    the steering is homed. Returns ``(CanDriveTrain, SimulatedDrives)``; close with
-    ``drivetrain.close(); drives.stop()``.
+    the steering is homed. ``host_params``: what the host is configured with (default: the
+    simulator's true figures; e.g. a wrong wheel radius for the thesis' wall test). Returns
+    ``(CanDriveTrain, SimulatedDrives)``; close with ``drivetrain.close(); drives.stop()``.
+    In real time the simulator must already be stepping (``run_realtime``) before homing, and
+    any numba JIT warm-up must be done first: a stall longer than the heartbeat timeout makes
+    the drives fault, exactly as a real host stall would.
     """
     from robot.can.bus import CanBusConfig
     from robot.can.drivetrain import CanDriveTrain
@@ -689,7 +694,7 @@ def attach_can_drivetrain(simulator: Any, clock: Clock, channel: str = "forklift
         raise ValueError("the master's bus must be the virtual channel the simulated drives are on")
     drives = attach_simulated_drives(channel, clock, simulator.traction, simulator.steering, simulator.lift,
                                      simulator.params, step_models=False)
-    master = DriveMaster(cfg, clock, simulator.params, background=background)
+    master = DriveMaster(cfg, clock, host_params or simulator.params, background=background)
     try:
         master.start()
         dt = CanDriveTrain(master)
