@@ -61,7 +61,7 @@ def test_test_room_turning_manoeuvre_backs_out(lattice):
     assert moving[0] == -1.0, "it must back out of the lane first"
 
 
-@pytest.mark.parametrize("goal_name", ["bay_1_dock", "rack_2", "shelf_3"])
+@pytest.mark.parametrize("goal_name", ["bay_1_dock", "rack_2", "shelf_3", "charger"])
 def test_service_station_docking(lattice, goal_name):
     b, cm = world("service_station")
     s, g = b.station("start"), b.station(goal_name)
@@ -69,7 +69,8 @@ def test_service_station_docking(lattice, goal_name):
     p = check(r, s, g, cm)
     tail = p[int(r.path.info["approach_start_index"]):]
     np.testing.assert_allclose(tail[:, 2], g.yaw, atol=1e-9)
-    assert np.all(tail[1:, 3] == 1.0)
+    gear = 1.0 if goal_name != "charger" else -1.0  # the charger is backed into (wall behind it)
+    assert np.all(tail[1:, 3] == gear)
 
 
 def test_warehouse_across(lattice):

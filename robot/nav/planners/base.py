@@ -41,6 +41,7 @@ class PlanResult:
     path: Path | None
     reason: str
     stats: dict[str, float] = field(default_factory=dict)
+    detail: str = ""  # a human-readable explanation of a failure, when there is more to say
 
     @property
     def ok(self) -> bool:

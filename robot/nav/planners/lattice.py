@@ -54,7 +54,7 @@ from robot.nav.planners.base import (
     register,
 )
 from robot.nav.planners.heap import heap_pop, heap_push
-from robot.nav.planners.heuristics import obstacle_heuristic
+from robot.nav.planners.heuristics import chassis_centre, obstacle_heuristic
 from robot.nav.planners.primitives import PrimitiveSet, build_primitives
 from robot.nav.planners.smoother import smooth_path
 from robot.params import DEFAULT_PARAMS, RobotParams
@@ -71,19 +71,20 @@ class LatticeConfig:
     pivot_bins: tuple[int, ...] = (1, 3, 9, 18)
     allow_reverse: bool = True
     heuristic_weight: float = 1.6
+    align_beyond_m: float = 1.0  # heuristic: farther than this, add the turn to line up with the way
     proximity_weight: float = 0.5  # extra cost per second of driving near obstacles ...
     proximity_m: float = 1.0  # ... whose base_link clearance is below this
     rs_radius_m: float = 1.0  # Reeds-Shepp turning radius of analytic expansions (35 deg steering)
     analytic_radius_m: float = 6.0  # try analytic expansions from nodes this close to the goal
     analytic_interval_per_m: float = 4.0  # ... every 1 + 4 * distance expansions
     approach_m: float = 0.8  # docking: straight final approach length
-    approach_gear: int = 1  # docking: +1 drive in forwards (forks first), -1 reverse in
+    approach_gear: int = 0  # docking: +1 drive in forks first, -1 reverse in, 0 whichever is free (+1 first)
     approach_speed_mps: float = 0.15
     smooth: bool = True
     chunk_expansions: int = 2000
     max_expansions: int = 2_000_000
     speed_mps: float = 0.5
-    reverse_weight: float = 1.5
+    reverse_weight: float = 2.0  # reversing is blind (no sensors look backwards, thesis 6.2.1.4)
     gear_change_s: float = 4.0
     steering_weight: float = 1.0
     steering_flip_s: float = 0.3
@@ -92,8 +93,8 @@ class LatticeConfig:
 
 @njit(cache=True, nogil=True)
 def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outside, discs, disc_d,
-            samples, n_samples, dk, gear, phi, wheel_len,
-            nbins, yaw0, xy_bin, nbx, nby, h2d, inv_hres,
+            samples, order, n_samples, dk, gear, phi, wheel_len,
+            nbins, yaw0, xy_bin, nbx, nby, h2d, bear, inv_hres,
             gx, gy, gyaw, cp,
             nx, ny, nm, nphi, ngear, ng, nparent, nprim, nn,
             hk, hi, hs, best, pending, last_try, exp_done, max_exp):
@@ -112,6 +113,8 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
     a_rad = cp[10]
     a_k = cp[11]
     piv_w = cp[12]
+    align_d = cp[13]
+    cc_x = cp[14]
     nprims = samples.shape[0]
     res = 1.0 / inv_res
     hh, hwid = dist.shape[0], dist.shape[1]
@@ -147,22 +150,11 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
         phi0 = nphi[n]
         gear0 = ngear[n]
         for p in range(nprims):
-            hit = False
-            px = x0
-            py = y0
-            pyaw = yaw
-            for j in range(n_samples[p]):
-                sx = samples[p, j, 0]
-                sy = samples[p, j, 1]
-                px = x0 + c * sx - s * sy
-                py = y0 + s * sx + c * sy
-                pyaw = yaw + samples[p, j, 2]
-                if pose_collides(prefix, dist, px, py, pyaw, inv_res, cbins, csub, runs, offs,
-                                 free_d, hit_d, outside, discs, disc_d):
-                    hit = True
-                    break
-            if hit:
-                continue
+            last = n_samples[p] - 1
+            ex = samples[p, last, 0]
+            ey = samples[p, last, 1]
+            px = x0 + c * ex - s * ey
+            py = y0 + s * ex + c * ey
             ix = math.floor(px / xy_bin)
             iy = math.floor(py / xy_bin)
             if ix < 0 or iy < 0 or ix >= nbx or iy >= nby:
@@ -171,7 +163,7 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
             key2 = (iy * nbx + ix) * nbins + m2
             old = best.get(key2, 1e300)
             if old < 0.0:
-                continue
+                continue  # closed
             g = gear[p]
             if g == 0:
                 ph = math.pi / 2 if phi0 >= 0.0 else -math.pi / 2
@@ -195,16 +187,39 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
                         cost += prox_w * (wheel_len[p] / v) * (1.0 - clr / prox_d)
             gn = ng[n] + cost
             if gn >= old:
-                continue
-            hr = math.floor(py * inv_hres)
-            hc = math.floor(px * inv_hres)
+                continue  # no better than what is already open there
+            yaw2 = yaw0 + m2 * dth
+            hr = math.floor((py + math.sin(yaw2) * cc_x) * inv_hres)  # chassis centre (heuristics.py)
+            hc = math.floor((px + math.cos(yaw2) * cc_x) * inv_hres)
             if hr < 0 or hc < 0 or hr >= h2h or hc >= h2w:
                 continue
             d2 = h2d[hr, hc]
             if not math.isfinite(d2):
                 continue
-            dy = (gyaw - (yaw0 + m2 * dth) + math.pi) % (2.0 * math.pi) - math.pi
-            hval = math.sqrt(d2 * d2 + (wb * dy) ** 2) / v
+            # only now the swept footprint check, end pose first then bisection order
+            hit = False
+            for jj in range(last + 1):
+                j = order[p, jj]
+                sx = samples[p, j, 0]
+                sy = samples[p, j, 1]
+                qx = x0 + c * sx - s * sy
+                qy = y0 + s * sx + c * sy
+                if pose_collides(prefix, dist, qx, qy, yaw + samples[p, j, 2],
+                                 inv_res, cbins, csub, runs, offs, free_d, hit_d, outside, discs, disc_d):
+                    hit = True
+                    break
+            if hit:
+                continue
+            dy = abs((gyaw - yaw2 + math.pi) % (2.0 * math.pi) - math.pi)
+            b = bear[hr, hc]
+            if d2 > align_d and math.isfinite(b):
+                # the rest of the way driven forwards (after lining up with it) or in reverse
+                al = abs((b - yaw2 + math.pi) % (2.0 * math.pi) - math.pi)
+                h_f = math.sqrt(d2 * d2 + (wb * max(dy, al)) ** 2)
+                h_r = math.sqrt((rev_w * d2) ** 2 + (wb * max(dy, math.pi - al)) ** 2)
+                hval = min(h_f, h_r) / v
+            else:
+                hval = math.sqrt(d2 * d2 + (wb * dy) ** 2) / v
             best[key2] = gn
             k = nn[0]
             nn[0] = k + 1
@@ -236,7 +251,7 @@ class _Prepared:
         h, w = pmap.lethal.shape
         self.nbx = math.ceil(w * res / cfg.xy_bin_m) + 1
         self.nby = math.ceil(h * res / cfg.xy_bin_m) + 1
-        self.heur_cache: dict[tuple, tuple[np.ndarray, float]] = {}
+        self.heur_cache: dict[tuple, tuple[np.ndarray, np.ndarray, float]] = {}
 
 
 _WARM = False
@@ -275,8 +290,8 @@ class LatticePlanner:
                              "heuristic_weight >= 1 required")
         if cfg.step_m < cfg.xy_bin_m * math.sqrt(2):
             raise ValueError("step_m must be at least the xy bin diagonal so every step leaves its cell")
-        if cfg.approach_gear not in (1, -1):
-            raise ValueError("approach_gear must be +1 or -1")
+        if cfg.approach_gear not in (1, -1, 0):
+            raise ValueError("approach_gear must be +1, -1 or 0 (either)")
         self.cost = CostModel(cfg.speed_mps, cfg.reverse_weight, cfg.gear_change_s,
                               params.steering_rate_rad_s, cfg.steering_weight, cfg.steering_flip_s,
                               cfg.pivot_weight, params.wheelbase_m)
@@ -325,14 +340,20 @@ class LatticePlanner:
         approach_rows = None
         g = g_final
         if docking:
-            dirn = cfg.approach_gear
-            g = (g_final[0] - dirn * cfg.approach_m * math.cos(g_final[2]),
-                 g_final[1] - dirn * cfg.approach_m * math.sin(g_final[2]), g_final[2])
-            approach_rows = segments_to_rows(g, [(dirn, dirn * cfg.approach_m, 0.0)], prep.pmap.resolution,
-                                             self.params)
-            approach_rows[-1, :3] = g_final
-            if ch.collides(*g) or prep.checker.any_collision(approach_rows[1:-1]):
-                return done(None, GOAL_IN_COLLISION)
+            gears = (cfg.approach_gear,) if cfg.approach_gear else (1, -1)
+            for dirn in gears:
+                g = (g_final[0] - dirn * cfg.approach_m * math.cos(g_final[2]),
+                     g_final[1] - dirn * cfg.approach_m * math.sin(g_final[2]), g_final[2])
+                rows_a = segments_to_rows(g, [(dirn, dirn * cfg.approach_m, 0.0)], prep.pmap.resolution,
+                                          self.params)
+                rows_a[-1, :3] = g_final
+                if not (ch.collides(*g) or prep.checker.any_collision(rows_a[1:-1])):
+                    approach_rows = rows_a
+                    break
+            if approach_rows is None:
+                res = done(None, NO_PATH)
+                res.detail = f"no collision-free straight final approach of {cfg.approach_m} m to the goal"
+                return res
 
         rows = self._search(prep, s, g, float(start_steering_rad), t0, clock, time_budget_s, stats)
         if isinstance(rows, str):
@@ -373,8 +394,11 @@ class LatticePlanner:
         if first is not None:
             stats["analytic_tries"] += 1
             return first
-        h2d, inv_hres = self._heuristic(prep, g)
-        hr, hc = math.floor(s[1] * inv_hres), math.floor(s[0] * inv_hres)
+        cc_x, _ = chassis_centre(self.params)
+        gc = (g[0] + cc_x * math.cos(g[2]), g[1] + cc_x * math.sin(g[2]))
+        h2d, bear, inv_hres = self._heuristic(prep, gc)
+        hr = math.floor((s[1] + cc_x * math.sin(s[2])) * inv_hres)
+        hc = math.floor((s[0] + cc_x * math.cos(s[2])) * inv_hres)
         if not (0 <= hr < h2d.shape[0] and 0 <= hc < h2d.shape[1]) or not math.isfinite(h2d[hr, hc]):
             return NO_PATH
         cap = 1 << 14
@@ -398,15 +422,17 @@ class LatticePlanner:
         cp = np.array([cfg.speed_mps, cfg.reverse_weight, cfg.gear_change_s, self.params.steering_rate_rad_s,
                        cfg.steering_weight, cfg.steering_flip_s, cfg.proximity_weight, cfg.proximity_m,
                        cfg.heuristic_weight, self.params.wheelbase_m, cfg.analytic_radius_m,
-                       cfg.analytic_interval_per_m, cfg.pivot_weight])
+                       cfg.analytic_interval_per_m, cfg.pivot_weight, cfg.align_beyond_m, cc_x])
         ka = ch.kernel_args
         while True:
-            st, node = _search(*ka, pr.samples, pr.n_samples, pr.dk, pr.gear, pr.phi, pr.wheel_length,
-                               cfg.heading_bins, s[2], cfg.xy_bin_m, prep.nbx, prep.nby, h2d, inv_hres,
+            st, node = _search(*ka, pr.samples, pr.order, pr.n_samples, pr.dk, pr.gear, pr.phi,
+                               pr.wheel_length,
+                               cfg.heading_bins, s[2], cfg.xy_bin_m, prep.nbx, prep.nby, h2d, bear, inv_hres,
                                g[0], g[1], g[2], cp, nx, ny, nm, nphi, ngear, ng, nparent, nprim, nn,
                                hk, hi, hs, best, pending, last_try, exp_done, cfg.chunk_expansions)
             stats["expansions"] = float(exp_done[0])
             stats["nodes"] = float(nn[0])
+            self.last_nodes = (nx, ny, nn[0])  # for inspection and plotting
             if st == ST_NO_PATH:
                 return NO_PATH
             if st == ST_GROW:
@@ -452,7 +478,7 @@ class LatticePlanner:
         out[:, 2] = (out[:, 2] + math.pi) % (2 * math.pi) - math.pi
         return out
 
-    def _heuristic(self, prep: _Prepared, g: tuple[float, float, float]) -> tuple[np.ndarray, float]:
+    def _heuristic(self, prep: _Prepared, g: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, float]:
         key = (round(g[0] / self.config.xy_bin_m), round(g[1] / self.config.xy_bin_m))
         if key not in prep.heur_cache:
             if len(prep.heur_cache) > 8:

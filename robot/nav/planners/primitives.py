@@ -32,6 +32,7 @@ class PrimitiveSet:
     heading_bins: int
     samples: np.ndarray  # (P, S, 3) poses relative to the start at heading 0 (x, y, dyaw); padded
     n_samples: np.ndarray  # (P,) samples used, the last one is the end pose
+    order: np.ndarray  # (P, S) sample indices in checking order: end pose first, then bisection
     dk: np.ndarray  # (P,) heading change in bins
     gear: np.ndarray  # (P,) +1 forward, -1 reverse, 0 pivot
     phi: np.ndarray  # (P,) steering angle (rad); pivots: +pi/2 (the planner picks the nearer sign)
@@ -53,6 +54,26 @@ def n_samples_for(length: float, dyaw: float, resolution: float, params: RobotPa
     """Steps so that no footprint point moves more than one cell per step."""
     reach = abs(length) + circumscribed_radius(params) * abs(dyaw)
     return max(1, math.ceil(reach / resolution))
+
+
+def bisection_order(n: int) -> np.ndarray:
+    """Indices 0..n-1 with n-1 first, then midpoints of ever finer halvings (finds collisions early)."""
+    out = [n - 1]
+    seen = {n - 1}
+    spans = [(-1, n - 1)]
+    while spans:
+        nxt = []
+        for a, b in spans:
+            if b - a < 2:
+                continue
+            m = (a + b) // 2
+            if m not in seen:
+                out.append(m)
+                seen.add(m)
+            nxt += [(a, m), (m, b)]
+        spans = nxt
+    out += [i for i in range(n) if i not in seen]
+    return np.asarray(out, dtype=np.int64)
 
 
 def build_primitives(params: RobotParams = DEFAULT_PARAMS, resolution: float = 0.05, heading_bins: int = 72,
@@ -97,8 +118,12 @@ def build_primitives(params: RobotParams = DEFAULT_PARAMS, resolution: float = 0
     samples = np.zeros((len(poses), smax, 3))
     for i, p in enumerate(poses):
         samples[i, : len(p)] = p
+    order = np.zeros((len(poses), smax), dtype=np.int64)
+    for i, p in enumerate(poses):
+        order[i, : len(p)] = bisection_order(len(p))
     return PrimitiveSet(
         heading_bins=heading_bins, samples=samples, n_samples=np.array([len(p) for p in poses], np.int64),
+        order=order,
         dk=np.array(dks, np.int64), gear=np.array(gs, np.int64), phi=np.array(phis),
         length=np.array(lens), wheel_length=np.array(wls),
     )
