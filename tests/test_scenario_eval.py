@@ -85,3 +85,26 @@ def test_suite_files_are_valid_and_poses_free():
         assert not world.in_collision(s.start.resolve(b.stations)), path.name
         for g in s.goals:
             assert not world.in_collision(g.target.resolve(b.stations)), path.name
+
+
+def test_merge_combines_runs_without_double_counting(tmp_path):
+    import json
+
+    from robot.scenario.eval import merge_runs
+
+    meta = {"command": "forklift eval --seed {}", "date": "d", "machine": "m", "trials_total": 2,
+            "wall_time_s": 30.0, "jobs": 2, "planners": ["lattice"], "controllers": ["dwa"],
+            "sensors": ["laser"]}
+    for name, seeds in (("a", [0, 1]), ("b", [1, 2])):
+        d = tmp_path / name
+        d.mkdir()
+        trials = [_trial("succeeded" if s != 2 else "collision", s) for s in seeds]
+        (d / "results.json").write_text(json.dumps({"meta": meta, "trials": trials}))
+    data = merge_runs([tmp_path / "a", tmp_path / "b"], out_dir=tmp_path / "out",
+                      doc_path=tmp_path / "doc.md")
+    (row,) = data["rows"]
+    assert (row["trials"], row["positive"], row["collision"]) == (3, 2, 1)  # seed 1 counted once
+    assert data["meta"]["wall_time_s"] == 60.0
+    assert "Merged from" in (tmp_path / "doc.md").read_text()
+    with pytest.raises(ValueError, match=r"results\.json"):
+        merge_runs([tmp_path], out_dir=tmp_path / "x", doc_path=None)

@@ -420,7 +420,9 @@ class RobotStack:
         assert fb is not None
         v, w = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad, self.params)
         errors = list(self.errors)
-        errors += [ri.RobotError("drive_fault", f, "fatal") for f in fb.faults]
+        # A quick stop the operator asked for (e-stop) is a state, not a fault: "estop" says it.
+        errors += [ri.RobotError("drive_fault", f, "warning" if "quick stop" in f else "fatal")
+                   for f in fb.faults]
         nav = self.navigator
         scan_pts = None
         if self._last_scan is not None and self.config.publish_scan_points > 0:

@@ -85,6 +85,9 @@ def main_eval(argv: list[str]) -> int:
     ap.add_argument("--doc", default=str(ev.DEFAULT_DOC),
                     help="the generated report (default docs/evaluation.md); 'none' to skip")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--merge", nargs="+", metavar="DIR",
+                    help="run nothing: combine the results.json of earlier runs (e.g. --seed 0 and --seed 5) "
+                         "into --out and --doc")
     args = ap.parse_args(argv)
     split = [s.strip() for s in args.planners.split(",") if s.strip()]
     controllers = [s.strip() for s in args.controllers.split(",")] if args.controllers else None
@@ -92,10 +95,15 @@ def main_eval(argv: list[str]) -> int:
     doc = None if args.doc.lower() == "none" else Path(args.doc)
     command = "forklift eval " + " ".join(argv) if argv else "forklift eval"
     try:
-        data = ev.run_eval(trials=args.trials, out_dir=Path(args.out), n_jobs=args.jobs, suite=args.suite,
-                           planners=split, controllers=controllers, sensors=sensors, seed0=args.seed,
-                           doc_path=doc, command=command.strip(), progress=not args.no_progress,
-                           scenario_filter=args.scenario)
+        if args.merge:
+            data = ev.merge_runs(args.merge, out_dir=Path(args.out), doc_path=doc, suite=args.suite,
+                                 command=command.strip())
+        else:
+            data = ev.run_eval(trials=args.trials, out_dir=Path(args.out), n_jobs=args.jobs,
+                               suite=args.suite,
+                               planners=split, controllers=controllers, sensors=sensors, seed0=args.seed,
+                               doc_path=doc, command=command.strip(), progress=not args.no_progress,
+                               scenario_filter=args.scenario)
     except ValueError as exc:
         print(f"forklift eval: {exc}", file=sys.stderr)
         return 2
