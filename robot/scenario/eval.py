@@ -142,7 +142,8 @@ def aggregate(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
         covs = [np.asarray(r["error_covariance_m2"], dtype=float) for r in rs
                 if r.get("error_covariance_m2") is not None
                 and np.all(np.isfinite(np.asarray(r["error_covariance_m2"], dtype=float)))]
-        plan_times = [t for r in rs for t in (r.get("plan_time_ms") or [])]
+        # a zero entry is a manoeuvre of the navigator itself (back-up, fine positioning), not a plan
+        plan_times = [t for r in rs for t in (r.get("plan_time_ms") or []) if t and t > 0]
         rows.append({
             "scenario": scenario, "thesis": rs[0].get("thesis", ""), "sensor": sensor, "planner": planner,
             "controller": controller, "trials": len(rs), "positive": len(ok),

@@ -27,6 +27,7 @@ from robot.runtime import interface as ri
 from robot.runtime.config import RuntimeConfig
 from robot.scenario import metrics
 from robot.scenario.scenario import Scenario
+from robot.scenario.thesis import PLANNER_NAMES
 
 OUTCOMES = ("succeeded", "collision", "goal_not_reached", "timeout")
 DEFAULT_PLANNER = "lattice"
@@ -130,7 +131,7 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
         for gi, (goal, spec) in enumerate(zip(goals, scenario.goals, strict=True)):
             stack.handle(ri.NavigateTo(goal, spec.xy_tolerance, spec.yaw_tolerance, spec.docking))
             settle_until: float | None = None
-            last_plan_id = None
+            last_plan = None
             while True:
                 stack.tick()
                 now = stack.now
@@ -141,10 +142,11 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
                 t_log.append(now - t0)
                 v_log.append(stack.measured_twist[0])
                 plan = stack.last_plan
-                if plan is not None and id(plan) != last_plan_id:
-                    last_plan_id = id(plan)
+                if plan is not None and plan is not last_plan:
+                    last_plan = plan
                     plans.append(np.asarray(plan.poses))
-                    plan_times.append(1000.0 * float(plan.plan_time_s))
+                    if plan.planner in PLANNER_NAMES:  # not the navigator's own manoeuvres
+                        plan_times.append(1000.0 * float(plan.plan_time_s))
                 if stack.sim_collision():
                     outcome, reason = "collision", f"footprint touched the world on the way to goal {gi}"
                     break
