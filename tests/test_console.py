@@ -256,13 +256,45 @@ def test_edit_map_and_save_version(page, server):
     shot(page, "07_editor_saved")
 
     # restore the previous version from the versions list: a new head equal to the old one
-    page.click(f"#version-list tr[data-version='{before['version']}'] button:has-text('Restore')")
+    page.click(f"#version-list .version[data-version='{before['version']}'] button:has-text('Restore')")
     page.wait_for_function(
         f"document.getElementById('editor-version').textContent.startsWith('version {after['version'] + 1}')"
     )
     restored = server.http.get(f"/api/maps/{name}").json()
     assert "ui_station" not in restored["stations"]
     assert occupied_along(restored["version"]) == 0.0
+
+
+def test_export_and_import_ros_map_files(page, server, tmp_path):
+    import zipfile
+
+    name = server.http.get("/api/maps").json()[0]["name"]
+    with page.expect_download() as dl:
+        page.click("#btn-export")
+    path = tmp_path / dl.value.suggested_filename
+    dl.value.save_as(path)
+    with zipfile.ZipFile(path) as zf:
+        files = set(zf.namelist())
+        yaml_text = zf.read(f"{name}.yaml").decode()
+    assert {f"{name}.yaml", f"{name}.stations.yaml"} <= files
+    image = next(f for f in files if f.endswith((".pgm", ".png")))
+    assert image.split("/")[-1] in yaml_text  # the YAML names its image, as map_server expects
+    # import the files one by one (YAML + image + stations) under a new name
+    with zipfile.ZipFile(path) as zf:
+        zf.extractall(tmp_path / "unzipped")
+    page.set_input_files("#import-files", [str(tmp_path / "unzipped" / f) for f in sorted(files)])
+    page.fill("#import-name", "imported_copy")
+    page.click("#btn-import")
+    page.wait_for_function("document.getElementById('editor-map').value === 'imported_copy'")
+    copy = server.http.get("/api/maps/imported_copy").json()
+    orig = server.http.get(f"/api/maps/{name}").json()
+    assert (copy["width"], copy["height"], copy["resolution"]) == (
+        orig["width"],
+        orig["height"],
+        orig["resolution"],
+    )
+    assert copy["stations"].keys() == orig["stations"].keys()
+    shot(page, "08a_editor_imported")
 
 
 def test_compose_and_run_two_step_mission(page, server):

@@ -92,6 +92,17 @@ export class MapView {
     this.redraw();
   }
 
+  /** Show the world box [x0, x1] x [y0, y1] with a margin in metres. */
+  fitBox(x0, y0, x1, y1, margin = 1.0) {
+    if (!this.width) return;
+    const w = Math.max(x1 - x0 + 2 * margin, 1), hgt = Math.max(y1 - y0 + 2 * margin, 1);
+    this.scale = Math.max(2, Math.min(200, Math.min(this.width / w, this.height / hgt)));
+    this.cx = (x0 + x1) / 2;
+    this.cy = (y0 + y1) / 2;
+    this._fitted = true;
+    this.redraw();
+  }
+
   toScreen(x, y) { return [(x - this.cx) * this.scale + this.width / 2, this.height / 2 - (y - this.cy) * this.scale]; }
   toWorld(sx, sy) { return [(sx - this.width / 2) / this.scale + this.cx, (this.height / 2 - sy) / this.scale + this.cy]; }
 

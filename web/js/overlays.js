@@ -1,4 +1,5 @@
 // Overlays of the live robot state on a MapView: zones, stations, particles, scan, paths, goal, robot.
+const ACTIVE_NAV = ["planning", "following", "recovering", "paused"];
 export const DEFAULT_LAYERS = { zones: true, stations: true, particles: true, scan: true, path: true, truth: true };
 
 export function liveOverlay(view, getState, getMap, layers = DEFAULT_LAYERS) {
@@ -9,11 +10,13 @@ export function liveOverlay(view, getState, getMap, layers = DEFAULT_LAYERS) {
     if (map && layers.stations) view.stations(ctx, map.stations);
     if (!s || !s.pose) return;
     if (layers.particles && s.particles) view.points(ctx, s.particles, "rgba(220,53,69,.55)", 1.3);
-    if (layers.path && s.global_path) view.polyline(ctx, s.global_path, "rgba(31,111,235,.9)", 3);
-    if (layers.path && s.local_path) view.polyline(ctx, s.local_path, "rgba(26,154,90,.95)", 3);
+    // paths and the goal only while the robot is on its way (the last plan lingers in the state)
+    const moving = ACTIVE_NAV.includes(s.navigation?.state);
+    if (moving && layers.path && s.global_path) view.polyline(ctx, s.global_path, "rgba(31,111,235,.9)", 3);
+    if (moving && layers.path && s.local_path) view.polyline(ctx, s.local_path, "rgba(26,154,90,.95)", 3);
     if (layers.scan && s.scan_points) view.points(ctx, s.scan_points, "#e8590c", 1.8);
     const g = s.navigation?.goal;
-    if (g) {
+    if (g && moving) {
       view.robot(ctx, g, { ghost: true, stroke: "#1a9a5a" });
       view.arrow(ctx, g.x, g.y, g.yaw, 0.6, "#1a9a5a", 3);
     }

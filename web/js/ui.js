@@ -67,6 +67,13 @@ export const fmt = {
   },
   pct: (v) => (v === null || v === undefined ? "—" : `${Math.round(v * 100)} %`),
   time: (iso) => (iso ? new Date(iso).toLocaleString([], { dateStyle: "short", timeStyle: "medium" }) : "—"),
+  short: (iso) => {
+    if (!iso) return "—";
+    const d = new Date(iso);
+    const today = d.toDateString() === new Date().toDateString();
+    return today ? d.toLocaleTimeString([], { hour12: false })
+      : d.toLocaleString([], { month: "short", day: "numeric", hour: "2-digit", minute: "2-digit", hour12: false });
+  },
   num: (v, d = 2) => (v === null || v === undefined ? "—" : Number(v).toFixed(d)),
 };
 

@@ -27,7 +27,7 @@ export function mount(el, ctx) {
       h("span.muted#editor-version"), h("span.spacer"), h("span#editor-dirty.muted")),
     !canEdit ? h("div.locked-note", "Read only: editing maps needs the admin role.") : "",
     toolbar,
-    h("div.split", mapBox, side));
+    h("div.split", { style: { gridTemplateColumns: "minmax(0, 1fr) 380px" } }, mapBox, side));
   mapBox.append(coords);
   const view = new MapView(mapBox);
   view.onHover = (w) => { coords.textContent = `x ${w[0].toFixed(2)}  y ${w[1].toFixed(2)}`; };
@@ -92,10 +92,17 @@ export function mount(el, ctx) {
   const paintAt = (w, val) => {
     const d = st.grid.data;
     const changed = [];
-    for (const i of brushCells(w)) {
-      if (!stroke.old.has(i)) stroke.old.set(i, d[i]);
-      if (d[i] !== val) { d[i] = val; changed.push(i); }
+    // interpolate from the last pointer position so a fast stroke leaves no gaps
+    const last = stroke.last || w;
+    const n = Math.max(1, Math.ceil(Math.hypot(w[0] - last[0], w[1] - last[1]) / (st.grid.resolution * 0.5)));
+    for (let k = 1; k <= n; k++) {
+      const p = [last[0] + ((w[0] - last[0]) * k) / n, last[1] + ((w[1] - last[1]) * k) / n];
+      for (const i of brushCells(p)) {
+        if (!stroke.old.has(i)) stroke.old.set(i, d[i]);
+        if (d[i] !== val) { d[i] = val; changed.push(i); }
+      }
     }
+    stroke.last = w;
     if (changed.length) view.repaintCells(changed);
   };
   const paintTool = (eraser) => ({
@@ -255,17 +262,17 @@ export function mount(el, ctx) {
           h("td", z.name), h("td", badge(z.kind === "keepout" ? "keep-out" : `≤ ${z.max_speed_mps} m/s`, z.kind === "keepout" ? "bad" : "warn")),
           h("td", h("button.btn.small.danger", { type: "button", disabled: !canEdit, onclick: () => changeMeta(() => { st.zones = st.zones.filter((q) => q.name !== z.name); }) }, "✕"))))))),
       h("div.card", h("h3", "Versions"),
-        h("div.scroll", { style: { maxHeight: "200px" } }, h("table.list#version-list", versions.map((v) => {
+        h("div.scroll#version-list", { style: { maxHeight: "220px" } }, versions.map((v) => {
           const isHead = v.id === st.info.version_id;
           const isActive = v.id === st.info.active_version_id;
-          return h("tr", { dataset: { version: v.version } },
-            h("td", h("b", `v${v.version}`)),
-            h("td", h("div", v.note || ""), h("div.muted", { style: { fontSize: "11.5px" } }, `${v.created_by} · ${fmt.time(v.created_at)}`)),
-            h("td", isHead ? badge("head", "info") : null, isActive ? badge("active", "ok") : null),
-            h("td", h("div.row.tight",
+          return h("div.version", { dataset: { version: v.version } },
+            h("div.row", h("b", `v${v.version}`), isHead ? badge("head", "info") : null, isActive ? badge("active", "ok") : null,
+              h("span.spacer"),
               !isHead ? h("button.btn.small", { type: "button", disabled: !canEdit, title: "make this version the newest again", onclick: (ev) => act(ev.currentTarget, () => restore(v.version)) }, "Restore") : null,
-              !isActive ? h("button.btn.small", { type: "button", disabled: !canEdit, title: "give the robot this version", onclick: (ev) => act(ev.currentTarget, () => activate(v.version)) }, "Activate") : null)));
-        })))),
+              !isActive ? h("button.btn.small", { type: "button", disabled: !canEdit, title: "give the robot this version", onclick: (ev) => act(ev.currentTarget, () => activate(v.version)) }, "Activate") : null),
+            h("div", v.note || ""),
+            h("div.muted", { style: { fontSize: "11.5px" } }, `${v.created_by} · ${fmt.short(v.created_at)}`));
+        }))),
       h("div.card", h("h3", "ROS map files"),
         h("div.row", h("button.btn#btn-export", { type: "button", onclick: (ev) => act(ev.currentTarget, () => download(`/api/maps/${encodeURIComponent(st.name)}/download?version=${st.info.version}`, `${st.name}.zip`)) }, "⇩ Export zip (YAML + image + stations)")),
         h("div.col", { style: { marginTop: "10px" } },

@@ -24,13 +24,15 @@ export function mount(el, ctx) {
   const mapBox = h("div.mapbox", { style: { height: "420px" } });
   el.append(
     h("div.page-head", h("h2", "History"), h("span.spacer"), h("span.muted", "Every mission is recorded as a run.")),
-    h("div.split.left",
+    h("div.split.left", { style: { gridTemplateColumns: "540px minmax(0, 1fr)" } },
       h("div.card", { style: { overflow: "auto" } }, table),
       h("div.col", h("div.card", { style: { padding: 0 } }, mapBox), detail)));
   view = new MapView(mapBox);
   let run = null;
+  let runMap = null;
   view.overlays.push((c) => {
     if (!run) return;
+    if (runMap) { view.zones(c, runMap.grid.zones); view.stations(c, runMap.grid.stations); }
     const tr = run.trajectory;
     if (tr.truth.length) view.polyline(c, tr.truth, "#1a9a5a", 3);
     view.polyline(c, tr.estimate, "#1f6feb", 2, [6, 4]);
@@ -51,6 +53,12 @@ export function mount(el, ctx) {
     } catch (e) { toast(e.message, "bad"); return; }
     const map = run.map_version_id ? await mapOfVersion(ctx, run.map_version_id).catch(() => null) : null;
     if (map) view.setGrid(map.grid);
+    runMap = map;
+    const pts = [...run.trajectory.estimate, ...run.trajectory.truth];
+    if (pts.length) {
+      const xs = pts.map((p) => p[0]), ys = pts.map((p) => p[1]);
+      view.fitBox(Math.min(...xs), Math.min(...ys), Math.max(...xs), Math.max(...ys), 2.5);
+    }
     view.redraw();
     let mission = null;
     if (run.mission_id) mission = await get(`/api/missions/${run.mission_id}`).catch(() => null);
@@ -76,11 +84,11 @@ export function mount(el, ctx) {
     let runs;
     try { runs = await get("/api/runs?limit=50"); } catch (e) { clear(table, h("tr", h("td", e.message))); return; }
     clear(table,
-      h("tr", h("th", "run"), h("th", "outcome"), h("th", "started"), h("th", "duration"), h("th", "distance"), h("th", "final err."), h("th", "max err.")),
+      h("tr", h("th", "run"), h("th", "outcome"), h("th", "started"), h("th", "duration"), h("th", "distance"), h("th", "final error"), h("th", "max error")),
       runs.length ? runs.map((r) => h("tr.click", {
         class: `click${r.id === selected ? " sel" : ""}`, dataset: { id: r.id, outcome: r.outcome || "running" }, onclick: () => select(r.id),
       },
-      h("td", `#${r.id}`), h("td", badge(r.outcome || "running")), h("td", fmt.time(r.started_at)),
+      h("td", `#${r.id}`), h("td", badge(r.outcome || "running")), h("td", fmt.short(r.started_at)),
       h("td", fmt.s(r.duration_s)), h("td", fmt.m(r.distance_m)), h("td", fmt.cm(r.final_error_m)), h("td", fmt.cm(r.max_error_m))))
         : h("tr", h("td.empty", { colSpan: 7 }, "No runs yet.")));
     if (selected === null && runs.length) select(runs[0].id);

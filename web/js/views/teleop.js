@@ -25,7 +25,7 @@ export function mount(el, ctx) {
     h("div.row", h("input", { type: "range", min: "0.05", max: String(max), step: "0.05", value: String(limits[key]),
       oninput: (ev) => { limits[key] = Number(ev.target.value); ev.target.nextSibling.textContent = ev.target.value; } }),
     h("span.mono", String(limits[key]))));
-  const mapBox = h("div.mapbox", { style: { height: "480px" } });
+  const mapBox = h("div.mapbox", { style: { height: "calc(100vh - 56px - 32px - 70px)" } });
   el.append(
     h("div.page-head", h("h2", "Teleop"), h("span.spacer"), deadman),
     !canDrive ? h("div.locked-note", "Viewing only: driving by hand needs the operator role.") : "",
