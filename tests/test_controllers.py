@@ -17,7 +17,7 @@ from robot.geometry import Pose2D, wrap_angle
 from robot.grid import OCCUPIED, OccupancyGrid
 from robot.kinematics import wheel_to_twist
 from robot.nav.controllers import available_controllers, make_controller
-from robot.nav.controllers.clearance import ObstacleField, outline_points
+from robot.nav.controllers.clearance import FootprintProbe, ObstacleField, outline_points
 from robot.nav.controllers.model import rollout
 from robot.nav.controllers.tracking import split_legs
 from robot.params import DEFAULT_PARAMS
@@ -214,3 +214,19 @@ def test_bad_input_is_refused_with_a_clear_error() -> None:
         ctrl.compute(Pose2D(math.nan, 0, 0), 0, 0, 0, None, 0.0)
     with pytest.raises(ValueError, match="cannot read obstacles"):
         ctrl.compute(Pose2D(), 0, 0, 0, "map", 0.0)
+
+
+def test_grouped_probe_equals_checking_every_outline_point() -> None:
+    """The grouped early-out is exact: same clearance as the brute force over all points."""
+    grid = OccupancyGrid.empty(6.0, 6.0, 0.05, origin=Pose2D(-3.0, -3.0, 0.3))
+    rng = np.random.default_rng(3)
+    for _ in range(25):
+        x, y = rng.uniform(-2.5, 2.5, 2)
+        s = rng.uniform(0.05, 0.6)
+        grid.fill_polygon(np.array([[x, y], [x + s, y], [x + s, y + s], [x, y + s]]), OCCUPIED)
+    pts = outline_points(DEFAULT_PARAMS, 0.04)
+    probe = FootprintProbe.build(pts, DEFAULT_PARAMS)
+    f = ObstacleField.from_any(grid).local(0.0, 0.0, 2.2)
+    poses = np.column_stack([rng.uniform(-3.5, 3.5, 3000), rng.uniform(-3.5, 3.5, 3000),
+                             rng.uniform(-math.pi, math.pi, 3000)])
+    np.testing.assert_array_equal(f.clearance(poses, probe), f.clearance(poses, pts))

@@ -25,7 +25,7 @@ import numpy as np
 
 from robot.geometry import Pose2D, wrap_angle
 from robot.kinematics import WheelCommand, limit_wheel_command, wheel_to_twist
-from robot.nav.controllers.clearance import LocalField, local_field, outline_points
+from robot.nav.controllers.clearance import FootprintProbe, LocalField, local_field, outline_points
 from robot.nav.controllers.model import wheel_speed_from_state
 from robot.nav.controllers.tracking import (
     Leg,
@@ -131,7 +131,7 @@ class Controller(ABC):
                 raise ValueError(f"controller option {k} must be a finite number, got {v!r}")
         self.params = params
         self.cfg: dict[str, float] = {**allowed, **{k: float(v) for k, v in cfg.items()}}
-        self.outline = outline_points(params, self.cfg["outline_spacing_m"])
+        self.outline = FootprintProbe.build(outline_points(params, self.cfg["outline_spacing_m"]), params)
         self._legs: list[Leg] | None = None
         self.goal: np.ndarray | None = None
         self.xy_tol = params.goal_xy_tolerance_m

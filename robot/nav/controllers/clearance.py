@@ -38,38 +38,88 @@ def outline_points(params: RobotParams, spacing_m: float = 0.03) -> np.ndarray:
     return np.vstack(pts)
 
 
+@dataclass(frozen=True)
+class FootprintProbe:
+    """Outline points grouped around a few centres, so most points are skipped far from obstacles.
+
+    A group's points all lie within ``radii[g]`` of ``centres[g]``: if the field at the centre
+    minus that radius (and a cell diagonal, the field's Lipschitz slack between cells) is not
+    below the best clearance found so far, none of its points can be, and the group is skipped.
+    """
+
+    points: np.ndarray  # (M, 2) sorted by group
+    offsets: np.ndarray  # (G + 1,) int64
+    centres: np.ndarray  # (G, 2)
+    radii: np.ndarray  # (G,)
+
+    @classmethod
+    def build(cls, pts: np.ndarray, params: RobotParams) -> FootprintProbe:
+        x0 = min(params.chassis_x_m[0], params.tine_x_m[0])
+        x1 = max(params.chassis_x_m[1], params.tine_x_m[1])
+        yc = 0.5 * (params.chassis_y_m[1] - params.chassis_y_m[0]) / 2.0
+        cx = np.linspace(x0 + 0.12, x1 - 0.12, 6)
+        centres = np.array([(x, y) for x in cx for y in (-yc, yc)])
+        d = np.hypot(pts[:, None, 0] - centres[None, :, 0], pts[:, None, 1] - centres[None, :, 1])
+        g = np.argmin(d, axis=1)
+        keep = [k for k in range(len(centres)) if np.any(g == k)]
+        order, offsets, radii = [], [0], []
+        for k in keep:
+            idx = np.flatnonzero(g == k)
+            order.append(idx)
+            offsets.append(offsets[-1] + len(idx))
+            radii.append(float(d[idx, k].max()))
+        return cls(np.ascontiguousarray(pts[np.concatenate(order)]), np.array(offsets, dtype=np.int64),
+                   np.ascontiguousarray(centres[keep]), np.array(radii))
+
+
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _clearance(poses: np.ndarray, pts: np.ndarray, field: np.ndarray, res: float, c0: int, r0: int,
+def _lookup(field: np.ndarray, wx: float, wy: float, res: float, c0: int, r0: int, oc: float, osn: float,
+            cap: float) -> float:
+    col = math.floor((oc * wx + osn * wy) / res) - c0
+    row = math.floor((-osn * wx + oc * wy) / res) - r0
+    h, w = field.shape
+    if 0 <= col < w and 0 <= row < h:
+        return field[row, col]
+    return cap
+
+
+@numba.njit(cache=True, fastmath=True, nogil=True)
+def _clearance(poses: np.ndarray, pts: np.ndarray, offsets: np.ndarray, centres: np.ndarray,
+               radii: np.ndarray, field: np.ndarray, res: float, c0: int, r0: int,
                ox: float, oy: float, oc: float, osn: float, cap: float) -> np.ndarray:
     n = poses.shape[0]
-    m = pts.shape[0]
-    h, w = field.shape
-    reach = 0.0
-    for j in range(m):
-        reach = max(reach, math.sqrt(pts[j, 0] ** 2 + pts[j, 1] ** 2))
+    g_n = centres.shape[0]
+    slack = 1.5 * res
     out = np.empty(n)
+    lb = np.empty(g_n)
     for i in range(n):
         px, py, pyaw = poses[i, 0], poses[i, 1], poses[i, 2]
-        # early out: base_link's own clearance minus the footprint's reach bounds every point's
-        bx, by = px - ox, py - oy
-        bcol = math.floor((oc * bx + osn * by) / res) - c0
-        brow = math.floor((-osn * bx + oc * by) / res) - r0
-        if 0 <= bcol < w and 0 <= brow < h and field[brow, bcol] - reach >= cap:
-            out[i] = cap
-            continue
         c, s = math.cos(pyaw), math.sin(pyaw)
+        lo = cap
+        for g in range(g_n):
+            wx = px + c * centres[g, 0] - s * centres[g, 1] - ox
+            wy = py + s * centres[g, 0] + c * centres[g, 1] - oy
+            # outside the crop the field is not Lipschitz (points there read as free): no bound
+            lb[g] = _lookup(field, wx, wy, res, c0, r0, oc, osn, -1e9) - radii[g] - slack
+            lo = min(lo, lb[g])
         best = cap
-        for j in range(m):
-            wx = px + c * pts[j, 0] - s * pts[j, 1] - ox
-            wy = py + s * pts[j, 0] + c * pts[j, 1] - oy
-            gx = oc * wx + osn * wy
-            gy = -osn * wx + oc * wy
-            col = math.floor(gx / res) - c0
-            row = math.floor(gy / res) - r0
-            if 0 <= col < w and 0 <= row < h:
-                d = field[row, col]
-                if d < best:
-                    best = d
+        if lo < cap:
+            for _ in range(g_n):  # visit groups from the most promising bound up
+                gi = -1
+                gv = best
+                for g in range(g_n):
+                    if lb[g] < gv:
+                        gv = lb[g]
+                        gi = g
+                if gi < 0:
+                    break
+                lb[gi] = cap + 1.0  # visited
+                for j in range(offsets[gi], offsets[gi + 1]):
+                    wx = px + c * pts[j, 0] - s * pts[j, 1] - ox
+                    wy = py + s * pts[j, 0] + c * pts[j, 1] - oy
+                    d = _lookup(field, wx, wy, res, c0, r0, oc, osn, cap)
+                    if d < best:
+                        best = d
         out[i] = best
     return out
 
@@ -84,12 +134,20 @@ class LocalField:
     row0: int
     origin: Pose2D
 
-    def clearance(self, poses: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        """Minimum clearance of points ``pts`` (M, 2, base_link) at each of ``poses`` (N, >=3)."""
-        poses = np.ascontiguousarray(np.asarray(poses, dtype=float).reshape(-1, poses.shape[-1])[:, :3])
+    def clearance(self, poses: np.ndarray, probe: FootprintProbe | np.ndarray) -> np.ndarray:
+        """Minimum clearance of the footprint outline at each of ``poses`` (N, >=3), capped.
+
+        ``probe``: a ``FootprintProbe`` (fast) or plain (M, 2) base_link points (one group).
+        """
+        poses = np.asarray(poses, dtype=float)
+        poses = np.ascontiguousarray(poses.reshape(-1, poses.shape[-1])[:, :3])
+        if not isinstance(probe, FootprintProbe):
+            pts = np.ascontiguousarray(probe, dtype=float)
+            probe = FootprintProbe(pts, np.array([0, len(pts)], dtype=np.int64), np.zeros((1, 2)),
+                                   np.array([float(np.hypot(pts[:, 0], pts[:, 1]).max())]))
         o = self.origin
-        return _clearance(poses, np.ascontiguousarray(pts, dtype=float), self.field, self.resolution,
-                          self.col0, self.row0, o.x, o.y, math.cos(o.yaw), math.sin(o.yaw),
+        return _clearance(poses, probe.points, probe.offsets, probe.centres, probe.radii, self.field,
+                          self.resolution, self.col0, self.row0, o.x, o.y, math.cos(o.yaw), math.sin(o.yaw),
                           CLEARANCE_CAP_M)
 
 
