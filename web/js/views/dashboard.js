@@ -18,15 +18,17 @@ export function mount(el, ctx) {
     title: ctx.can("operator") ? "clear drive faults and release the e-stop" : "needs the operator role",
     onclick: (ev) => act(ev.currentTarget, () => post("/api/robot/reset"), "Faults cleared"),
   }, "Clear faults");
-  const mapBox = h("div.mapbox", { style: { height: "360px" } });
+  const mapBox = h("div.mapbox", { style: { flex: "1", minHeight: "360px", border: "0" } });
   el.append(
     h("div.page-head", h("h2", "Dashboard"), h("span.spacer"), h("span.muted#dash-stamp")),
     kpis,
     h("div.split", { style: { marginTop: "14px" } },
-      h("div.card", { style: { padding: "0" } }, mapBox),
+      h("div.card", { style: { padding: "0", display: "flex", overflow: "hidden" } }, mapBox),
       h("div.col",
         h("div.card", h("div.row", h("h3", { style: { flex: 1, margin: 0 } }, "Errors"), clearBtn), errors),
-        h("div.card", h("h3", "Current mission"), mission))),
+        h("div.card", h("h3", "Current mission"), mission),
+        h("div.card", h("h3", "System"), h("dl.kv#dash-system")),
+        h("div.card", h("h3", "Recent missions"), h("table.list#dash-recent")))),
   );
   view = new MapView(mapBox, { interactive: true });
   let map = null;
@@ -41,8 +43,17 @@ export function mount(el, ctx) {
     } else missionCache = null;
     renderMission(mission, missionCache);
   };
-  timer = setInterval(refreshMission, 1000);
+  let tick = 0;
+  const refreshSlow = async () => {
+    try {
+      const [health, recent] = await Promise.all([get("/api/health"), get("/api/missions?limit=5")]);
+      renderSystem(el.querySelector("#dash-system"), health, ctx.live.state);
+      renderRecent(el.querySelector("#dash-recent"), recent);
+    } catch { /* shown by the connection chip */ }
+  };
+  timer = setInterval(() => { refreshMission(); if (tick++ % 3 === 0) refreshSlow(); }, 1000);
   refreshMission();
+  refreshSlow();
 
   off = ctx.live.on((s) => {
     renderKpis(kpis, s);
@@ -99,4 +110,19 @@ function renderMission(el, m) {
     h("div.row", h("b", `#${m.id} ${m.name || ""}`), badge(m.status)),
     h("div.progress", h("i", { style: { width: `${(100 * done) / m.steps.length}%` } })),
     h("ol.steps-mini", m.steps.map((s) => h("li", badge(s.status), " ", stepLabel(s)))));
+}
+
+function renderSystem(el, health, s) {
+  const p = s?.process || {};
+  clear(el,
+    h("dt", "server"), h("dd", badge(health.status, health.status === "ok" ? "ok" : "warn")),
+    h("dt", "robot process"), h("dd", p.alive ? `running (pid ${p.pid})` : "down", p.restarts ? ` · ${p.restarts} restart(s)` : ""),
+    h("dt", "state age"), h("dd", health.state_age_s === null ? "—" : `${(health.state_age_s * 1000).toFixed(0)} ms`),
+    h("dt", "mode"), h("dd", health.sim ? `simulation × ${health.sim_speed}` : "hardware"),
+    p.last_death ? [h("dt", "last failure"), h("dd", p.last_death)] : null);
+}
+
+function renderRecent(el, list) {
+  clear(el, list.length ? list.map((m) => h("tr",
+    h("td", `#${m.id}`), h("td", m.name || m.steps.map((x) => x.type).join(" → ")), h("td", badge(m.status)))) : h("tr", h("td.muted", "none yet")));
 }

@@ -15,6 +15,8 @@ export function mount(el, ctx) {
   const hint = h("div.map-hint", { hidden: true });
   const coords = h("div.map-coords.mono", "—");
   const tools = {};
+  let follow = false;
+  const centre = () => { const p = ctx.live.state?.pose; if (follow && p) { view.cx = p.x; view.cy = p.y; view.redraw(); } };
   const setMode = (mode) => {
     for (const [k, b] of Object.entries(tools)) b.classList.toggle("active", k === mode);
     if (mode === "pose") {
@@ -58,9 +60,12 @@ export function mount(el, ctx) {
       toolBtn("pose", "⊕ Set initial pose", canDrive ? "2D pose estimate: press and drag" : "needs the operator role", canDrive),
       toolBtn("goal", "⚑ Send goal", canDrive ? "2D nav goal: press and drag" : "needs the operator role", canDrive),
       h("button.btn", { type: "button", onclick: () => view.fit() }, "⤢ Fit"),
-      h("button.btn", { type: "button", title: "centre on the robot", onclick: () => {
-        const p = ctx.live.state?.pose; if (p) { view.cx = p.x; view.cy = p.y; view.redraw(); }
-      } }, "◎ Robot")),
+      h("button.btn#btn-follow", { type: "button", title: "keep the robot in the centre", onclick: (ev) => {
+        follow = !follow;
+        ev.currentTarget.classList.toggle("active", follow);
+        if (follow && view.scale < 60) view.zoomAt(view.width / 2, view.height / 2, 60 / view.scale);
+        centre();
+      } }, "◎ Follow robot")),
     hint, coords, legend(h));
   view = new MapView(mapBox);
   let map = null;
@@ -96,6 +101,7 @@ export function mount(el, ctx) {
   }
 
   off = ctx.live.on((s) => {
+    centre();
     view.redraw();
     const kv = el.querySelector("#live-kv");
     if (!s || !s.pose) { clear(kv, h("dt", "state"), h("dd", "waiting for the robot…")); return; }

@@ -121,10 +121,20 @@ export function mount(el, ctx) {
     if (m.status === "running") actions.push(action("pause", "❚❚ Pause"));
     if (m.status === "paused") actions.push(action("resume", "▶ Resume"));
     if (["queued", "running", "paused"].includes(m.status)) actions.push(action("cancel", "✕ Cancel", ".danger"));
+    if (["succeeded", "failed", "canceled"].includes(m.status)) {
+      actions.push(h("button.btn.small", {
+        type: "button", disabled: !canRun, dataset: { action: "repeat" }, title: "queue the same steps again",
+        onclick: (ev) => act(ev.currentTarget, async () => {
+          const r = await post("/api/missions", { name: m.name, steps: m.steps.map(repeatStep) });
+          toast(`Mission #${r.id} queued`, "ok");
+          refresh();
+        }),
+      }, "↻ Repeat"));
+    }
     const icon = { succeeded: "✓", running: "▶", failed: "✕", canceled: "–", pending: "○", paused: "❚❚" };
     return h("div.mission", { class: `mission ${m.status}`, dataset: { id: m.id, status: m.status } },
       h("div.head", h("span.name", `#${m.id} ${m.name || "(unnamed)"}`), badge(m.status), ...actions),
-      h("div.progress", h("i", { style: { width: `${(100 * done) / m.steps.length}%` } })),
+      h("div.progress", h("i", { style: { width: `${(100 * done) / m.steps.length}%`, background: BAR[m.status] || "" } })),
       h("ol", m.steps.map((s) => h("li", { dataset: { status: s.status } },
         h("span.dot", icon[s.status] || "○"), stepLabel(s), " ", badge(s.status),
         s.reason ? h("span.muted", ` — ${s.reason}`) : null))),
@@ -135,6 +145,20 @@ export function mount(el, ctx) {
   renderComposer();
   refresh();
   timer = setInterval(refresh, 1000);
+}
+
+const BAR = { succeeded: "#1a9a5a", failed: "#d0342c", canceled: "#adb5bd", paused: "#d48806" };
+
+/** A recorded step back in the request shape (station steps stay station steps). */
+function repeatStep(s) {
+  switch (s.type) {
+    case "navigate": return s.station ? { type: "navigate", station: s.station, xy_tolerance: s.xy_tolerance, yaw_tolerance: s.yaw_tolerance }
+      : { type: "navigate", pose: s.pose || s.goal, xy_tolerance: s.xy_tolerance, yaw_tolerance: s.yaw_tolerance };
+    case "dock": return { type: "dock", station: s.station, xy_tolerance: s.xy_tolerance, yaw_tolerance: s.yaw_tolerance };
+    case "lift": return { type: "lift", height: s.height };
+    case "wait": return { type: "wait", seconds: s.seconds };
+    default: return { type: s.type };
+  }
 }
 
 export function unmount() { clearInterval(timer); }
