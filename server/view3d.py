@@ -120,6 +120,7 @@ class View3D:
         sc.add_box(
             "/forklift/chassis",
             color=(230, 150, 30),
+            opacity=0.55,  # see-through, so the steered rear wheel underneath shows
             dimensions=(x1 - x0, y1 - y0, CHASSIS_H),
             position=((x0 + x1) / 2, (y0 + y1) / 2, CHASSIS_H / 2 + 0.05),
         )
@@ -229,6 +230,9 @@ class View3D:
         cx = g.origin.x + c * w / 2 - s * h / 2
         cy = g.origin.y + s * w / 2 + c * h / 2
         sc = self.server.scene
+        cam = self.server.initial_camera
+        cam.look_at = (cx, cy, 0.0)
+        cam.position = (cx, cy - 0.6 * max(w, h), 0.5 * max(w, h))
         sc.add_image(
             "/map",
             map_image(g.data),
@@ -269,7 +273,7 @@ class View3D:
             self.truth.visible = True
         scan = s.scan_points if s.scan_points is not None else np.zeros((0, 2))
         pts = np.column_stack([scan, np.full(len(scan), 0.15)]).astype(np.float32)
-        sc.add_point_cloud("/scan", pts, colors=(255, 30, 30), point_size=0.05)
+        sc.add_point_cloud("/scan", pts, colors=(255, 30, 30), point_size=0.03)
         parts = s.particles if s.particles is not None else np.zeros((0, 3))
         ppts = np.column_stack([parts[:, :2], np.full(len(parts), 0.03)]).astype(np.float32)
         sc.add_point_cloud("/particles", ppts, colors=(40, 120, 255), point_size=0.03)
