@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import time
 from pathlib import Path
@@ -143,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-ompl", action="store_true")
     args = ap.parse_args(argv)
     lattice = make_planner("lattice")
-    summary = []
+    summary = [f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"]
     for name in args.maps.split(","):
         bundle = load_map(MAPS / f"{name}.yaml")
         cm = Costmap.from_bundle(bundle)
@@ -181,13 +182,15 @@ def main(argv: list[str] | None = None) -> int:
                 if good:
                     tm = statistics.median(r["time"] for r in good)
                     omp_times.append(tm)
-                    omp = (f"{tm * 1e3:8.1f} {statistics.median(r['time_simplified'] for r in good) * 1e3:7.1f} "
+                    tsim = statistics.median(r["time_simplified"] for r in good)
+                    omp = (f"{tm * 1e3:8.1f} {tsim * 1e3:7.1f} "
                            f"{statistics.median(r['length'] for r in good):6.2f} "
                            f"{statistics.median(r['cusps'] for r in good):5.0f} {len(good)}/{len(runs):<3d}"
                            f" {tm / med if res.ok else float('nan'):6.1f}x")
                 else:
                     omp = f"{'-':>8s} {'-':>7s} {'-':>6s} {'-':>5s} 0/{len(runs):<3d}"
             print(f"{label:34s} {lat} | {omp}")
+        summary.append(f"load average after {name}: {os.getloadavg()[0]:.1f}")
         if lat_times:
             line = (f"{name}: lattice median {statistics.median(lat_times) * 1e3:.1f} ms, "
                     f"max {max(lat_times) * 1e3:.1f} ms over {len(lat_times)}/{len(PROBLEMS[name])} solved")

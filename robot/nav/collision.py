@@ -377,7 +377,11 @@ class FootprintChecker:
                 m.offsets, self._free_d, self._hit_d, self.outside_is_lethal, self.discs, self._disc_free_d)
 
     def collides(self, x: float, y: float, yaw: float) -> bool:
-        return bool(self.collides_many(np.array([[x, y, yaw]], dtype=float))[0])
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
+            raise ValueError(f"pose is not finite: {(x, y, yaw)}")
+        gx, gy, gyaw = self.to_grid_frame(float(x), float(y), float(yaw))
+        ka = self.kernel_args
+        return bool(pose_collides(ka[0], ka[1], gx, gy, gyaw, *ka[2:]))
 
     def collides_many(self, poses: np.ndarray) -> np.ndarray:
         """(N,) bool for (N, 3+) map-frame poses (extra columns, e.g. a path's direction, are ignored)."""

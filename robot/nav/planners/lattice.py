@@ -76,7 +76,8 @@ class LatticeConfig:
     proximity_m: float = 1.0  # ... whose base_link clearance is below this
     rs_radius_m: float = 1.0  # Reeds-Shepp turning radius of analytic expansions (35 deg steering)
     analytic_radius_m: float = 6.0  # try analytic expansions from nodes this close to the goal
-    analytic_interval_per_m: float = 4.0  # ... every 1 + 4 * distance expansions
+    analytic_interval_per_m: float = 8.0  # ... every 1 + 8 * distance expansions
+    analytic_candidates: int = 4  # collision-check at most this many of the cheapest words per try
     approach_m: float = 0.8  # docking: straight final approach length
     approach_gear: int = 0  # docking: +1 drive in forks first, -1 reverse in, 0 whichever is free (+1 first)
     approach_speed_mps: float = 0.15
@@ -494,7 +495,7 @@ class LatticePlanner:
             cands = [c for c in cands if all(sg[0] >= 0 for sg in c)]
         scored = sorted((self.cost.sequence_cost(c, phi0, gear0, self.params)[0], i)
                         for i, c in enumerate(cands))
-        for _, i in scored:
+        for _, i in scored[: self.config.analytic_candidates]:
             segs = cands[i]
             if not segs:
                 return np.array([[*p0, 0.0], [*g, 0.0]])
