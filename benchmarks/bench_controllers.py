@@ -4,7 +4,9 @@ Each run drives a lattice-planned path in closed loop with the simulator (laser 
 costmap updated from the scans, as in the robot), and times only ``controller.compute``. Runs:
 the thesis turning manoeuvre (test room, 6.2.1.5), the bay 2 docking approach (service
 station), and a 6 m drive through the hall. Prints per-run medians, the median of those, and
-the p95 over all cycles (aim: under 10 ms per cycle).
+the p95 over all cycles (aim: under 10 ms per cycle), both as wall time and as the thread's CPU
+time (``time.thread_time``): on a machine shared with other jobs the wall figure includes time
+the scheduler gave to others, the CPU figure is what the controller itself costs.
 
     python3 benchmarks/bench_controllers.py [--controllers rpp,dwa,mppi] [--repeat 2]
 """
@@ -52,7 +54,7 @@ def one_run(name: str, world_map, start: Pose2D, goal: Pose2D, docking: bool, pa
     costmap = Costmap(grid, getattr(world_map, "zones", None))
     ctrl = make_controller(name)
     ctrl.set_path(path, docking=docking)
-    times = []
+    times, cpu = [], []
     last_stamp = None
     done = False
     while clock.now() < t_max:
@@ -63,16 +65,17 @@ def one_run(name: str, world_map, start: Pose2D, goal: Pose2D, docking: bool, pa
             costmap.update_from_scan(scan, pose.compose(scan.sensor_pose), clock.now())
         fb = drv.feedback()
         v, w = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out = ctrl.compute(pose, v, w, fb.steering_angle_rad, costmap, clock.now())
         times.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
         if out.at_goal:
             done = True
             break
         drv.command(out.wheel_speed, out.steering_rad)
         clock.sleep(0.05)
     p = sim.ground_truth()
-    return np.array(times), done, p.distance_to(goal), sim.ever_collided
+    return np.array(times), np.array(cpu), done, p.distance_to(goal), sim.ever_collided
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,24 +98,29 @@ def main(argv: list[str] | None = None) -> int:
         ctrl = make_controller(name)
         ctrl.set_path(cases[0][5])
         ctrl.compute(cases[0][2], 0.0, 0.0, 0.0, Costmap(getattr(cases[0][1], "grid", cases[0][1])), 0.0)
-    print(f"{'ctrl':<6} {'scenario':<18} {'cycles':>6} {'median ms':>9} {'p95 ms':>7} {'max ms':>7}  result")
+    print(f"{'ctrl':<6} {'scenario':<18} {'cycles':>6} {'median ms':>9} {'p95 ms':>7} {'cpu med':>7} "
+          f"{'cpu p95':>7}  result")
     summary = {}
     for name in names:
-        medians, all_t = [], []
+        medians, all_t, cmed, all_c = [], [], [], []
         for label, world_map, start, goal, docking, path in cases:
             for _ in range(args.repeat):
-                t, done, err, hit = one_run(name, world_map, start, goal, docking, path)
+                t, c, done, err, hit = one_run(name, world_map, start, goal, docking, path)
                 medians.append(float(np.median(t)))
+                cmed.append(float(np.median(c)))
                 all_t.append(t)
+                all_c.append(c)
                 res = f"{'reached' if done else 'NOT reached'} err={err * 100:.1f} cm"
                 res += " COLLISION" if hit else ""
                 print(f"{name:<6} {label:<18} {len(t):>6} {np.median(t) * 1e3:>9.2f} "
-                      f"{np.percentile(t, 95) * 1e3:>7.2f} {t.max() * 1e3:>7.2f}  {res}")
-        cat = np.concatenate(all_t)
-        summary[name] = (statistics.median(medians), float(np.percentile(cat, 95)))
-    print("\nper-cycle time (median of run medians, p95 over all cycles):")
-    for name, (med, p95) in summary.items():
-        print(f"  {name:<6} median {med * 1e3:6.2f} ms   p95 {p95 * 1e3:6.2f} ms   (aim < 10 ms at 20 Hz)")
+                      f"{np.percentile(t, 95) * 1e3:>7.2f} {np.median(c) * 1e3:>7.2f} "
+                      f"{np.percentile(c, 95) * 1e3:>7.2f}  {res}")
+        summary[name] = (statistics.median(medians), float(np.percentile(np.concatenate(all_t), 95)),
+                         statistics.median(cmed), float(np.percentile(np.concatenate(all_c), 95)))
+    print("\nper-cycle time (median of run medians, p95 over all cycles; aim < 10 ms at 20 Hz):")
+    for name, (med, p95, cm, cp95) in summary.items():
+        print(f"  {name:<6} wall median {med * 1e3:6.2f} ms  p95 {p95 * 1e3:6.2f} ms   "
+              f"cpu median {cm * 1e3:6.2f} ms  p95 {cp95 * 1e3:6.2f} ms")
     return 0
 
 
