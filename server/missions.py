@@ -39,6 +39,10 @@ TERMINAL = ("succeeded", "failed", "canceled")
 ACTIVE = ("running", "paused")
 NAV_TERMINAL = ("succeeded", "aborted", "canceled")
 LIFT_TOLERANCE_M = 0.005
+# A terminal navigation state for the step's goal counts once the goal was seen active, or after
+# this many snapshots: the snapshots queued before the robot took the command still show the
+# previous outcome, which matters when two steps share a goal.
+STALE_STATES = 10
 
 
 class MissionError(ValueError):
@@ -59,7 +63,8 @@ class _Active:
     paused_since: float | None = None
     paused_total: float = 0.0
     goal: Pose2D | None = None
-    seen_goal: bool = False
+    seen_goal: bool = False  # a non-terminal navigation state for this step's goal was seen
+    states_since_send: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -100,6 +105,8 @@ class MissionExecutor:
         self._active: _Active | None = None
         self._last_state: RobotState | None = None
         self.listeners: list[Callable[[int], None]] = []  # called with a mission id on every change
+        self._maybe_queued = True  # False once the queue was seen empty (saves a query per state)
+        self.hold_reason = ""  # why queued missions do not start ("" = they would)
         self._recover_after_restart()
 
     # --- queries -----------------------------------------------------------------------
@@ -201,6 +208,7 @@ class MissionExecutor:
                         "ended_at": None,
                     }
                 )
+        self._maybe_queued = True
         self._notify(mid)
         return mid
 
@@ -276,14 +284,26 @@ class MissionExecutor:
                 return
             if a.paused_since is not None:
                 return
+            a.states_since_send += 1
             if a.index < 0:
                 self._start_step(0, state)
                 return
             self._progress(a, state)
 
     def _maybe_start(self, state: RobotState) -> None:
+        if not self._maybe_queued:
+            return
+        # the queue holds (missions stay queued) while the robot cannot start one
+        if state.estop:
+            self.hold_reason = "e-stop is active"
+            return
+        if not state.localized:
+            self.hold_reason = "robot is not localized"
+            return
+        self.hold_reason = ""
         rows = self.store.query("select id from missions where status = 'queued' order by id limit 1")
         if not rows:
+            self._maybe_queued = False
             return
         mid = int(rows[0]["id"])
         m = self.get(mid)
@@ -300,10 +320,6 @@ class MissionExecutor:
         self._active = _Active(mid, steps, step_ids)
         self.recorder.event("start", f"mission {mid} started with {len(steps)} step(s)", state.stamp)
         self._notify(mid)
-        if not state.localized:
-            self._finish("failed", "robot is not localized: set the initial pose first")
-        elif state.estop:
-            self._finish("failed", "e-stop is active")
 
     def _start_step(self, index: int, state: RobotState) -> None:
         a = self._active
@@ -312,7 +328,7 @@ class MissionExecutor:
             self._finish("succeeded", "")
             return
         a.index, a.step_started_t, a.paused_total = index, state.stamp, 0.0
-        a.goal, a.seen_goal, a.extra = None, False, {}
+        a.goal, a.seen_goal, a.extra, a.states_since_send = None, False, {}, 0
         step = a.steps[index]
         self.store.update("mission_steps", a.step_ids[index], {"status": "running", "started_at": utcnow()})
         self.store.update("missions", a.mission_id, {"current_step": index})
@@ -337,7 +353,10 @@ class MissionExecutor:
         elapsed = state.stamp - a.step_started_t - a.paused_total
         done, failure = False, ""
         if step["type"] in ("navigate", "dock"):
-            if _same_pose(state.goal, a.goal):
+            same = _same_pose(state.goal, a.goal)
+            if same and state.nav_state not in NAV_TERMINAL and state.nav_state != "idle":
+                a.seen_goal = True
+            if same and (a.seen_goal or a.states_since_send >= STALE_STATES):
                 if state.nav_state == "succeeded":
                     done = True
                 elif state.nav_state == "aborted":

@@ -165,6 +165,7 @@ class Station:
             "estop": bool(s.estop),
             "navigation": {"state": s.nav_state, "reason": s.nav_reason, "goal": _pose(s.goal)},
             "mission": mission,
+            "queue_held": self.missions.hold_reason or None,
             "errors": [{"code": e.code, "message": e.message, "level": e.level} for e in s.errors],
             "collision": bool(s.collision),
             "process": process,

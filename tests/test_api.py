@@ -146,6 +146,20 @@ def test_estop_is_available_to_every_role_and_audited(station, viewer, operator)
     assert ("operator-user", "reset") in {(r["who"], r["action"]) for r in rows}
 
 
+def test_queue_holds_while_e_stopped_and_runs_after_reset(station, operator):
+    wait_idle(station)
+    assert operator.post("/api/robot/estop").status_code == 200
+    wait_until(lambda: station.supervisor.latest().estop, what="e-stop")
+    r = operator.post("/api/missions", json={"steps": [{"type": "wait", "seconds": 0.5}]})
+    mid = r.json()["id"]
+    wait_until(
+        lambda: operator.get("/api/robot/state").json()["queue_held"] == "e-stop is active", what="queue held"
+    )
+    assert operator.get(f"/api/missions/{mid}").json()["status"] == "queued"
+    assert operator.post("/api/robot/reset").status_code == 200
+    assert wait_status(operator, mid, ("succeeded", "failed"))["status"] == "succeeded"
+
+
 def test_tokens_are_stored_hashed(station, admin):
     r = admin.post("/api/tokens", json={"name": "hash-check", "role": "viewer"})
     token = r.json()["token"]
