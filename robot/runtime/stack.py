@@ -129,7 +129,7 @@ class RobotStack:
         self._lift_target = 0.0
         self.cycles = 0
         self._step_odometry()
-        if config.sim:
+        if self._sim is not None:  # a simulated robot starts localized where it stands
             est = config.initial_estimate or self._sim.start_pose
             sxy, syaw = max(config.initial_sigma_xy, 1e-3), max(config.initial_sigma_yaw, 1e-3)
             cov = np.diag([sxy**2, sxy**2, syaw**2])
