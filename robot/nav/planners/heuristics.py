@@ -30,12 +30,15 @@ def chassis_centre(params: RobotParams) -> tuple[float, float]:
     return (x0 + x1) / 2, min(x1 - x0, y1 - y0) / 2
 
 
-def obstacle_heuristic(checker: FootprintChecker, gx: float, gy: float,
-                       cell_m: float) -> tuple[np.ndarray, np.ndarray, float]:
+def obstacle_heuristic(checker: FootprintChecker, gx: float, gy: float, cell_m: float,
+                       proximity_weight: float = 0.0,
+                       proximity_m: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
     """(distance grid in metres, downhill bearing grid, 1 / coarse cell size) for the grid-frame
     goal chassis-centre point (gx, gy).
 
-    The bearing is the direction of the obstacle-aware shortest path leaving each cell: the search
+    Distances are in metres of driving, including ``proximity_weight`` per metre closer than
+    ``proximity_m`` to obstacles (as the search charges). The bearing is the direction of the
+    obstacle-aware shortest path leaving each cell: the search
     adds the turn needed to line up with it (forwards or backwards) to the heading term."""
     res = checker.resolution
     f = max(1, round(cell_m / res))
@@ -47,7 +50,10 @@ def obstacle_heuristic(checker: FootprintChecker, gx: float, gy: float,
     block = pad.reshape(hh, f, ww, f).max(axis=(1, 3))
     _, radius = chassis_centre(checker.params)
     passable = block >= radius - 1.5 * res
-    cost = np.where(passable, 1.0, np.inf)
+    # the search's proximity cost (per metre, from the clearance) priced in here too, so that the
+    # heuristic's geodesic keeps off walls like the search does instead of hugging rack corners
+    near = proximity_weight * np.clip(1.0 - block / proximity_m, 0.0, None) if proximity_m > 0 else 0.0
+    cost = np.where(passable, 1.0 + near, np.inf)
     hres = f * res
     dist = dijkstra(cost, math.floor(gy / hres), math.floor(gx / hres), hres)
     bearing = downhill_bearing(dist)

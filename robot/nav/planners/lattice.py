@@ -72,8 +72,8 @@ class LatticeConfig:
     allow_reverse: bool = True
     heuristic_weight: float = 1.6
     align_beyond_m: float = 1.0  # heuristic: farther than this, add the turn to line up with the way
-    proximity_weight: float = 0.5  # extra cost per second of driving near obstacles ...
-    proximity_m: float = 1.0  # ... whose base_link clearance is below this
+    proximity_weight: float = 0.3  # extra cost per second of driving near obstacles ...
+    proximity_m: float = 0.5  # ... whose base_link clearance is below this
     rs_radius_m: float = 1.0  # Reeds-Shepp turning radius of analytic expansions (35 deg steering)
     analytic_radius_m: float = 6.0  # try analytic expansions from nodes this close to the goal
     analytic_interval_per_m: float = 8.0  # ... every 1 + 8 * distance expansions
@@ -190,13 +190,23 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
             if gn >= old:
                 continue  # no better than what is already open there
             yaw2 = yaw0 + m2 * dth
-            hr = math.floor((py + math.sin(yaw2) * cc_x) * inv_hres)  # chassis centre (heuristics.py)
-            hc = math.floor((px + math.cos(yaw2) * cc_x) * inv_hres)
+            # chassis centre (heuristics.py); also its mirror ahead of base_link, taking the smaller,
+            # so the heuristic does not favour facing away from the goal
+            ox = math.cos(yaw2) * cc_x
+            oy = math.sin(yaw2) * cc_x
+            hr = math.floor((py + oy) * inv_hres)
+            hc = math.floor((px + ox) * inv_hres)
             if hr < 0 or hc < 0 or hr >= h2h or hc >= h2w:
                 continue
             d2 = h2d[hr, hc]
             if not math.isfinite(d2):
                 continue
+            hr2 = math.floor((py - oy) * inv_hres)
+            hc2 = math.floor((px - ox) * inv_hres)
+            if 0 <= hr2 < h2h and 0 <= hc2 < h2w and h2d[hr2, hc2] < d2:
+                d2 = h2d[hr2, hc2]
+                hr = hr2
+                hc = hc2
             # only now the swept footprint check, end pose first then bisection order
             hit = False
             for jj in range(last + 1):
@@ -484,7 +494,9 @@ class LatticePlanner:
         if key not in prep.heur_cache:
             if len(prep.heur_cache) > 8:
                 prep.heur_cache.clear()
-            prep.heur_cache[key] = obstacle_heuristic(prep.checker, g[0], g[1], self.config.xy_bin_m)
+            cfg = self.config
+            prep.heur_cache[key] = obstacle_heuristic(prep.checker, g[0], g[1], cfg.xy_bin_m,
+                                                      cfg.proximity_weight, cfg.proximity_m)
         return prep.heur_cache[key]
 
     def _analytic(self, prep: _Prepared, p0: tuple[float, float, float], g: tuple[float, float, float],
