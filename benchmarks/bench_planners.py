@@ -158,6 +158,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{'RRTC ms':>8s} {'+simpl':>7s} {'len m':>6s} {'cusps':>5s} {'succ':>5s} {'ratio':>6s}")
         lat_times = []
         omp_times = []
+        ratios = []
+        omp_solved = 0
         for a, b, dock in PROBLEMS[name]:
             s, g = _pose(bundle, a), _pose(bundle, b)
             label = f"{a if isinstance(a, str) else 'turn_start'}->{b if isinstance(b, str) else 'turn_goal'}"
@@ -182,6 +184,9 @@ def main(argv: list[str] | None = None) -> int:
                 if good:
                     tm = statistics.median(r["time"] for r in good)
                     omp_times.append(tm)
+                    omp_solved += 1
+                    if res.ok:
+                        ratios.append(tm / med)
                     tsim = statistics.median(r["time_simplified"] for r in good)
                     omp = (f"{tm * 1e3:8.1f} {tsim * 1e3:7.1f} "
                            f"{statistics.median(r['length'] for r in good):6.2f} "
@@ -194,9 +199,13 @@ def main(argv: list[str] | None = None) -> int:
         if lat_times:
             line = (f"{name}: lattice median {statistics.median(lat_times) * 1e3:.1f} ms, "
                     f"max {max(lat_times) * 1e3:.1f} ms over {len(lat_times)}/{len(PROBLEMS[name])} solved")
+            if not args.no_ompl:
+                line += f"; RRTConnect solved {omp_solved}/{len(PROBLEMS[name])}"
             if omp_times:
-                line += (f"; RRTConnect median {statistics.median(omp_times) * 1e3:.1f} ms "
-                         f"({statistics.median(omp_times) / statistics.median(lat_times):.1f}x the lattice)")
+                line += f", median {statistics.median(omp_times) * 1e3:.1f} ms"
+            if ratios:
+                line += (f"; RRTConnect time / lattice time on problems both solve: median "
+                         f"{statistics.median(ratios):.2f}x (min {min(ratios):.2f}, max {max(ratios):.2f})")
             summary.append(line)
         del prep
     print("\n" + "\n".join(summary))

@@ -11,12 +11,19 @@ connects to the exact goal with Reeds-Shepp or pivot-straight-pivot expansions r
 cost (analytic). The result is smoothed (smoother) without leaving the feasible set.
 
 Search: states are continuous (x, y) with headings ``start_yaw + m * 360/heading_bins``; the closed
-set is per (``xy_bin_m`` cell, heading bin). Heuristic: the obstacle-aware 2-D distance (Dijkstra
-from the goal on a coarse grid of cells where base_link has clearance of the inscribed radius,
-heuristics.py) combined with the heading change as ``sqrt(d^2 + (l * dyaw)^2) / v``, a lower
-bound on the rear wheel's rolling time; weighted by ``heuristic_weight``. The hot loop is numba;
-it returns to Python every few thousand expansions (to check the time budget) and when a node is
-near enough to try an analytic expansion.
+set is per (``xy_bin_m`` cell, heading bin). Successors are costed and deduplicated first and
+collision-checked only when they would enter the open list (end pose first, then bisection).
+Heuristic (heuristics.py): the obstacle-aware 2-D driving distance of the chassis centre (Dijkstra
+from the goal over cells where the chassis' inscribed disc fits, so gaps narrower than the
+forklift are closed, with the same proximity cost as the search), combined with the heading
+change as ``sqrt(d^2 + (l * dyaw)^2) / v`` (a lower bound on the rear wheel's rolling time) and,
+far from the goal, the turn needed to line up with the way forwards or the reverse weight for
+backing; weighted by ``heuristic_weight``. The hot loop is numba; it returns to Python every few
+thousand expansions (to check the time budget) and when a node is near enough to try an analytic
+expansion.
+
+Thread use: ``plan`` may run in a worker thread (the kernels release the GIL); one planner object
+should not run two plans at once.
 """
 
 from __future__ import annotations
@@ -491,13 +498,15 @@ class LatticePlanner:
 
     def _heuristic(self, prep: _Prepared, g: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, float]:
         key = (round(g[0] / self.config.xy_bin_m), round(g[1] / self.config.xy_bin_m))
-        if key not in prep.heur_cache:
+        val = prep.heur_cache.get(key)
+        if val is None:
+            cfg = self.config
+            val = obstacle_heuristic(prep.checker, g[0], g[1], cfg.xy_bin_m, cfg.proximity_weight,
+                                     cfg.proximity_m)
             if len(prep.heur_cache) > 8:
                 prep.heur_cache.clear()
-            cfg = self.config
-            prep.heur_cache[key] = obstacle_heuristic(prep.checker, g[0], g[1], cfg.xy_bin_m,
-                                                      cfg.proximity_weight, cfg.proximity_m)
-        return prep.heur_cache[key]
+            prep.heur_cache[key] = val
+        return val
 
     def _analytic(self, prep: _Prepared, p0: tuple[float, float, float], g: tuple[float, float, float],
                   phi0: float, gear0: int) -> np.ndarray | None:
