@@ -236,3 +236,57 @@ def test_failure_reasons(lattice):
     hard = make_planner("lattice", chunk_expansions=5)
     r = hard.plan(DOOR_START, DOOR_GOAL, door_map(), time_budget_s=15.0, clock=lambda: float(next(t)))
     assert r.reason == TIMEOUT and r.path is None
+
+
+def test_cost_model_charges_gear_changes_steering_and_reverse():
+    from robot.nav.planners.analytic import CostModel, pivot_straight_pivot
+
+    cm = CostModel()
+    fwd, _, _ = cm.sequence_cost([(1, 2.0, 0.0)], 0.0, 0, DEFAULT_PARAMS)
+    assert fwd == pytest.approx(2.0 / cm.speed_mps)
+    rev, _, _ = cm.sequence_cost([(-1, -2.0, 0.0)], 0.0, 0, DEFAULT_PARAMS)
+    assert rev == pytest.approx(cm.reverse_weight * fwd)
+    cusp, _, gear = cm.sequence_cost([(1, 1.0, 0.0), (-1, -1.0, 0.0)], 0.0, 0, DEFAULT_PARAMS)
+    assert gear == -1
+    assert cusp == pytest.approx((1.0 + cm.reverse_weight) / cm.speed_mps + cm.gear_change_s)
+    # a pivot from straight: the wheel swings 90 deg (1.5 s) there and back
+    piv, phi, _ = cm.sequence_cost([(0, 0.0, math.pi / 2), (1, 1.0, 0.0)], 0.0, 1, DEFAULT_PARAMS)
+    l = DEFAULT_PARAMS.wheelbase_m
+    assert piv == pytest.approx(l * math.pi / 2 / cm.speed_mps + 2 * 1.5 + 1.0 / cm.speed_mps)
+    assert phi == 0.0
+    # pivot-straight-pivot words end exactly at the goal heading
+    for word in pivot_straight_pivot((0.0, 0.0, 0.0), (2.0, 1.0, 2.0)):
+        assert wrap_angle(sum(s[2] for s in word)) == pytest.approx(2.0)
+
+
+def test_heuristic_never_closes_a_place_the_forklift_fits():
+    """The 2-D heuristic's passable cells are a relaxation: every collision-free pose's chassis
+    centre lies in a passable cell (else the search would prune reachable states)."""
+    from robot.nav.planners.heuristics import chassis_centre, obstacle_heuristic
+
+    g = dead_end_map()
+    checker = FootprintChecker.from_grid(g)
+    dist, _, inv = obstacle_heuristic(checker, 1.5, 2.5, 0.1)
+    cx, _ = chassis_centre(DEFAULT_PARAMS)
+    rng = np.random.default_rng(5)
+    n = 20000
+    poses = np.column_stack([rng.uniform(0, 7, n), rng.uniform(0, 5, n), rng.uniform(-3.2, 3.2, n)])
+    free = poses[~checker.collides_many(poses)]
+    assert len(free) > 1000
+    px = free[:, 0] + cx * np.cos(free[:, 2])
+    py = free[:, 1] + cx * np.sin(free[:, 2])
+    assert np.isfinite(dist[np.floor(py * inv).astype(int), np.floor(px * inv).astype(int)]).all()
+    # and a 0.4 m door (0.62 m chassis, minus the quantisation slack of 1.5 cells) is closed in it
+    narrow = FootprintChecker.from_grid(door_map(door_m=0.4))
+    d2, _, inv2 = obstacle_heuristic(narrow, 4.0, 3.5, 0.1)
+    assert not np.isfinite(d2[int(0.9 * inv2), int(1.2 * inv2)])
+
+
+def test_navfn_path_shape():
+    g = corridor_map()
+    s, goal = Pose2D(1.2, 1.1, 0.5), Pose2D(8.8, 1.1, -1.0)
+    p = make_planner("navfn").plan(s, goal, g).path.poses
+    np.testing.assert_allclose(p[0, :3], s.as_tuple())
+    np.testing.assert_allclose(p[-1, :3], goal.as_tuple(), atol=1e-9)
+    assert p[1, 3] == 0.0 and p[-1, 3] == 0.0  # turns in place at start and goal, as navfn leaves it
+    assert set(np.unique(p[:, 3])) == {0.0, 1.0}
