@@ -157,7 +157,7 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=200.0, help="requests per second (bounded load)")
     ap.add_argument("--concurrency", type=int, default=8)
-    ap.add_argument("--backend", default="direct", help="robot drive train: direct | can | auto")
+    ap.add_argument("--backend", default="auto", help="auto (CANopen) | direct | can")
     ap.add_argument("--sim-speed", type=float, default=1.0)
     args = ap.parse_args()
 

@@ -2,8 +2,8 @@
 planner, controller) on the default service-station map, a real SQLite file.
 
 Claims are checked against the simulator's ground truth (``sim_truth``), not the estimate alone.
-The simulated world runs 5x real time with the direct drive-train backend (the CANopen bus at 5x
-would only add load on a 2-core machine; the CAN path has its own tests).
+The simulated world runs 5x real time; the drives are the simulated CANopen controllers on
+python-can's virtual bus, as ``forklift serve`` runs them by default.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def live(tmp_path_factory):
         viser_port=0,
         admin_token=ADMIN,
         sim_speed=SIM_SPEED,
-        backend="direct",
+        backend="auto",  # CANopen drives on the virtual bus (real time x SIM_SPEED)
         port=port,
         restart_delay_s=0.5,
     )

@@ -40,8 +40,6 @@ def start(data_dir, port):
         "0",
         "--sim-speed",
         "5",
-        "--backend",
-        "direct",
         "--log-level",
         "info",
     ]
