@@ -16,6 +16,7 @@ import math
 import time
 from pathlib import Path
 
+import httpx
 import pytest
 from console_support import ADMIN, CHROMIUM, CHROMIUM_ARGS, ServerProcess, shot, wait_for
 
@@ -118,7 +119,9 @@ def test_sign_in_with_token_and_role(page, server):
     assert "Localized" in page.text_content("#kpi-loc")
     assert page.is_visible("#btn-estop")
     # the 3-D view link points at the server's viser port
-    assert page.get_attribute("#link-3d", "href") == f"http://127.0.0.1:{server.viser_port}/"
+    href = page.get_attribute("#link-3d", "href")
+    assert href == f"http://127.0.0.1:{server.viser_port}/"
+    assert httpx.get(href, timeout=10).status_code == 200  # and the 3-D view answers there
     wait_map(page, "#view .mapbox")
     time.sleep(0.5)
     shot(page, "02_dashboard")
@@ -176,7 +179,7 @@ def test_goal_by_drag_and_robot_arrives(page, server):
         90,
         "the goal mission to end",
     )
-    assert m["status"] == "succeeded", m
+    assert m["status"] == "succeeded", (m["reason"], m["steps"])
     truth = server.state()["sim_truth"]  # the simulator's ground truth, not the estimate
     assert math.hypot(truth["x"] - goal["x"], truth["y"] - goal["y"]) < 0.10, truth
     assert abs(math.remainder(truth["yaw"] - goal["yaw"], math.tau)) < 0.10, truth
@@ -337,7 +340,7 @@ def test_compose_and_run_two_step_mission(page, server):
         120,
         "the mission to end",
     )
-    assert done["status"] == "succeeded", done
+    assert done["status"] == "succeeded", (done["reason"], done["steps"])
     s = server.state()
     bay = server.http.get("/api/stations").json()
     bay_1 = next(b for b in bay if b["name"] == "bay_1")
@@ -362,56 +365,128 @@ def test_run_in_history(page, server):
     run = server.http.get(f"/api/runs/{run_id}").json()
     assert run["trajectory"]["truth"], "the run has no ground-truth trajectory"
     # the ground-truth trajectory is drawn: the canvas is green where the truth passes
-    mid = run["trajectory"]["truth"][len(run["trajectory"]["truth"]) // 3]
     page.wait_for_function("document.querySelector('#view .mapbox').mapView.grid != null")
     time.sleep(0.4)
-    rgb = page.evaluate(
-        """([x, y]) => { const v = document.querySelector('#view .mapbox').mapView;
-             const [sx, sy] = v.toScreen(x, y);
-             const d = window.devicePixelRatio || 1; let best = [0, 0, 0];
-             for (let dx = -2; dx <= 2; dx++) for (let dy = -2; dy <= 2; dy++) {
-               const p = v.ctx.getImageData(Math.round(sx * d) + dx, Math.round(sy * d) + dy, 1, 1).data;
-               if (p[1] - p[0] > best[1] - best[0]) best = [p[0], p[1], p[2]]; }
-             return best; }""",
-        [mid[0], mid[1]],
-    )
-    assert rgb[1] > rgb[0] + 40 and rgb[1] > rgb[2] + 20, f"no ground-truth line at {mid}: {rgb}"
-    shot(page, "11_history")
+    shot(page, "12_history")
+    truth = run["trajectory"]["truth"]
+    along = [0.0]
+    for a, b in zip(truth, truth[1:], strict=False):
+        along.append(along[-1] + math.hypot(b[0] - a[0], b[1] - a[1]))
+    for k in (1, 2, 3):  # a quarter, half and three quarters of the way (by distance)
+        pt = truth[next(i for i, d in enumerate(along) if d >= along[-1] * k / 4)]
+        rgb = page.evaluate(
+            """([x, y]) => { const v = document.querySelector('#view .mapbox').mapView;
+                 const [sx, sy] = v.toScreen(x, y);
+                 const d = window.devicePixelRatio || 1; let best = [0, 0, 0];
+                 for (let dx = -4; dx <= 4; dx++) for (let dy = -4; dy <= 4; dy++) {
+                   const p = v.ctx.getImageData(Math.round(sx * d) + dx, Math.round(sy * d) + dy, 1, 1).data;
+                   if (p[1] - p[0] - p[2] > best[1] - best[0] - best[2]) best = [p[0], p[1], p[2]]; }
+                 return best; }""",
+            [pt[0], pt[1]],
+        )
+        assert rgb[1] > rgb[0] + 40 and rgb[1] > rgb[2] + 20, f"no ground-truth line at {pt}: {rgb}"
 
 
-def test_teleop_keyboard_deadman(page, server):
-    goto(page, server, "teleop")
-    wait_map(page, "#view .mapbox")
+def _moves_then_stops(server, press, release, what: str) -> float:
+    """Hold an input until the true robot moved 5 cm, release it, and see the robot stop."""
     a = server.state()["sim_truth"]
-    page.keyboard.down("w")
-    page.wait_for_selector("#deadman.on")
-    wait_for(
-        lambda: dist(server.state()["sim_truth"], (a["x"], a["y"])) > 0.05, 10, "the robot to move", 0.05
-    )
-    shot(page, "12_teleop_driving")
-    page.keyboard.up("w")
-    page.wait_for_selector("#deadman.off")
+    press()
+    wait_for(lambda: dist(server.state()["sim_truth"], (a["x"], a["y"])) > 0.05, 10, f"{what}: motion", 0.05)
+    release()
 
-    # released: the robot comes to a stop and stays there
     def still():
         p = server.state()["sim_truth"]
         time.sleep(0.4)
         q = server.state()["sim_truth"]
         return math.hypot(p["x"] - q["x"], p["y"] - q["y"]) < 0.005
 
-    wait_for(still, 10, "the robot to stop after release")
+    wait_for(still, 10, f"{what}: the robot to stop after release")
     moved = dist(server.state()["sim_truth"], (a["x"], a["y"]))
-    assert 0.05 < moved < 1.5, moved
+    assert 0.05 < moved < 1.0, (what, moved)
+    return moved
 
 
-def test_estop(page, server):
-    goto(page, server, "dashboard")
+def test_teleop_keyboard_joystick_gamepad_with_deadman(page, server):
+    goto(page, server, "teleop")
+    wait_map(page, "#view .mapbox")
+
+    def key_down():
+        page.keyboard.down("w")
+        page.wait_for_selector("#deadman.on")
+        shot(page, "13_teleop_driving")
+
+    def key_up():
+        page.keyboard.up("w")
+        page.wait_for_selector("#deadman.off")
+
+    _moves_then_stops(server, key_down, key_up, "keyboard")
+
+    box = page.locator("#joystick").bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+
+    def joy_down():
+        page.mouse.move(cx, cy)
+        page.mouse.down()
+        page.mouse.move(cx, cy - box["height"] * 0.3, steps=3)  # push forward
+        page.wait_for_selector("#deadman.on")
+
+    def joy_up():
+        page.mouse.up()
+        page.wait_for_selector("#deadman.off")
+
+    _moves_then_stops(server, joy_down, joy_up, "joystick")
+
+    # The Gamepad API cannot be fed by headless Chromium: stand in for the device (not for the
+    # console) with a pad whose LB (deadman) is held and left stick pushed forward, then released.
+    page.evaluate(
+        """() => { const pad = { id: "test pad", axes: [0, -0.8, 0, 0],
+                 buttons: Array.from({ length: 16 }, () => ({ pressed: false, value: 0 })) };
+                 window.__pad = pad; navigator.getGamepads = () => [pad]; }"""
+    )
+
+    def pad_down():
+        page.evaluate("() => { window.__pad.buttons[4] = { pressed: true, value: 1 }; }")
+        page.wait_for_selector("#deadman.on")
+        assert "deadman held" in page.text_content("#gamepad-info")
+
+    def pad_up():
+        page.evaluate("() => { window.__pad.buttons[4] = { pressed: false, value: 0 }; }")  # deadman let go
+        page.wait_for_selector("#deadman.off")
+
+    _moves_then_stops(server, pad_down, pad_up, "gamepad")
+
+
+def test_estop_stops_a_moving_robot(page, server):
+    goto(page, server, "map")
+    wait_map(page, "#live-map")
+    page.click("#live-stations button[data-station='bay_2']")
+    mid = wait_for(
+        lambda: (m := server.http.get("/api/missions").json()) and m[0]["status"] == "running" and m[0]["id"],
+        20,
+        "the bay_2 goal to run",
+    )
+    a = server.state()["sim_truth"]
+    wait_for(
+        lambda: dist(server.state()["sim_truth"], (a["x"], a["y"])) > 0.05, 30, "the robot under way", 0.05
+    )
     page.click("#btn-estop")
     wait_for(lambda: server.state().get("estop") is True, 10, "the robot's e-stop")
     page.wait_for_selector("#estop-banner:not([hidden])")
+    m = wait_for(
+        lambda: (x := server.http.get(f"/api/missions/{mid}").json())["status"] != "running" and x,
+        10,
+        "mission end",
+    )
+    assert m["status"] == "failed" and "e-stop" in m["reason"], m
+    p = server.state()["sim_truth"]
+    time.sleep(0.5)
+    q = server.state()["sim_truth"]
+    assert math.hypot(p["x"] - q["x"], p["y"] - q["y"]) < 0.005, (p, q)  # stopped and staying
     assert any(r["action"] == "estop" for r in server.http.get("/api/audit").json())  # recorded
-    time.sleep(0.3)
-    shot(page, "13_estop")
+    goto(page, server, "dashboard")
+    page.wait_for_selector("#kpi-drives")
+    time.sleep(0.4)
+    shot(page, "14_estop")
     page.click("#btn-estop-reset")
     wait_for(lambda: server.state().get("estop") is False, 10, "the e-stop released")
     page.wait_for_selector("#estop-banner", state="hidden")
@@ -439,6 +514,6 @@ def test_viewer_sees_but_cannot_drive(browser, server):
         pg.wait_for_selector("#btn-queue")
         assert pg.is_disabled("#btn-queue")
         assert pg.is_visible("#btn-estop")  # e-stop stays with every role
-        shot(pg, "14_viewer_missions")
+        shot(pg, "15_viewer_missions")
     finally:
         ctx.close()

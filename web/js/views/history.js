@@ -34,12 +34,13 @@ export function mount(el, ctx) {
     if (!run) return;
     if (runMap) { view.zones(c, runMap.grid.zones); view.stations(c, runMap.grid.stations); }
     const tr = run.trajectory;
-    if (tr.truth.length) view.polyline(c, tr.truth, "#1a9a5a", 3);
-    view.polyline(c, tr.estimate, "#1f6feb", 2, [6, 4]);
     const first = tr.truth[0] || tr.estimate[0];
     const last = tr.truth[tr.truth.length - 1] || tr.estimate[tr.estimate.length - 1];
     if (first) view.robot(c, { x: first[0], y: first[1], yaw: first[2] }, { ghost: true, stroke: "#5c677d" });
-    if (last) view.robot(c, { x: last[0], y: last[1], yaw: last[2] }, { alpha: 0.85 });
+    if (last) view.robot(c, { x: last[0], y: last[1], yaw: last[2] }, { alpha: 0.55 });
+    // the paths on top of the footprints, so the end of the run stays visible
+    if (tr.truth.length) view.polyline(c, tr.truth, "#1a9a5a", 4.5);
+    view.polyline(c, tr.estimate, "#1f6feb", 1.5, [6, 4]);
   });
   mapBox.append(h("div.map-legend",
     h("span", h("i", { style: { background: "#1a9a5a" } }), "ground truth (simulation)"),
