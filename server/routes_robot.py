@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, HTTPException, Request
 
 from robot.geometry import Pose2D
+from robot.params import DEFAULT_PARAMS
 from robot.runtime.interface import EStop, Reset, SetInitialPose, Teleop
 from server.deps import Anyone, Operator, StationDep, Viewer
 from server.models import GoalIn, InitialPoseIn, TeleopIn
@@ -123,3 +124,29 @@ def timing(*, window_s: float = 10.0, station: StationDep, _: Viewer) -> dict:
     out["expected_wall_period_s"] = (period / speed) if (period and speed) else None
     out["view3d_frames"] = station.view3d.frames_drawn if station.view3d is not None else None
     return out
+
+
+@router.get("/robot/info", tags=["robot"])
+def info(*, request: Request, station: StationDep, _: Viewer) -> dict:
+    """What the console needs to draw the robot and link the 3-D view: footprint polygons (base_link),
+    key dimensions, the 3-D view's URL, simulation flags, the active map."""
+    from robot.footprint import footprint_parts
+
+    params = getattr(station.supervisor.config, "params", DEFAULT_PARAMS)
+    chassis, *tines = (np.round(p, 6).tolist() for p in footprint_parts(params))
+    vport = station.settings.viser_port
+    host = request.url.hostname or station.settings.host
+    active = station.maps.active()
+    return {
+        "footprint": {"chassis": chassis, "tines": tines},
+        "wheelbase_m": params.wheelbase_m,
+        "wheel_radius_m": params.wheel_radius_m,
+        "lift_stroke_m": list(params.lift_stroke_m),
+        "laser_x_m": params.laser_x_m,
+        "max_speed_mps": params.max_speed_mps,
+        "viser_port": vport or None,
+        "viser_url": f"http://{host}:{vport}/" if vport else None,
+        "sim": station.settings.sim,
+        "sim_speed": station.settings.sim_speed,
+        "map": {"name": active[0]["name"], "version": active[0]["version"]} if active else None,
+    }

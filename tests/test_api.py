@@ -11,6 +11,7 @@ import base64
 import io
 import zipfile
 
+import numpy as np
 import pytest
 from server_support import ADMIN, FAKE_TARGET, SyncASGIClient, make_map, wait_until
 
@@ -548,3 +549,19 @@ def test_console_is_served_at_root(app):
     r = c.get("/")
     c.close()
     assert r.status_code == 200 and "<html" in r.text.lower()
+
+
+def test_robot_info_gives_the_footprint_and_3d_link(viewer):
+    from robot.footprint import footprint_parts
+
+    info = viewer.get("/api/robot/info").json()
+    parts = footprint_parts()
+    assert np.allclose(info["footprint"]["chassis"], parts[0])
+    assert np.allclose(info["footprint"]["tines"], parts[1:])
+    assert info["map"]["name"] == "test_station" and info["viser_url"] is None  # view off here
+
+
+def test_timing_reports_state_arrivals(station, viewer):
+    t = viewer.get("/api/robot/timing?window_s=2").json()
+    assert t["n"] > 10 and t["wall_interval_s"]["mean"] > 0
+    assert viewer.get("/api/robot/timing?window_s=0").status_code == 422
