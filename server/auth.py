@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import secrets
+import time
 from dataclasses import dataclass
 
 from server.db import Store, utcnow
@@ -37,9 +38,13 @@ def new_token() -> str:
     return "fk_" + secrets.token_urlsafe(32)
 
 
+CACHE_S = 5.0  # how long a successful lookup is remembered (revoking clears the cache at once)
+
+
 class TokenStore:
     def __init__(self, store: Store) -> None:
         self.store = store
+        self._cache: dict[str, tuple[float, Principal]] = {}
 
     def create(self, name: str, role: str, created_by: str, token: str | None = None) -> tuple[int, str]:
         """A new token (returned once, in clear) with ``role``."""
@@ -68,16 +73,26 @@ class TokenStore:
         return tid, token
 
     def authenticate(self, token: str) -> Principal | None:
+        """The token's principal, or None if unknown or revoked (cached briefly: every request asks)."""
         if not token:
             return None
+        h = hash_token(token)
+        hit = self._cache.get(h)
+        now = time.monotonic()
+        if hit is not None and now - hit[0] < CACHE_S:
+            return hit[1]
         rows = self.store.query(
             "select id, name, role from tokens where token_hash = ? and revoked_at is null",
-            [hash_token(token)],
+            [h],
         )
         if not rows:
             return None
         r = rows[0]
-        return Principal(int(r["id"]), r["name"], r["role"])
+        who = Principal(int(r["id"]), r["name"], r["role"])
+        if len(self._cache) > 1000:
+            self._cache.clear()
+        self._cache[h] = (now, who)
+        return who
 
     def list(self) -> list[dict]:
         return self.store.query(
@@ -89,6 +104,7 @@ class TokenStore:
         if not rows:
             return False
         self.store.update("tokens", token_id, {"revoked_at": utcnow()})
+        self._cache.clear()
         return True
 
     def active_admins(self) -> int:

@@ -18,7 +18,7 @@ def get_station(request: Request) -> Station:
     return request.app.state.station
 
 
-def principal(
+async def principal(
     request: Request, creds: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 ) -> Principal:
     if creds is None or creds.scheme.lower() != "bearer":
@@ -36,7 +36,7 @@ def principal(
 def require(role: str) -> Callable[..., Principal]:
     """A dependency that admits callers with ``role`` or a higher one."""
 
-    def dep(who: Annotated[Principal, Depends(principal)]) -> Principal:
+    async def dep(who: Annotated[Principal, Depends(principal)]) -> Principal:
         if not who.has(role):
             raise HTTPException(403, f"this needs the {role} role; token {who.name!r} is a {who.role}")
         return who

@@ -31,7 +31,7 @@ def check_in_map(station: Station, x: float, y: float, what: str) -> None:
 
 
 @router.get("/health", tags=["station"])
-def health(*, station: StationDep) -> dict:
+async def health(*, station: StationDep) -> dict:
     sup = station.supervisor
     age = sup.state_age_s()
     ok = sup.alive and age < 5.0
@@ -47,7 +47,7 @@ def health(*, station: StationDep) -> dict:
 
 
 @router.get("/robot/state", tags=["robot"])
-def robot_state(*, full: bool = False, station: StationDep, _: Viewer) -> dict:
+async def robot_state(*, full: bool = False, station: StationDep, _: Viewer) -> dict:
     """Pose and covariance, localization, velocity, drives, navigation, mission, errors, e-stop;
     ``sim_truth`` in simulation; with ``full=true`` also scan, paths and particles."""
     return station.state_dict(full=full)
