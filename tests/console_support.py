@@ -43,7 +43,12 @@ class ServerProcess:
     """``python -m server.cli serve`` on 127.0.0.1 with its own data directory; stopped by ``stop``."""
 
     def __init__(
-        self, data_dir: Path, sim_speed: float = 6.0, viser: bool = True, map_yaml: Path | None = None
+        self,
+        data_dir: Path,
+        sim_speed: float = 6.0,
+        viser: bool = True,
+        map_yaml: Path | None = None,
+        backend: str = "auto",
     ):
         self.port = free_port()
         self.viser_port = free_port() if viser else 0
@@ -65,10 +70,8 @@ class ServerProcess:
             str(self.viser_port),
             "--sim-speed",
             str(sim_speed),
-            # the CAN-over-virtual-bus backend is slower per cycle; the direct drive train is the
-            # same DriveTrain protocol on the simulator and keeps this browser test short
             "--backend",
-            "direct",
+            backend,
             "--log-level",
             "warning",
         ]

@@ -11,6 +11,7 @@ back. Screenshots of each view go to artifacts/screenshots/.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import time
@@ -370,7 +371,7 @@ def test_run_in_history(page, server):
     shot(page, "12_history")
     truth = run["trajectory"]["truth"]
     along = [0.0]
-    for a, b in zip(truth, truth[1:], strict=False):
+    for a, b in itertools.pairwise(truth):
         along.append(along[-1] + math.hypot(b[0] - a[0], b[1] - a[1]))
     for k in (1, 2, 3):  # a quarter, half and three quarters of the way (by distance)
         pt = truth[next(i for i, d in enumerate(along) if d >= along[-1] * k / 4)]

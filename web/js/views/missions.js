@@ -108,7 +108,11 @@ export function mount(el, ctx) {
   async function refresh() {
     let list;
     try { list = await get("/api/missions?limit=25"); } catch (e) { clear(queue, h("div.empty", e.message)); return; }
-    clear(queue, list.length ? list.map((m) => missionCard(m)) : h("div.empty", "No missions yet."));
+    const held = ctx.live.state?.queue_held;
+    const waiting = list.some((m) => m.status === "queued");
+    clear(queue,
+      held && waiting ? h("div.locked-note#queue-held", `Queued missions are waiting: ${held}.`) : null,
+      list.length ? list.map((m) => missionCard(m)) : h("div.empty", "No missions yet."));
   }
 
   function missionCard(m) {
