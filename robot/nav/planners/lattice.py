@@ -89,7 +89,7 @@ class LatticeConfig:
     approach_gear: int = 0  # docking: +1 drive in forks first, -1 reverse in, 0 whichever is free (+1 first)
     approach_speed_mps: float = 0.15
     smooth: bool = True
-    chunk_expansions: int = 2000
+    chunk_expansions: int = 500  # the time budget is checked between chunks
     max_expansions: int = 2_000_000
     speed_mps: float = 0.5
     reverse_weight: float = 2.0  # reversing is blind (no sensors look backwards, thesis 6.2.1.4)
@@ -319,6 +319,7 @@ class LatticePlanner:
     # ------------------------------------------------------------------------------------------
     def prepare(self, world: Any) -> _Prepared:
         """Per-map preprocessing (footprint checker, distance field); cached by map content."""
+        _warm_up(self.params)
         pmap = PlanningMap.from_any(world)
         key = pmap.fingerprint()
         if self._prep is None or key != self._prep_key:
