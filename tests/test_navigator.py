@@ -4,6 +4,7 @@ Set-up of every run: ``ForkliftSimulator`` (drive models, tricycle body with sli
 cast against the TRUE world) stepped by a ``SteppedClock`` at 20 Hz control; the navigator gets
 the drives' feedback through the direct drive train, the laser scans, and the simulator's TRUE
 pose as ``pose_map`` (no AMCL in the loop: closing the loop with AMCL is the runtime's test).
+Tests where scans play no role run without the laser (faster); then the costmap is the map.
 All final errors are measured on the TRUE pose; "no collision" is the simulator's own footprint
 check against the true world. Planning is synchronous (deterministic) unless a test says so.
 """
@@ -24,7 +25,16 @@ from robot.kinematics import wheel_to_twist
 from robot.mapfile import load_map
 from robot.nav.collision_monitor import CollisionMonitor
 from robot.nav.costmap import Costmap, CostmapConfig
-from robot.nav.navigator import ABORTED, CANCELED, PAUSED, PLANNING, SUCCEEDED, Navigator, NavigatorConfig
+from robot.nav.navigator import (
+    ABORTED,
+    CANCELED,
+    PAUSED,
+    PLANNING,
+    SUCCEEDED,
+    Navigator,
+    NavigatorConfig,
+    WallHaloFilter,
+)
 from robot.nav.planners import make_planner
 from robot.params import DEFAULT_PARAMS
 from robot.sim.clock import SteppedClock
@@ -50,9 +60,9 @@ class Run:
 
     def __init__(self, world_map, start: Pose2D, *, obstacles=(), controller: str = "rpp",
                  config: NavigatorConfig | None = None, monitor=None, planner="lattice",
-                 costmap=None) -> None:
+                 costmap=None, laser: bool = True) -> None:
         grid = getattr(world_map, "grid", world_map)
-        self.sim = ForkliftSimulator(World(grid, list(obstacles)), start_pose=start, depth=False)
+        self.sim = ForkliftSimulator(World(grid, list(obstacles)), start_pose=start, depth=False, laser=laser)
         self.clock = SteppedClock(0.005)
         self.sim.attach(self.clock)
         self.drv = self.sim.make_direct_drivetrain(clock=self.clock)
@@ -74,8 +84,9 @@ class Run:
                 hook(self)
             fb = self.drv.feedback()
             v, w = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad)
+            scan = self.sim.latest_scan("laser") if "laser" in self.sim.sensors else None
             out = self.nav.update(self.clock.now(), self.sim.ground_truth(), v, w, fb.steering_angle_rad,
-                                  self.sim.latest_scan("laser"), localized=self.localized, estop=self.estop)
+                                  scan, localized=self.localized, estop=self.estop)
             p = self.sim.ground_truth()
             self.trace.append((self.clock.now(), p.x, p.y, p.yaw, fb.wheel_speed_mps, fb.steering_angle_rad,
                                out.wheel_speed))
@@ -98,10 +109,13 @@ class Run:
         return np.array(self.trace, dtype=float)
 
 
-@pytest.mark.parametrize("controller", ["rpp", "dwa"])
+@pytest.mark.parametrize("controller", ["rpp", "dwa", "mppi"])
 def test_straight_corridor(controller: str) -> None:
-    """6 m down a 2.2 m corridor: succeeded, within 5 cm / 2 deg of the goal, no contact."""
-    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), controller=controller)
+    """6 m down a 2.2 m corridor: succeeded, within 5 cm / 2 deg of the goal, no contact.
+
+    No laser here (the costmap is the map): the corridor is about tracking, not perception.
+    """
+    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), controller=controller, laser=False)
     assert run.go(Pose2D(6.0, 0.2, 0.0), t_max=40.0) == SUCCEEDED
     dxy, dyaw = run.errors()
     assert dxy < 0.05 and dyaw < math.radians(2.0)
@@ -167,7 +181,7 @@ def test_docking_pose_reached_within_5cm_and_2deg() -> None:
 
 def test_pause_resume_and_cancel() -> None:
     """Pause stops the robot and holds it; resume finishes the goal; cancel stops for good."""
-    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0))
+    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), laser=False)
     marks: dict[str, float] = {}
 
     def hook(r: Run) -> None:
@@ -191,7 +205,7 @@ def test_pause_resume_and_cancel() -> None:
     assert abs(tr[held, 4]).max() < 0.01
     assert run.errors()[0] < 0.05
 
-    run2 = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0))
+    run2 = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), laser=False)
 
     def cancel_at_3s(r: Run) -> None:
         if r.t >= 3.0 and r.nav.state not in (CANCELED,):
@@ -204,7 +218,7 @@ def test_pause_resume_and_cancel() -> None:
 
 def test_estop_wins_over_everything() -> None:
     """While the e-stop is held every output is zero and the robot stops; afterwards it finishes."""
-    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0))
+    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), laser=False)
 
     def hook(r: Run) -> None:
         r.estop = 3.0 <= r.t < 6.0
@@ -246,7 +260,7 @@ def test_collision_monitor_stops_for_a_sudden_obstacle() -> None:
 
 def test_unreachable_goal_aborts_with_no_plan_after_bounded_recoveries() -> None:
     cfg = NavigatorConfig(synchronous=True, max_recoveries=2, wait_s=0.5)
-    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), config=cfg)
+    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), config=cfg, laser=False)
     assert run.go(Pose2D(3.0, 1.15, 0.0), t_max=20.0) == ABORTED  # inside the wall
     assert run.nav.reason.startswith("no plan")
     assert run.nav.recoveries_used == 2
@@ -254,7 +268,7 @@ def test_unreachable_goal_aborts_with_no_plan_after_bounded_recoveries() -> None
 
 
 def test_localization_lost_aborts() -> None:
-    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0))
+    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), laser=False)
 
     def hook(r: Run) -> None:
         r.localized = r.t < 2.0
@@ -283,7 +297,7 @@ def test_planning_in_the_worker_does_not_block_the_loop() -> None:
     """Async mode: while the worker plans, update() keeps answering 'planning' with zero speed."""
     planner = SlowPlanner(0.3)
     run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), planner=planner,
-              config=NavigatorConfig(synchronous=False, plan_budget_s=5.0))
+              config=NavigatorConfig(synchronous=False, plan_budget_s=5.0), laser=False)
 
     def pace(r: Run) -> None:
         time.sleep(0.01)  # let the worker run; the loop itself keeps cycling
@@ -299,7 +313,7 @@ def test_planning_in_the_worker_does_not_block_the_loop() -> None:
 def test_a_plan_over_budget_is_abandoned_with_a_reason() -> None:
     planner = SlowPlanner(1.5)
     cfg = NavigatorConfig(synchronous=False, plan_budget_s=0.2, max_recoveries=0)
-    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), planner=planner, config=cfg)
+    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), planner=planner, config=cfg, laser=False)
 
     def pace(r: Run) -> None:
         time.sleep(0.02)
@@ -323,3 +337,26 @@ def test_bad_input_is_refused() -> None:
         NavigatorConfig(plan_budget_s=0.0)
     with pytest.raises(ValueError, match="unknown controller"):
         Navigator(DEFAULT_PARAMS, corridor_grid(), controller="teb")
+
+
+def test_wall_halo_filter_drops_marks_on_walls_only() -> None:
+    """Marks one cell in front of a mapped wall are dropped; a box in the open stays; the window
+    view agrees with the full view."""
+    grid = corridor_grid()
+    cm = Costmap(grid)
+    wall_face = np.array([[x, -1.08] for x in np.arange(1.0, 3.0, 0.05)])  # cell next to the wall
+    box = np.array([[4.0 + dx, 0.0 + dy] for dx in (0.0, 0.05) for dy in (0.0, 0.05)])
+    cm.mark_points(np.vstack([wall_face, box]), 0.0)
+    view = WallHaloFilter(cm, grid, 1)
+    full = view.lethal_mask()
+    col, row = grid.world_to_cell(wall_face[:, 0], wall_face[:, 1])
+    assert cm.lethal_mask()[row, col].all() and not full[row, col].any()
+    col, row = grid.world_to_cell(box[:, 0], box[:, 1])
+    assert full[row, col].all()
+    win = view.window((3.5, 0.0), 3.0)
+    g = OccupancyGrid(np.zeros(win.lethal.shape, np.int8), win.resolution, win.origin)
+    cc, rr = np.meshgrid(np.arange(g.width), np.arange(g.height))
+    wx, wy = g.cell_to_world(cc, rr)
+    fc, fr = grid.world_to_cell(wx, wy)
+    inside = grid.in_bounds(fc, fr)
+    np.testing.assert_array_equal(win.lethal[inside], full[fr[inside], fc[inside]])

@@ -68,6 +68,7 @@ class NavigatorConfig:
     localization_abort_s: float = 3.0  # localization lost this long: abort
     monitor_stop_abort_s: float = 8.0  # collision monitor holding the robot this long: recover
     max_fine_attempts: int = 2
+    wall_halo_cells: int = 1  # scan marks this close to a mapped wall are ignored (0: keep all)
     xy_tolerance_m: float = DEFAULT_PARAMS.goal_xy_tolerance_m
     yaw_tolerance_rad: float = DEFAULT_PARAMS.goal_yaw_tolerance_rad
 
@@ -92,6 +93,73 @@ class NavOutput:
     state: str
     reason: str = ""
     info: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class _Window:
+    lethal: np.ndarray
+    resolution: float
+    origin: Pose2D
+
+    def lethal_mask(self, unknown_is_lethal: bool | None = None) -> np.ndarray:
+        return self.lethal
+
+
+class WallHaloFilter:
+    """The costmap as planners and controllers see it: scan marks hugging a mapped wall dropped.
+
+    Laser returns off a mapped wall scatter by the sensor noise (about 1 cm) and land in the free
+    cell in front of the wall about as often as in the wall's own cell, so the obstacle layer
+    thickens every wall by a cell on the robot's side. In a lane that leaves the forklift 7 cm,
+    that cell turns a feasible plan into "start in collision". Marks within ``halo_cells`` of a
+    static lethal cell are the wall itself and are ignored here; anything farther out (a box, a
+    person) stays lethal. The wrapped costmap is unchanged (display, inflation).
+    """
+
+    def __init__(self, costmap: Any, grid: OccupancyGrid, halo_cells: int = 1, threshold: int = 65) -> None:
+        from scipy.ndimage import binary_dilation
+
+        self.costmap = costmap
+        self.resolution = grid.resolution
+        self.origin = grid.origin
+        static = grid.occupied_mask(threshold)
+        keepout = getattr(costmap, "keepout", None)
+        if keepout is not None and np.shape(keepout) == static.shape:
+            static = static | np.asarray(keepout, dtype=bool)
+        if halo_cells > 0:
+            grown = binary_dilation(static, np.ones((3, 3), bool), iterations=halo_cells)
+            self.halo = grown & ~static
+        else:
+            self.halo = np.zeros_like(static)
+
+    def lethal_mask(self, unknown_is_lethal: bool | None = None) -> np.ndarray:
+        try:
+            mask = self.costmap.lethal_mask(unknown_is_lethal=unknown_is_lethal)
+        except TypeError:
+            mask = self.costmap.lethal_mask()
+        return np.asarray(mask, dtype=bool) & ~self.halo
+
+    def window(self, center: Pose2D | tuple[float, float], size_m: float) -> _Window:
+        cx, cy = (center.x, center.y) if isinstance(center, Pose2D) else center
+        win_fn = getattr(self.costmap, "window", None)
+        if not callable(win_fn):
+            return _Window(self.lethal_mask(), self.resolution, self.origin)
+        win = win_fn((cx, cy), size_m)
+        lethal = np.asarray(win.lethal_mask(), dtype=bool).copy()
+        # the window's cell (0, 0) in map cells, from its origin corner
+        g = OccupancyGrid(np.zeros((1, 1), np.int8), self.resolution, self.origin)
+        half = 0.5 * self.resolution
+        c = math.cos(win.origin.yaw)
+        sn = math.sin(win.origin.yaw)
+        col0, row0 = g.world_to_cell(win.origin.x + half * (c - sn), win.origin.y + half * (sn + c))
+        h, w = lethal.shape
+        hh, ww = self.halo.shape
+        r0, c0 = int(row0), int(col0)
+        rs0, rs1 = max(r0, 0), min(r0 + h, hh)
+        cs0, cs1 = max(c0, 0), min(c0 + w, ww)
+        if rs0 < rs1 and cs0 < cs1:
+            lethal[rs0 - r0:rs1 - r0, cs0 - c0:cs1 - c0] &= ~self.halo[rs0:rs1, cs0:cs1]
+        return _Window(lethal, win.resolution, win.origin)
 
 
 class Navigator:
@@ -127,6 +195,7 @@ class Navigator:
         for m in ("lethal_mask", "clear_obstacles", "update_from_scan"):
             if not callable(getattr(self.costmap, m, None)):
                 raise ValueError(f"costmap lacks {m}()")
+        self.world = WallHaloFilter(costmap, grid, self.config.wall_halo_cells)  # what plans/controls see
         self.monitor = collision_monitor
         self._pool: ThreadPoolExecutor | None = None
         self.last_plan_wall_s = 0.0
@@ -278,7 +347,7 @@ class Navigator:
 
     def _following(self, now: float, pose: Pose2D, v: float, w: float, steering_rad: float) -> NavOutput:
         assert self.goal is not None
-        out = self.controller.compute(pose, v, w, steering_rad, self.costmap, now)
+        out = self.controller.compute(pose, v, w, steering_rad, self.world, now)
         if out.at_goal:
             return self._arrived(now, pose, steering_rad)
         if out.info.get("off_path"):
@@ -311,7 +380,7 @@ class Navigator:
                 return self._after_recovery(now, steering_rad)
             return self._zero(steering_rad, reason="recovering: wait")
         # backup: follow a short straight reverse path with the controller
-        out = self.controller.compute(pose, v, w, steering_rad, self.costmap, now)
+        out = self.controller.compute(pose, v, w, steering_rad, self.world, now)
         if out.at_goal or out.blocked or elapsed > self.config.recovery_timeout_s:
             self.controller.clear_path()
             return self._after_recovery(now, steering_rad)
@@ -330,7 +399,7 @@ class Navigator:
         if self._fine_attempts < self.config.max_fine_attempts:
             self._fine_attempts += 1
             fine = fine_positioning_path(pose, self.goal)
-            if path_is_free(fine, self.costmap, self.params):
+            if path_is_free(fine, self.world, self.params):
                 self.controller.set_path(fine, self.xy_tol, self.yaw_tol, docking=True)
                 self._mark_motion(now, pose)
                 return self._zero(steering_rad, reason="fine positioning", info=info)
@@ -386,10 +455,7 @@ class Navigator:
     # --- planning worker -----------------------------------------------------------------------
     def _snapshot(self) -> _Snapshot:
         """A copy of the costmap's lethal cells (unknown space counts as lethal for planning)."""
-        try:
-            lethal = np.array(self.costmap.lethal_mask(unknown_is_lethal=True), dtype=bool)
-        except TypeError:
-            lethal = np.array(self.costmap.lethal_mask(), dtype=bool)
+        lethal = np.array(self.world.lethal_mask(unknown_is_lethal=True), dtype=bool)
         return _Snapshot(lethal, self.grid.resolution, self.grid.origin)
 
     def _start_plan(self, now: float, pose: Pose2D, steering_rad: float) -> None:
@@ -459,6 +525,13 @@ class Navigator:
         """Pass the controller's set point through the collision monitor."""
         wheel, steer, v, w = out.wheel_speed, out.steering_rad, out.v, out.w
         info = dict(out.info)
+        zone_limit = getattr(self.costmap, "speed_limit_at", None)
+        if callable(zone_limit) and self._last_pose is not None:  # speed zones of the map
+            vmax = zone_limit(self._last_pose.x, self._last_pose.y)
+            if vmax is not None and abs(v) > vmax:
+                f = max(vmax, 0.0) / abs(v)
+                wheel, v, w = wheel * f, v * f, w * f
+                info["speed_zone_mps"] = vmax
         if self.monitor is not None and (abs(v) > 1e-9 or abs(w) > 1e-9):
             v2, w2, action = self.monitor.limit(v, w, self._last_scan, now)
             scale = _scale_of(v, w, v2, w2)
