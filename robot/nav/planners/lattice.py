@@ -101,7 +101,7 @@ class LatticeConfig:
 
 @njit(cache=True, nogil=True)
 def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outside, discs, disc_d,
-            samples, order, n_samples, dk, gear, phi, wheel_len,
+            samples, order, n_samples, max_shift, dk, gear, phi, wheel_len,
             nbins, yaw0, xy_bin, nbx, nby, h2d, bear, inv_hres,
             gx, gy, gyaw, cp,
             nx, ny, nm, nphi, ngear, ng, nparent, nprim, nn,
@@ -157,6 +157,11 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
         s = math.sin(yaw)
         phi0 = nphi[n]
         gear0 = ngear[n]
+        node_clr = 0.0
+        ncol = math.floor(x0 * inv_res)
+        nrow = math.floor(y0 * inv_res)
+        if 0 <= nrow < hh and 0 <= ncol < hwid:
+            node_clr = dist[nrow, ncol]
         for p in range(nprims):
             last = n_samples[p] - 1
             ex = samples[p, last, 0]
@@ -214,8 +219,12 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
                 d2 = h2d[hr2, hc2]
                 hr = hr2
                 hc = hc2
-            # only now the swept footprint check, end pose first then bisection order
+            # only now the swept footprint check, end pose first then bisection order; skipped when
+            # the node's clearance already puts every sample beyond the checker's free distance
+            # (the distance field is 1-Lipschitz: a sample's cell is at most shift + sqrt(2) cells away)
             hit = False
+            if node_clr > free_d + max_shift[p] + 1.5 * res:
+                last = -1
             for jj in range(last + 1):
                 j = order[p, jj]
                 sx = samples[p, j, 0]
@@ -444,7 +453,7 @@ class LatticePlanner:
                        cfg.analytic_interval_per_m, cfg.pivot_weight, cfg.align_beyond_m, cc_x])
         ka = ch.kernel_args
         while True:
-            st, node = _search(*ka, pr.samples, pr.order, pr.n_samples, pr.dk, pr.gear, pr.phi,
+            st, node = _search(*ka, pr.samples, pr.order, pr.n_samples, pr.max_shift, pr.dk, pr.gear, pr.phi,
                                pr.wheel_length,
                                cfg.heading_bins, s[2], cfg.xy_bin_m, prep.nbx, prep.nby, h2d, bear, inv_hres,
                                g[0], g[1], g[2], cp, nx, ny, nm, nphi, ngear, ng, nparent, nprim, nn,

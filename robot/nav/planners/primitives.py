@@ -33,6 +33,7 @@ class PrimitiveSet:
     samples: np.ndarray  # (P, S, 3) poses relative to the start at heading 0 (x, y, dyaw); padded
     n_samples: np.ndarray  # (P,) samples used, the last one is the end pose
     order: np.ndarray  # (P, S) sample indices in checking order: end pose first, then bisection
+    max_shift: np.ndarray  # (P,) largest distance of a sample's base_link from the start
     dk: np.ndarray  # (P,) heading change in bins
     gear: np.ndarray  # (P,) +1 forward, -1 reverse, 0 pivot
     phi: np.ndarray  # (P,) steering angle (rad); pivots: +pi/2 (the planner picks the nearer sign)
@@ -123,7 +124,7 @@ def build_primitives(params: RobotParams = DEFAULT_PARAMS, resolution: float = 0
         order[i, : len(p)] = bisection_order(len(p))
     return PrimitiveSet(
         heading_bins=heading_bins, samples=samples, n_samples=np.array([len(p) for p in poses], np.int64),
-        order=order,
+        order=order, max_shift=np.array([float(np.hypot(p[:, 0], p[:, 1]).max()) for p in poses]),
         dk=np.array(dks, np.int64), gear=np.array(gs, np.int64), phi=np.array(phis),
         length=np.array(lens), wheel_length=np.array(wls),
     )
