@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request
 
@@ -13,6 +15,8 @@ from server.models import GoalIn, InitialPoseIn, TeleopIn
 from server.station import Station
 
 router = APIRouter(prefix="/api")
+TELEOP_AUDIT_GAP_S = 10.0  # teleop arrives at 10+ Hz: audit the start of a driving session, not each command
+_teleop_audited: dict[int, float] = {}
 
 
 def check_in_map(station: Station, x: float, y: float, what: str) -> None:
@@ -90,6 +94,10 @@ def teleop(*, body: TeleopIn, station: StationDep, who: Operator) -> dict:
     if s is not None and s.estop:
         raise HTTPException(409, "the e-stop is active: reset it first")
     station.supervisor.send(Teleop(body.v, body.w, deadman_s=station.settings.teleop_deadman_s))
+    now = time.monotonic()
+    if now - _teleop_audited.get(who.token_id, -1e9) > TELEOP_AUDIT_GAP_S:  # once per driving session
+        _teleop_audited[who.token_id] = now
+        station.store.audit(who.name, who.role, "teleop", "robot", body.model_dump())
     return {"ok": True, "deadman_s": station.settings.teleop_deadman_s}
 
 

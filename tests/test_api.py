@@ -211,6 +211,9 @@ def test_teleop_moves_then_deadman_stops(station, operator):
     x0 = station.supervisor.latest().pose
     for _ in range(3):
         assert operator.post("/api/robot/teleop", json={"v": 0.5, "w": 0.0}).status_code == 200
+    # three commands in a row are one driving session in the audit log
+    rows = station.store.query("select who from audit where action = 'teleop'")
+    assert [r["who"] for r in rows] == ["operator-user"]
     moved = wait_until(lambda: station.supervisor.latest().pose.distance_to(x0) > 0.05, what="teleop motion")
     assert moved
     # after the deadman time (robot clock) the pose stops changing

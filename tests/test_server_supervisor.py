@@ -185,3 +185,44 @@ def test_ctrl_c_in_the_terminal_does_not_kill_the_robot(station):
     n = sup.states_received
     wait_until(lambda: sup.states_received > n + 20, what="states keep coming")
     assert sup.alive and sup.pid == pid and sup.deaths == []
+
+
+def crash_with_fatal_error(config, commands, states) -> None:
+    """Reports a fatal error in one last state, then dies (as the real process does on a crash)."""
+    import numpy as np
+
+    from robot.runtime.interface import RobotError, RobotState
+
+    states.put(
+        RobotState(
+            stamp=1.0,
+            pose=Pose2D(),
+            covariance=np.eye(3),
+            localized=True,
+            localization_score=1.0,
+            v=0.0,
+            w=0.0,
+            steering_rad=0.0,
+            lift_height_m=0.0,
+            drives_ok=False,
+            homed=True,
+            estop=False,
+            nav_state="idle",
+            errors=[RobotError("stack_crashed", "ZeroDivisionError: boom", "fatal")],
+        )
+    )
+    states.close()
+    states.join_thread()
+    raise SystemExit(1)
+
+
+def test_death_reason_carries_the_last_fatal_error():
+    sup = RobotSupervisor(object(), target=crash_with_fatal_error, restart_delay_s=5.0)
+    sup.start()
+    try:
+        wait_until(lambda: sup.deaths, timeout=30, what="death")
+        assert sup.deaths[0]["reason"] == (
+            "robot process exited with code 1 (last fatal error: stack_crashed: ZeroDivisionError: boom)"
+        )
+    finally:
+        sup.stop()
