@@ -26,20 +26,6 @@ from robot.nav.planners.analytic import (
 from robot.params import RobotParams
 
 
-def _rows_cost(rows: np.ndarray, cost: CostModel, params: RobotParams, phi0: float, gear0: int) -> float:
-    return cost.sequence_cost(rows_to_segments(rows), phi0, gear0, params)[0]
-
-
-def _entry_state(rows: np.ndarray, i: int, cost: CostModel, params: RobotParams,
-                 phi_start: float) -> tuple[float, int]:
-    """Steering angle and gear the robot has on arriving at row i."""
-    if i == 0:
-        return phi_start, 0
-    segs = rows_to_segments(rows[: i + 1])
-    _, phi, gear = cost.sequence_cost(segs, phi_start, 0, params)
-    return phi, gear
-
-
 def segment_boundaries(rows: np.ndarray) -> np.ndarray:
     """Row indices where a piece of constant gear and curvature starts, plus the last row."""
     if len(rows) < 2:
@@ -56,7 +42,7 @@ def segment_boundaries(rows: np.ndarray) -> np.ndarray:
 
 
 def smooth_path(rows: np.ndarray, checker: FootprintChecker, cost: CostModel, params: RobotParams,
-                radius: float, resolution: float, phi_start: float = 0.0, max_attempts: int = 40,
+                radius: float, resolution: float, phi_start: float = 0.0, max_attempts: int = 30,
                 spans: tuple[int, ...] = (16, 8, 4, 2)) -> np.ndarray:
     """Greedy shortcutting over the path's pieces (constant gear and curvature): from each piece
     boundary, replace the next 16, 8, 4 or 2 pieces by the cheapest analytic connection when it
@@ -65,6 +51,15 @@ def smooth_path(rows: np.ndarray, checker: FootprintChecker, cost: CostModel, pa
     if n < 4:
         return rows
     bounds = segment_boundaries(rows)
+    # cost to reach each boundary along the original path, and the steering / gear there
+    cum = np.zeros(len(bounds))
+    entry: list[tuple[float, int]] = [(phi_start, 0)]
+    phi, gear = phi_start, 0
+    for k in range(len(bounds) - 1):
+        segs = rows_to_segments(rows[bounds[k]: bounds[k + 1] + 1])
+        c, phi, gear = cost.sequence_cost(segs, phi, gear, params)
+        cum[k + 1] = cum[k] + c
+        entry.append((phi, gear))
     out = [rows[:1]]
     b = 0
     attempts = 0
@@ -72,14 +67,15 @@ def smooth_path(rows: np.ndarray, checker: FootprintChecker, cost: CostModel, pa
         jumped = False
         if attempts < max_attempts:
             i = int(bounds[b])
-            phi_i, gear_i = _entry_state(rows, i, cost, params, phi_start)
+            phi_i, gear_i = entry[b]
             for k in spans:
                 e = min(b + k, len(bounds) - 1)
                 if e - b < 2 or attempts >= max_attempts:
                     continue
                 j = int(bounds[e])
                 attempts += 1
-                new = _shortcut(rows, i, j, phi_i, gear_i, checker, cost, params, radius, resolution)
+                new = _shortcut(rows, i, j, phi_i, gear_i, float(cum[e] - cum[b]), checker, cost, params,
+                                radius, resolution)
                 if new is not None:
                     out.append(new[1:])
                     b = e
@@ -93,9 +89,10 @@ def smooth_path(rows: np.ndarray, checker: FootprintChecker, cost: CostModel, pa
     return res
 
 
-def _shortcut(rows: np.ndarray, i: int, j: int, phi_i: float, gear_i: int, checker: FootprintChecker,
-              cost: CostModel, params: RobotParams, radius: float, resolution: float) -> np.ndarray | None:
-    old = _rows_cost(rows[i: j + 1], cost, params, phi_i, gear_i)
+def _shortcut(rows: np.ndarray, i: int, j: int, phi_i: float, gear_i: int, old: float,
+              checker: FootprintChecker, cost: CostModel, params: RobotParams, radius: float,
+              resolution: float) -> np.ndarray | None:
+    """The cheapest collision-free analytic connection from row i to row j costing less than ``old``."""
     p0 = tuple(rows[i, :3])
     p1 = tuple(rows[j, :3])
     scored = []
