@@ -18,9 +18,13 @@ from the goal over cells where the chassis' inscribed disc fits, so gaps narrowe
 forklift are closed, with the same proximity cost as the search), combined with the heading
 change as ``sqrt(d^2 + (l * dyaw)^2) / v`` (a lower bound on the rear wheel's rolling time) and,
 far from the goal, the turn needed to line up with the way forwards or the reverse weight for
-backing; weighted by ``heuristic_weight``. The hot loop is numba; it returns to Python every few
-thousand expansions (to check the time budget) and when a node is near enough to try an analytic
-expansion.
+backing; weighted by ``heuristic_weight``. A Reeds-Shepp length is deliberately not the
+non-holonomic term: with the pivot it is no lower bound (a pivot turns in place where Reeds-Shepp
+needs a loop). The hot loop is numba; it returns to Python every ``chunk_expansions`` (to check
+the time budget) and when a node is near enough to try an analytic expansion.
+
+Checks: start, goal (and a docking approach's start) without margin; every swept motion with half
+a cell of margin (so the area between samples is covered); the final goal pose is met exactly.
 
 Thread use: ``plan`` may run in a worker thread (the kernels release the GIL); one planner object
 should not run two plans at once.
