@@ -518,3 +518,40 @@ def test_viewer_sees_but_cannot_drive(browser, server):
         shot(pg, "15_viewer_missions")
     finally:
         ctx.close()
+
+
+def test_admin_creates_and_revokes_an_operator_token(page, browser, server):
+    goto(page, server, "access")
+    page.fill("#token-name", "night shift")
+    page.select_option("#token-role", "operator")
+    page.click("#btn-token-create")
+    token = page.locator("#token-value").text_content().strip()
+    assert server.http.get("/api/auth/me", headers={"Authorization": f"Bearer {token}"}).json()["role"] == (
+        "operator"
+    )
+    shot(page, "16_access")
+    ctx = browser.new_context(viewport={"width": 1440, "height": 900})
+    pg = ctx.new_page()
+    try:
+        pg.goto(server.url + "/")
+        pg.fill("#signin-token", token)
+        pg.click("#signin-submit")
+        pg.wait_for_selector("#shell:not([hidden])")
+        assert pg.text_content("#user-role") == "operator"
+        assert pg.is_hidden("#rail a[data-view='access']")  # admin only
+        assert "locked" in pg.get_attribute("#rail a[data-view='editor']", "class")
+        assert "locked" not in (pg.get_attribute("#rail a[data-view='teleop']", "class") or "")
+        pg.goto(f"{server.url}/#/map")
+        pg.wait_for_selector("#tool-goal")
+        assert pg.is_enabled("#tool-goal") and pg.is_enabled("#tool-pose")
+    finally:
+        ctx.close()
+    tid = next(t["id"] for t in server.http.get("/api/tokens").json() if t["name"] == "night shift")
+    page.click(f"#token-list tr[data-id='{tid}'] button:has-text('Revoke')")
+    wait_for(
+        lambda: (
+            server.http.get("/api/auth/me", headers={"Authorization": f"Bearer {token}"}).status_code == 401
+        ),
+        10,
+        "the token revoked",
+    )

@@ -10,8 +10,9 @@ import * as missions from "./views/missions.js";
 import * as teleop from "./views/teleop.js";
 import * as editor from "./views/editor.js";
 import * as history from "./views/history.js";
+import * as access from "./views/access.js";
 
-const VIEWS = { dashboard, map: livemap, missions, teleop, editor, history };
+const VIEWS = { dashboard, map: livemap, missions, teleop, editor, history, access };
 const RANK = { viewer: 0, operator: 1, admin: 2 };
 const $ = (id) => document.getElementById(id);
 
@@ -68,6 +69,12 @@ function showShell() {
   $("user-name").textContent = ctx.me.name;
   $("user-role").textContent = ctx.me.role;
   document.body.dataset.role = ctx.me.role;
+  for (const a of document.querySelectorAll("#rail a[data-role]")) {
+    const ok = ctx.can(a.dataset.role);
+    a.classList.toggle("locked", !ok);
+    a.title = ok ? "" : `read only: needs the ${a.dataset.role} role`;
+    if (a.dataset.view === "access") a.hidden = !ok;
+  }
   const link = $("link-3d");
   const port = ctx.health?.viser_port;
   const url = ctx.viserUrl || (port ? `${location.protocol}//${location.hostname}:${port}/` : "");
