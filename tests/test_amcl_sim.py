@@ -117,6 +117,7 @@ class Track:
     yaw_err: np.ndarray
     n_particles: np.ndarray
     score: np.ndarray
+    random_fraction: np.ndarray
 
     @property
     def rmse(self) -> float:
@@ -143,12 +144,12 @@ def run(amcl: Amcl, stream, rows: list) -> None:
         est = amcl.update(odom, scan, scan.stamp)
         assert est is not None
         rows.append((scan.stamp, truth.distance_to(est.pose), abs(wrap_angle(est.pose.yaw - truth.yaw)),
-                     est.n_particles, est.score))
+                     est.n_particles, est.score, est.random_fraction))
 
 
 def track(rows: list) -> Track:
     a = np.array(rows)
-    return Track(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4])
+    return Track(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5])
 
 
 def lap(bundle, sensor: str, seed: int, world: World | None = None) -> tuple[Track, Rig]:
@@ -253,8 +254,28 @@ def test_recovers_after_a_kidnap_to_another_room(bundle, seed):
     after = tr.t > t_kidnap
     recovered = tr.settled_after(t_kidnap)
     print(f"\n[amcl kidnap seed {seed}] error right after {tr.pos_err[after][0]:.1f} m; within 5 cm / 2 deg "
-          f"after {recovered} s; max particles {int(tr.n_particles[after].max())}")
+          f"after {recovered} s; max injected share {tr.random_fraction[after].max():.2f}")
     assert tr.pos_err[after][0] > 3.0  # the estimate really was in the wrong room
     assert rig.sim.collision_count == 0
     assert recovered is not None and recovered <= 45.0
-    assert tr.n_particles[after].max() > CONFIG.min_particles  # KLD grew the set while lost
+    assert tr.random_fraction[after].max() > 0.05  # augmented MCL noticed and injected poses
+    assert tr.random_fraction[: int(np.sum(~after))].max() < 0.05  # ... which it had no need to before
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("station", ["start", "room_a"])
+def test_global_localization_finds_the_robot(bundle, station):
+    start = bundle.stations[station]
+    rig = Rig(World(bundle.grid), start, seed=7)
+    amcl = Amcl(bundle.grid, config=AmclConfig(max_particles=5000), seed=7)  # default min 500
+    amcl.global_localization()
+    assert amcl.particles[:, 0].std() > 3.0  # really spread over the floor
+    rows: list = []
+    route = [(start.x + 2.0 * math.cos(start.yaw), start.y + 2.0 * math.sin(start.yaw))]
+    run(amcl, rig.follow(route), rows)
+    tr = track(rows)
+    settled = tr.settled_after(0.0)
+    print(f"\n[amcl global localization at {station}] within 5 cm / 2 deg after {settled} s; particles "
+          f"{int(tr.n_particles.max())} -> {int(tr.n_particles[-1])}")
+    assert settled is not None and settled <= 3.0
+    assert tr.n_particles[-1] < tr.n_particles.max()  # KLD shrank the set once localized

@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 
 from robot.geometry import Pose2D, wrap_angle, wrap_angles
 from robot.grid import OccupancyGrid
@@ -35,11 +36,12 @@ from robot.nav.amcl_sampling import (
     best_cluster_estimate,
     bin_keys,
     kld_particle_count,
+    kld_required_count,
     low_variance_resample,
     sample_free_poses,
     weighted_mean_and_cov,
 )
-from robot.nav.amcl_sensor import BeamModel, LikelihoodFieldModel, select_beams
+from robot.nav.amcl_sensor import BeamModel, Beams, LikelihoodFieldModel, select_beams
 from robot.params import DEFAULT_PARAMS, RobotParams
 
 
@@ -71,8 +73,27 @@ class AmclConfig:
     # (neighbouring beams see the same wall, the map has errors), so full power (1.0) would make the
     # filter overconfident and collapse the cloud; below 1 it tempers the product.
     likelihood_power: float = 0.5
+    # ... and lowered for one update when it would leave fewer effective particles than this share.
+    min_effective_fraction: float = 0.02
+    # Beam skipping (Nav2 do_beamskip): beams most particles cannot explain are left out.
+    beam_skip: bool = True
+    beam_skip_distance: float = 0.3  # m from the nearest mapped obstacle
+    beam_skip_threshold: float = 0.3  # skip a beam explained for less than this weight share
+    # Skip nothing if more than this share would be skipped (Nav2: 0.9). Half: a wrong belief that
+    # still explains half the beams must not be shielded from the evidence against it.
+    beam_skip_error_threshold: float = 0.5
+    beam_skip_max_std_m: float = 0.15  # ... and only while the belief is concentrated
+    # Global localization: draw the set from the first scan's likelihood over a candidate grid.
+    global_from_scan: bool = True
+    global_grid_step_m: float = 0.25
+    global_yaw_step_rad: float = math.radians(10.0)
+    global_min_clearance_m: float = 0.1  # base_link is this far from any wall (chassis front face)
+    global_max_beams: int = 30  # beams for the candidate grid (cost: candidates x beams lookups)
     recovery_alpha_slow: float = 0.001  # 0 disables augmented MCL (ROS default); thesis enabled it
     recovery_alpha_fast: float = 0.1
+    recovery_from_scan: bool = True  # injected poses drawn from the scan's likelihood (Mixture-MCL)
+    recovery_candidates: int = 3000
+    recovery_prior_weight: float = 1e-3  # weight of a scan-drawn pose relative to a resampled one
     estimate_from: str = "best_cluster"  # or "weighted_mean"
     # Below this weight share of the best cluster the reported covariance is the whole cloud's.
     ambiguous_cluster_share: float = 0.9
@@ -97,6 +118,8 @@ class AmclConfig:
             raise ValueError("max_beams must be >= 1")
         if not (0 < self.likelihood_power <= 1.0):
             raise ValueError("likelihood_power must be in (0, 1]")
+        if not (0 <= self.min_effective_fraction < 1.0):
+            raise ValueError("min_effective_fraction must be in [0, 1)")
         if not (0 <= self.recovery_alpha_slow <= 1 and 0 <= self.recovery_alpha_fast <= 1):
             raise ValueError("recovery alphas must be in [0, 1]")
         if self.recovery_alpha_slow > 0 and not self.recovery_alpha_fast > self.recovery_alpha_slow:
@@ -153,6 +176,14 @@ class Amcl:
         self._random_fraction = 0.0
         self._cluster_weight = 1.0
         self._pose = Pose2D()
+        self._likelihood_power_used = self.config.likelihood_power
+        self._global_pending = False
+        self._candidates: np.ndarray | None = None
+        self._kld_table = kld_required_count(np.arange(c.max_particles + 1), c.kld_err, c.kld_z)
+        # log(p / p_best) of an end point exactly beam_skip_distance from the nearest obstacle.
+        zr = c.z_rand / self.params.laser_range_m[1]
+        self._skip_log_threshold = math.log(
+            (c.z_hit * math.exp(-c.beam_skip_distance**2 / (2 * c.sigma_hit**2)) + zr) / (c.z_hit + zr))
 
     # --- initialisation ------------------------------------------------------------------
     @property
@@ -178,15 +209,61 @@ class Amcl:
         self._reset(p, Pose2D(pose.x, pose.y, wrap_angle(pose.yaw)), cov)
 
     def global_localization(self) -> None:
-        """Forget the pose: ``max_particles`` particles uniform over the map's free space."""
+        """Forget the pose: ``max_particles`` particles uniform over the map's free space.
+
+        With ``global_from_scan`` (default) the next scan then redraws the set from the scan's
+        likelihood over a grid of candidate poses (Mixture-MCL's sensor-based proposal, Thrun et
+        al. 8.3.7): uniform particles are too sparse (5000 over 120 m^2 and all headings leave ~1
+        per 0.5 m x 10 deg bin) to catch the true pose reliably from a single scan.
+        """
         p = sample_free_poses(self._free_xy, self.grid.resolution, self.config.max_particles, self.rng)
         mean, cov = weighted_mean_and_cov(p, np.ones(len(p)))
         self._reset(p, Pose2D(*mean), cov)
+        self._global_pending = self.config.global_from_scan
+
+    def _candidate_poses(self) -> np.ndarray:
+        """Grid of poses over the free space for the scan-based proposal (built once)."""
+        if self._candidates is None:
+            c = self.config
+            stride = max(1, round(c.global_grid_step_m / self.grid.resolution))
+            free = (self.grid.data == 0) & (distance_transform_edt(self.grid.data < 65) * self.grid.resolution
+                                            > c.global_min_clearance_m)
+            rows, cols = np.nonzero(free[::stride, ::stride])
+            x, y = self.grid.cell_to_world(cols * stride, rows * stride)
+            n_yaw = max(1, round(2 * math.pi / c.global_yaw_step_rad))
+            yaws = -math.pi + (np.arange(n_yaw) + 0.5) * (2 * math.pi / n_yaw)
+            self._candidates = np.column_stack([np.repeat(x, n_yaw), np.repeat(y, n_yaw),
+                                                np.tile(yaws, len(x))])
+        return self._candidates
+
+    def _draw_from_scan(self, beams: Beams) -> None:
+        """Replace the set by ``max_particles`` draws from the scan likelihood over the candidates."""
+        c = self.config
+        cand = self._candidate_poses()
+        if len(beams.angles) > c.global_max_beams:
+            keep = np.round(np.linspace(0, len(beams.angles) - 1, c.global_max_beams)).astype(np.int64)
+            beams = Beams(beams.sensor_pose, beams.angles[keep], beams.ranges[keep], beams.valid[keep],
+                          beams.range_max)
+        total = np.empty(len(cand))
+        chunk = max(1, 200_000 // max(1, len(beams.angles)))
+        for i in range(0, len(cand), chunk):
+            total[i:i + chunk] = self.model.beam_log_likelihood(cand[i:i + chunk], beams).sum(axis=1)
+        n = c.max_particles
+        w = self._tempered_weights(np.zeros(len(cand)), total, target=c.min_effective_fraction * n)
+        pick = self.rng.choice(len(cand), size=n, p=w)
+        step_xy = max(c.global_grid_step_m, self.grid.resolution)
+        jitter = np.column_stack([(self.rng.random((n, 2)) - 0.5) * step_xy,
+                                  (self.rng.random(n) - 0.5) * c.global_yaw_step_rad])
+        p = cand[pick] + jitter
+        p[:, 2] = wrap_angles(p[:, 2])
+        self.particles = p
+        self.weights = np.full(n, 1.0 / n)
 
     def _reset(self, particles: np.ndarray, pose: Pose2D, cov: np.ndarray) -> None:
         self.particles = particles
         self.weights = np.full(len(particles), 1.0 / len(particles))
         self._force_update = True
+        self._global_pending = False
         self._w_slow = self._w_fast = 0.0
         self._pose, self._covariance = pose, cov
         self._score, self._random_fraction, self._cluster_weight = 0.0, 0.0, 1.0
@@ -255,13 +332,23 @@ class Amcl:
             # Nothing to weigh with (e.g. everything out of range): prediction only.
             self._pose, self._covariance = self._estimate(self.weights)
             return
-        loglik = self.model.beam_log_likelihood(self.particles, beams)  # (N, B)
+        if self._global_pending:
+            # Global localization: this scan's evidence goes into the proposal, not into weights.
+            self._global_pending = False
+            self._draw_from_scan(beams)
+            self._pose, self._covariance = self._estimate(self.weights)
+            self._score = float(self.model.hit_fraction(np.array([self._pose.as_tuple()]), beams)[0])
+            return
+        loglik_all = self.model.beam_log_likelihood(self.particles, beams)  # (N, B)
+        loglik = self._skip_beams(loglik_all)
         total = loglik.sum(axis=1)
-        logw = np.log(np.maximum(self.weights, 1e-300)) + c.likelihood_power * total
-        w = np.exp(logw - logw.max())
-        w /= w.sum()
-        # Mean beam fit per particle (geometric mean of p / p_best), the augmented-MCL signal.
-        fit = float(np.mean(np.exp(loglik.mean(axis=1))))
+        w = self._tempered_weights(np.log(np.maximum(self.weights, 1e-300)), total)
+        # The augmented-MCL signal: each particle's beam fit (mean p / p_best over all beams, skipped
+        # ones included, or skipping would hide a kidnap: the share of beams the map explains),
+        # averaged with the posterior weights. Thrun's plain average over particles would count the
+        # injected random particles themselves: their poor fit keeps w_fast low and so keeps
+        # injecting, long after the filter found the robot again.
+        fit = float(w @ np.exp(loglik_all).mean(axis=1))
         # 3. estimate
         self._pose, self._covariance = self._estimate(w)
         self._score = float(self.model.hit_fraction(np.array([self._pose.as_tuple()]), beams)[0])
@@ -275,9 +362,60 @@ class Amcl:
         self._updates += 1
         # 5. resampling
         if self._updates % c.resample_interval == 0:
-            self._resample(w)
+            self._resample(w, beams)
         else:
             self.weights = w
+
+    def _skip_beams(self, loglik: np.ndarray) -> np.ndarray:
+        """Drop beams the current belief as a whole cannot explain (Nav2's ``do_beamskip``).
+
+        A beam whose end point lies more than ``beam_skip_distance`` from any mapped obstacle for
+        most of the (weighted) particles most likely hit something not on the map: a person, a
+        van, a parked pallet. Scored, it would punish the right pose as much as a wrong one and
+        invite look-alike places to win. If many beams disagree (a kidnap, a wrong belief), or the
+        belief is still spread out (after an initial pose), none is skipped: then the disagreement
+        is the evidence.
+        """
+        c = self.config
+        if not c.beam_skip or loglik.shape[1] == 0:
+            return loglik
+        if math.sqrt(max(self._covariance[0, 0] + self._covariance[1, 1], 0.0)) > c.beam_skip_max_std_m:
+            return loglik  # a spread-out belief: disagreement is expected, and it is the evidence
+        consistent = loglik >= self._skip_log_threshold
+        share = self.weights @ consistent  # (B,) weighted share of particles the beam agrees with
+        skip = share < c.beam_skip_threshold
+        if skip.mean() > c.beam_skip_error_threshold or skip.all():
+            return loglik
+        return loglik[:, ~skip]
+
+    def _tempered_weights(self, log_prior: np.ndarray, total: np.ndarray,
+                          target: float | None = None) -> np.ndarray:
+        """Posterior weights ``prior * exp(power * total)``, with the power lowered if need be.
+
+        A single scan must not wipe out all but a handful of particles (the sample set would
+        collapse onto whichever hypothesis happened to fit best first: fatal for global
+        localization and kidnap recovery). The power is reduced (likelihood tempering) until the
+        effective sample size stays at ``min_effective_fraction`` of the set; while tracking, the
+        cloud is compact and the full power applies.
+        """
+        c = self.config
+        target = max(c.min_effective_fraction * len(total) if target is None else target, 1.0)
+        full = log_prior + c.likelihood_power * total
+        w = np.exp(full - full.max())
+        w /= w.sum()
+        if 1.0 / float(w @ w) >= target:  # the usual case while tracking: one evaluation
+            self._likelihood_power_used = c.likelihood_power
+            return w
+        lams = c.likelihood_power * np.array([0.7, 0.5, 0.35, 0.25, 0.17, 0.12, 0.08, 0.05, 0.03, 0.02, 0.01])
+        logw = log_prior[None, :] + lams[:, None] * total[None, :]
+        logw -= logw.max(axis=1, keepdims=True)
+        w = np.exp(logw)
+        w /= w.sum(axis=1, keepdims=True)
+        neff = 1.0 / np.sum(w * w, axis=1)
+        ok = np.flatnonzero(neff >= target)
+        i = int(ok[0]) if len(ok) else len(lams) - 1
+        self._likelihood_power_used = float(lams[i])
+        return w[i]
 
     def _estimate(self, w: np.ndarray) -> tuple[Pose2D, np.ndarray]:
         c = self.config
@@ -292,7 +430,33 @@ class Amcl:
         self._cluster_weight = share
         return Pose2D(float(mean[0]), float(mean[1]), wrap_angle(float(mean[2]))), cov
 
-    def _resample(self, w: np.ndarray) -> None:
+    def _recovery_poses(self, n: int, beams: Beams, w_post: np.ndarray | None = None) -> np.ndarray:
+        """``n`` poses for augmented MCL's injection.
+
+        Uniform over free space (Thrun's augmented MCL), or with ``recovery_from_scan`` drawn from
+        this scan's likelihood over ``recovery_candidates`` uniform candidates plus half as many
+        around the current belief (the sensor-based proposal of Mixture-MCL): far likelier to land
+        near a kidnapped robot's true pose, at the cost of one extra likelihood evaluation while
+        recovering.
+        """
+        c = self.config
+        if not c.recovery_from_scan:
+            return sample_free_poses(self._free_xy, self.grid.resolution, n, self.rng)
+        cand = sample_free_poses(self._free_xy, self.grid.resolution, c.recovery_candidates, self.rng)
+        if w_post is not None:
+            # Half as many again around the current belief, spread wider than the motion noise: a
+            # cloud that found the right place but sits 20 cm / a few degrees off (its diffusion is
+            # only the odometry noise) is pulled in within a few updates instead of many.
+            m = c.recovery_candidates // 2
+            near = self.particles[self.rng.choice(len(w_post), size=m, p=w_post)]
+            near = near + self.rng.standard_normal((m, 3)) * np.array([0.3, 0.3, 0.15])
+            near[:, 2] = wrap_angles(near[:, 2])
+            cand = np.vstack([cand, near])
+        total = self.model.beam_log_likelihood(cand, beams).sum(axis=1)
+        w = self._tempered_weights(np.zeros(len(cand)), total, target=min(n, len(cand)) * 0.5)
+        return cand[self.rng.choice(len(cand), size=n, p=w)]
+
+    def _resample(self, w: np.ndarray, beams: Beams) -> None:
         c = self.config
         p_random = 0.0
         if c.recovery_alpha_slow > 0 and self._w_slow > 0:
@@ -304,9 +468,9 @@ class Amcl:
         is_random = self.rng.random(m) < p_random
         n_rand_max = int(is_random.sum())
         if n_rand_max:
-            draws[is_random] = sample_free_poses(self._free_xy, self.grid.resolution, n_rand_max, self.rng)
+            draws[is_random] = self._recovery_poses(n_rand_max, beams, w)
         n = kld_particle_count(bin_keys(draws, c.kld_bin_xy, c.kld_bin_yaw), c.kld_err, c.kld_z,
-                               c.min_particles, c.max_particles)
+                               c.min_particles, c.max_particles, self._kld_table)
         n_rand = int(is_random[:n].sum())
         parts = []
         if n - n_rand > 0:
@@ -314,5 +478,12 @@ class Amcl:
         if n_rand:
             parts.append(draws[:n][is_random[:n]])
         self.particles = np.vstack(parts)
-        self.weights = np.full(n, 1.0 / n)
+        weights = np.ones(n)
+        if n_rand and n_rand < n and c.recovery_from_scan:
+            # Scan-drawn poses fit *this* scan by construction; alone that would let any look-alike
+            # place win whenever the fit dips (unmapped objects, people). Entering with a small prior
+            # weight, they take over only if the current belief is clearly wrong (a kidnap: its
+            # likelihood ratio per scan is e^40 and more) or stay better over several scans.
+            weights[n - n_rand:] = c.recovery_prior_weight
+        self.weights = weights / weights.sum()
         self._random_fraction = n_rand / n

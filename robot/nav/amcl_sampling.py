@@ -63,11 +63,12 @@ def bin_keys(poses: np.ndarray, bin_xy: float, bin_yaw: float) -> np.ndarray:
 
 
 def kld_particle_count(keys_in_draw_order: np.ndarray, epsilon: float, z: float,
-                       n_min: int, n_max: int) -> int:
+                       n_min: int, n_max: int, table: np.ndarray | None = None) -> int:
     """Smallest prefix of the draws that satisfies the KLD bound, clipped to [n_min, n_max].
 
     ``keys_in_draw_order`` are the bin keys of i.i.d. draws from the posterior (as KLD-sampling
-    adds particles one at a time until the count covers the bins seen so far).
+    adds particles one at a time until the count covers the bins seen so far). ``table``: the
+    precomputed ``kld_required_count(arange(len(keys) + 1), epsilon, z)`` (saves the formula).
     """
     keys = np.asarray(keys_in_draw_order)
     m = len(keys)
@@ -77,7 +78,8 @@ def kld_particle_count(keys_in_draw_order: np.ndarray, epsilon: float, z: float,
     first[np.unique(keys, return_index=True)[1]] = True
     k = np.cumsum(first)
     n = np.arange(1, m + 1)
-    ok = (n >= kld_required_count(k, epsilon, z)) & (n >= n_min)
+    required = table[k] if table is not None and len(table) > m else kld_required_count(k, epsilon, z)
+    ok = (n >= required) & (n >= n_min)
     count = int(np.argmax(ok)) + 1 if ok.any() else m
     return int(min(max(count, n_min), n_max))
 

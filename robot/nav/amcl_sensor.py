@@ -154,18 +154,29 @@ class LikelihoodFieldModel:
         return self._hit[idx].mean(axis=1)
 
     def _endpoint_index(self, poses: np.ndarray, beams: Beams) -> np.ndarray:
-        ep = beams.endpoints_base  # (B, 2) in base_link
-        gx, gy, gth = self.frame.poses_to_grid(poses)
-        c, s = np.cos(gth)[:, None], np.sin(gth)[:, None]
+        """(N, B) flat indices of the beam end points in the padded table.
+
+        The hot path of the filter (N x B points): computed in cell units and float32, with one
+        clip (off-map points land on the pad) and a truncating cast (values are >= 0 there).
+        """
+        f = self.frame
+        inv = 1.0 / f.res
+        ep = (beams.endpoints_base * inv).astype(np.float32)  # (B, 2) in base_link, cells
+        gx, gy, gth = f.poses_to_grid(poses)
+        c = np.cos(gth).astype(np.float32)[:, None]
+        s = np.sin(gth).astype(np.float32)[:, None]
         ex, ey = ep[None, :, 0], ep[None, :, 1]
-        x = gx[:, None] + c * ex - s * ey
-        y = gy[:, None] + s * ex + c * ey
-        return self.frame.flat_index_padded(x, y)
+        # +1: the pad; cells then run 1..W (or H) and the pad is 0 and W + 1.
+        x = (gx * inv + 1.0).astype(np.float32)[:, None] + c * ex - s * ey
+        y = (gy * inv + 1.0).astype(np.float32)[:, None] + s * ex + c * ey
+        np.clip(x, 0.0, f.width + 1, out=x)
+        np.clip(y, 0.0, f.height + 1, out=y)
+        return y.astype(np.int32) * np.int32(f.width + 2) + x.astype(np.int32)
 
     def beam_log_likelihood(self, poses: np.ndarray, beams: Beams) -> np.ndarray:
         """(N, B_valid) log(p / p_best) of the valid beams for each pose."""
         idx = self._endpoint_index(poses, beams)
-        return self._log_table(beams.range_max)[idx]
+        return np.take(self._log_table(beams.range_max), idx)
 
 
 class BeamModel:
@@ -187,27 +198,35 @@ class BeamModel:
         self._inside = inside.ravel()
 
     def expected_ranges(self, poses: np.ndarray, beams: Beams) -> np.ndarray:
-        """(N, B) range to the first occupied cell along each beam (range_max if none)."""
+        """(N, B) range to the first occupied cell along each beam (range_max if none).
+
+        Sphere tracing, vectorised over all rays; each iteration only touches the rays still
+        travelling (most end within a few steps), so the cost follows the open space in view.
+        """
         f = self.frame
         sx, sy, th = f.sensor_rays(poses, beams)
-        c, s = np.cos(th), np.sin(th)
+        shape = th.shape
+        c, s = np.cos(th).ravel(), np.sin(th).ravel()
+        x0 = np.repeat(sx, shape[1])
+        y0 = np.repeat(sy, shape[1])
         rmax = beams.range_max
-        t = np.zeros(th.shape)
-        done = np.zeros(th.shape, dtype=bool)
         res = f.res
-        x0, y0 = sx[:, None], sy[:, None]
+        t = np.zeros(c.size)
+        active = np.arange(c.size)
         for _ in range(self.max_iterations):
-            idx = f.flat_index_padded(x0 + t * c, y0 + t * s)
+            ta = t[active]
+            idx = f.flat_index_padded(x0[active] + ta * c[active], y0[active] + ta * s[active])
             d = self._dist[idx]
-            hit = (d < 0.0) & self._inside[idx]
-            off = ~self._inside[idx]
-            t = np.where(off, rmax, t)
-            done |= hit | off | (t >= rmax)
-            if done.all():
-                break
+            inside = self._inside[idx]
+            finished = (d < 0.0) | ~inside | (ta >= rmax)
+            t[active[~inside]] = rmax  # left the map: nothing there
+            keep = ~finished
             # Safe step: the clearance less the field's cell quantisation, at least half a cell.
-            t = np.where(done, t, t + np.maximum(d - 0.75 * res, 0.5 * res))
-        return np.minimum(t, rmax)
+            active = active[keep]
+            if active.size == 0:
+                break
+            t[active] = ta[keep] + np.maximum(d[keep] - 0.75 * res, 0.5 * res)
+        return np.minimum(t, rmax).reshape(shape)
 
     def beam_log_likelihood(self, poses: np.ndarray, beams: Beams) -> np.ndarray:
         """(N, B) log(p / p_best) of all selected beams for each pose."""
