@@ -86,7 +86,8 @@ class LatticeConfig:
     proximity_weight: float = 0.3  # extra cost per second of driving near obstacles ...
     proximity_m: float = 0.5  # ... whose base_link clearance is below this
     rs_radius_m: float = 1.0  # Reeds-Shepp turning radius of analytic expansions (35 deg steering)
-    analytic_radius_m: float = 6.0  # try analytic expansions from nodes this close to the goal
+    analytic_radius_m: float = 6.0  # try analytic expansions from nodes this close to the goal ...
+    rs_max_m: float = 6.0  # ... Reeds-Shepp words only from this close (pivot-straight-pivot always)
     analytic_interval_per_m: float = 8.0  # ... every 1 + 8 * distance expansions
     analytic_candidates: int = 4  # collision-check at most this many of the cheapest words per try
     approach_m: float = 0.8  # docking: straight final approach length
@@ -525,7 +526,9 @@ class LatticePlanner:
     def _analytic(self, prep: _Prepared, p0: tuple[float, float, float], g: tuple[float, float, float],
                   phi0: float, gear0: int) -> np.ndarray | None:
         """Cheapest collision-free Reeds-Shepp or pivot-straight-pivot connection, as rows, or None."""
-        cands = pivot_straight_pivot(p0, g) + reeds_shepp_candidates(p0, g, self.config.rs_radius_m)
+        cands = pivot_straight_pivot(p0, g)
+        if math.hypot(g[0] - p0[0], g[1] - p0[1]) <= self.config.rs_max_m:
+            cands += reeds_shepp_candidates(p0, g, self.config.rs_radius_m)
         if not self.config.allow_reverse:
             cands = [c for c in cands if all(sg[0] >= 0 for sg in c)]
         scored = sorted((self.cost.sequence_cost(c, phi0, gear0, self.params)[0], i)
