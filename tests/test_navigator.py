@@ -142,6 +142,22 @@ def test_turn_that_needs_reversing(controller: str) -> None:
     assert path is not None and (path.cusps >= 1 or np.any(path.poses[1:, 3] < 0))
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["rpp", "dwa"])
+def test_door_challenge_90cm_at_an_acute_angle(controller: str) -> None:
+    """Thesis 6.2.1.2 on the institute floor: corridor to the lab through the 90 cm door.
+
+    The thesis' best combination (SBPL lattice + DWA) managed 6 of 8; here lattice + rpp / dwa
+    must get through without touching the door frame and stop within 5 cm / 2 deg.
+    """
+    bundle = load_map(MAPS / "institute_floor.yaml")
+    run = Run(bundle, Pose2D(8.5, 1.3, math.pi), controller=controller)
+    assert run.go(bundle.station("lab_goal"), t_max=90.0) == SUCCEEDED
+    dxy, dyaw = run.errors()
+    assert dxy < 0.05 and dyaw < math.radians(2.0)
+    assert not run.sim.ever_collided
+
+
 def test_goal_behind_a_box_that_is_not_on_the_map() -> None:
     """A 1.2 m wide box stands on the straight line to the goal but not on the map.
 

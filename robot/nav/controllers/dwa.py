@@ -66,6 +66,8 @@ class DynamicWindow(Controller):
             speeds = speeds[speeds > 0.0]  # standing still is never chosen while v_ref > 0
         pmax = c["phi_drive_max_rad"]
         reach = prm.steering_rate_rad_s * tw
+        if abs(ctx.s) < c["stand_speed"] * 3:  # standing: any angle is reachable (the rollout
+            reach = 2.0 * pmax                  # shows the wheel swinging before the robot moves)
         p_lo, p_hi = max(ctx.phi - reach, -pmax), min(ctx.phi + reach, pmax)
         if p_lo > p_hi:  # wheel outside the driving range (e.g. after a pivot): come back into it
             p_lo = p_hi = min(max(ctx.phi, -pmax), pmax)
