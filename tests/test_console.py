@@ -544,14 +544,20 @@ def test_admin_creates_and_revokes_an_operator_token(page, browser, server):
         pg.goto(f"{server.url}/#/map")
         pg.wait_for_selector("#tool-goal")
         assert pg.is_enabled("#tool-goal") and pg.is_enabled("#tool-pose")
+        pg.goto(f"{server.url}/#/missions")  # polls the queue
+        pg.wait_for_selector("#mission-list .mission")
+        # revoked by the admin: the token stops working and the operator's console signs out
+        tid = next(t["id"] for t in server.http.get("/api/tokens").json() if t["name"] == "night shift")
+        page.click(f"#token-list tr[data-id='{tid}'] button:has-text('Revoke')")
+        wait_for(
+            lambda: (
+                server.http.get("/api/auth/me", headers={"Authorization": f"Bearer {token}"}).status_code
+                == 401
+            ),
+            10,
+            "the token revoked",
+        )
+        pg.wait_for_selector("#signin:not([hidden])", timeout=10000)
+        assert "Signed out" in pg.text_content("#signin-error")
     finally:
         ctx.close()
-    tid = next(t["id"] for t in server.http.get("/api/tokens").json() if t["name"] == "night shift")
-    page.click(f"#token-list tr[data-id='{tid}'] button:has-text('Revoke')")
-    wait_for(
-        lambda: (
-            server.http.get("/api/auth/me", headers={"Authorization": f"Bearer {token}"}).status_code == 401
-        ),
-        10,
-        "the token revoked",
-    )

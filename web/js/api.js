@@ -11,6 +11,9 @@ export class ApiError extends Error {
 
 export function getToken() { return token; }
 
+/** Called when the server answers 401 (token revoked or unknown): the shell signs out. */
+export const hooks = { unauthorized: null };
+
 export function setToken(t, remember) {
   token = t || "";
   sessionStorage.removeItem(KEY);
@@ -35,6 +38,7 @@ export async function api(method, path, body, { raw = false, contentType } = {})
   if (!res.ok) {
     let detail = res.statusText || `HTTP ${res.status}`;
     try { const j = await res.json(); if (j && j.detail) detail = j.detail; } catch { /* not JSON */ }
+    if (res.status === 401 && token && hooks.unauthorized) hooks.unauthorized(detail);
     throw new ApiError(res.status, detail);
   }
   if (raw) return res;

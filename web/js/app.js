@@ -1,5 +1,5 @@
 // The console shell: sign-in, role, navigation between views, top bar status, e-stop, 3-D link.
-import { ApiError, get, getToken, post, setToken } from "./api.js";
+import { ApiError, get, getToken, hooks, post, setToken } from "./api.js";
 import { Live } from "./live.js";
 import { decodeGrid } from "./mapview.js";
 import { setFootprint } from "./footprint.js";
@@ -145,6 +145,12 @@ $("btn-signout").addEventListener("click", () => { setToken(""); ctx.me = null; 
 $("btn-estop").addEventListener("click", (ev) => act(ev.currentTarget, () => post("/api/robot/estop"), "E-stop sent"));
 $("btn-estop-reset").addEventListener("click", (ev) => act(ev.currentTarget, () => post("/api/robot/reset"), "E-stop released"));
 window.addEventListener("hashchange", route);
+hooks.unauthorized = (detail) => {
+  if (!ctx.me) return;
+  setToken("");
+  ctx.me = null;
+  showSignIn(`Signed out: ${detail}.`);
+};
 ctx.live.on(updateTop);
 
 (async () => {

@@ -1,5 +1,5 @@
 // Live robot state over the server's WebSocket (/api/ws?token=...), with reconnect and a REST fallback.
-import { get, getToken } from "./api.js";
+import { get, getToken, hooks } from "./api.js";
 
 export class Live {
   constructor() {
@@ -38,8 +38,9 @@ export class Live {
         if (msg.type === "state") { this.state = msg.state; this._emit(); }
       } catch (e) { console.error("bad live message", e); }
     };
-    ws.onclose = () => {
+    ws.onclose = (ev) => {
       this.connected = false;
+      if (ev.code === 4401 && hooks.unauthorized) { hooks.unauthorized("the token is no longer valid"); return; }
       this._emit();
       if (this._stopped) return;
       setTimeout(() => this._open(), this._retry);
