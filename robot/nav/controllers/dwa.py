@@ -10,6 +10,13 @@ with the lagging tricycle model, so the rollout shows what the robot will really
 wheel swings. Candidates whose real footprint hits a lethal cell are discarded; the rest are
 scored on distance to the path, heading error, progress along the leg, distance to the leg's end
 when it is in reach, clearance, and steering effort.
+
+Thesis 6.2.1: TrajectoryPlannerROS lost to DWA on the real forklift; both sampled twists as for a
+differential drive, with no steering state, so a sampled twist was assumed to act at once while
+the wheel was still swinging. Here the swing is in every rollout. A contact late in the horizon
+only costs (the command is re-chosen every cycle); a contact before the robot could stop makes
+the candidate inadmissible. While standing, the whole steering range is in the window: the wheel
+can swing before the robot moves, and the rollout shows that.
 """
 
 from __future__ import annotations

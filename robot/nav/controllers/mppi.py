@@ -15,8 +15,9 @@ to the exponentially weighted (temperature ``lambda``) average of the samples. T
 is sent, the sequence is shifted for the next cycle. Sampling uses a seeded generator, so runs
 are reproducible. Cusps, pivots and the final yaw are the shared leg logic's job (``base``).
 
-Where it stands against ``rpp`` (the default): comparable tracking, 10-20x the compute; its
-strength is bending around small obstacles near the path within the planner's corridor.
+Where it stands against ``rpp`` (the default): comparable final errors at about 8x the compute
+(``benchmarks/bench_controllers.py``); its strength is bending around small obstacles near the
+path within the planner's corridor.
 """
 
 from __future__ import annotations
