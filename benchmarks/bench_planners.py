@@ -7,7 +7,8 @@ the checker as its state validity checker, motions checked every half cell of pa
 RRTConnect stops at its first solution; its time includes OMPL's path simplification only in the
 "+simplify" column. Cusps are counted from the driving direction along the (interpolated) path.
 Lattice: time per plan (median of --runs) with the per-map preprocessing done once beforehand
-(reported separately, as a navigator does when the costmap changes).
+(reported separately, as a navigator does when the costmap changes). Wall time and process CPU
+time are both printed: on a shared machine the CPU time is what the plan costs an idle core.
 
     python3 benchmarks/bench_planners.py [--runs 5] [--ompl-runs 3] [--ompl-time 2.0] [--maps a,b]
 
@@ -117,10 +118,11 @@ def ompl_plan(checker: FootprintChecker, start: Pose2D, goal: Pose2D, radius: fl
     ss.setStartAndGoalStates(st, gl)
     ss.setPlanner(og.RRTConnect(si))
     t0 = time.perf_counter()
+    c0 = time.process_time()
     ss.solve(time_limit)
     t_plan = time.perf_counter() - t0
     ok = bool(ss.haveExactSolutionPath())
-    out = {"ok": ok, "time": t_plan}
+    out = {"ok": ok, "time": t_plan, "cpu": time.process_time() - c0}
     if ok:
         t1 = time.perf_counter()
         ss.simplifySolution(1.0)
@@ -154,24 +156,31 @@ def main(argv: list[str] | None = None) -> int:
         checker = FootprintChecker(cm.lethal_mask(), cm.resolution, cm.origin)
         print(f"\n== {name}: {cm.width}x{cm.height} cells at {cm.resolution} m; per-map preparation "
               f"{t_prep * 1e3:.0f} ms (once per costmap change)")
-        print(f"{'problem':34s} {'lattice ms':>11s} {'max':>6s} {'len m':>6s} {'cusps':>5s} | "
+        print(f"{'problem':34s} {'lattice ms':>11s} {'cpu':>6s} {'max':>6s} {'len m':>6s} {'cusps':>5s} | "
               f"{'RRTC ms':>8s} {'+simpl':>7s} {'len m':>6s} {'cusps':>5s} {'succ':>5s} {'ratio':>6s}")
         lat_times = []
+        lat_cpu = []
         omp_times = []
+        omp_cpu = []
+        cpu_ratios = []
         ratios = []
         omp_solved = 0
         for a, b, dock in PROBLEMS[name]:
             s, g = _pose(bundle, a), _pose(bundle, b)
             label = f"{a if isinstance(a, str) else 'turn_start'}->{b if isinstance(b, str) else 'turn_goal'}"
-            times, res = [], None
+            times, cpus, res = [], [], None
             for _ in range(args.runs):
                 t = time.perf_counter()
+                c = time.process_time()
                 res = lattice.plan(s, g, cm, time_budget_s=5.0, docking=dock)
                 times.append(time.perf_counter() - t)
+                cpus.append(time.process_time() - c)
             med = statistics.median(times)
-            lat = f"{med * 1e3:11.1f} {max(times) * 1e3:6.1f}"
+            cpu = statistics.median(cpus)
+            lat = f"{med * 1e3:11.1f} {cpu * 1e3:6.1f} {max(times) * 1e3:6.1f}"
             if res.ok:
                 lat_times.append(med)
+                lat_cpu.append(cpu)
                 lat += f" {res.path.length_m:6.2f} {res.path.cusps:5d}"
                 assert not checker.collides_many(res.path.poses).any(), "lattice path collides"
             else:
@@ -185,8 +194,11 @@ def main(argv: list[str] | None = None) -> int:
                     tm = statistics.median(r["time"] for r in good)
                     omp_times.append(tm)
                     omp_solved += 1
+                    ocpu = statistics.median(r["cpu"] for r in good)
+                    omp_cpu.append(ocpu)
                     if res.ok:
                         ratios.append(tm / med)
+                        cpu_ratios.append(ocpu / max(cpu, 1e-6))
                     tsim = statistics.median(r["time_simplified"] for r in good)
                     omp = (f"{tm * 1e3:8.1f} {tsim * 1e3:7.1f} "
                            f"{statistics.median(r['length'] for r in good):6.2f} "
@@ -197,15 +209,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{label:34s} {lat} | {omp}")
         summary.append(f"load average after {name}: {os.getloadavg()[0]:.1f}")
         if lat_times:
-            line = (f"{name}: lattice median {statistics.median(lat_times) * 1e3:.1f} ms, "
-                    f"max {max(lat_times) * 1e3:.1f} ms over {len(lat_times)}/{len(PROBLEMS[name])} solved")
+            line = (f"{name}: lattice median {statistics.median(lat_times) * 1e3:.1f} ms wall "
+                    f"({statistics.median(lat_cpu) * 1e3:.1f} ms CPU), max {max(lat_times) * 1e3:.1f} ms "
+                    f"wall ({max(lat_cpu) * 1e3:.1f} ms CPU) over {len(lat_times)}/{len(PROBLEMS[name])} "
+                    "solved")
             if not args.no_ompl:
                 line += f"; RRTConnect solved {omp_solved}/{len(PROBLEMS[name])}"
             if omp_times:
                 line += f", median {statistics.median(omp_times) * 1e3:.1f} ms"
             if ratios:
                 line += (f"; RRTConnect time / lattice time on problems both solve: median "
-                         f"{statistics.median(ratios):.2f}x (min {min(ratios):.2f}, max {max(ratios):.2f})")
+                         f"{statistics.median(ratios):.2f}x wall (min {min(ratios):.2f}, "
+                         f"max {max(ratios):.2f}), {statistics.median(cpu_ratios):.2f}x CPU")
             summary.append(line)
         del prep
     print("\n" + "\n".join(summary))
