@@ -140,14 +140,19 @@ async def load(base: str, seconds: float, rate: float, concurrency: int) -> tupl
 
 
 def jitter(t: dict) -> dict:
+    """Cycle-time spread in ms: ``loop_*`` from the states' stamps (the robot process's own clock:
+    its control loop), ``arr_*`` from their arrival times at the server."""
     w = t.get("wall_interval_s") or {}
-    exp = t.get("expected_wall_period_s") or float("nan")
+    r = t.get("robot_interval_s") or {}
+    nan = float("nan")
     return {
-        "std_ms": 1e3 * w.get("std", float("nan")),
-        "p99_ms": 1e3 * w.get("p99", float("nan")),
-        "max_ms": 1e3 * w.get("max", float("nan")),
-        "mean_ms": 1e3 * w.get("mean", float("nan")),
-        "expected_ms": 1e3 * exp,
+        "loop_std": 1e3 * r.get("std", nan),
+        "loop_p99": 1e3 * r.get("p99", nan),
+        "loop_max": 1e3 * r.get("max", nan),
+        "arr_std": 1e3 * w.get("std", nan),
+        "arr_p99": 1e3 * w.get("p99", nan),
+        "arr_max": 1e3 * w.get("max", nan),
+        "expected_ms": 1e3 * (t.get("expected_wall_period_s") or nan),
     }
 
 
@@ -190,40 +195,39 @@ def main() -> int:
                     "p50": float(np.percentile(a, 50)),
                     "p99": float(np.percentile(a, 99)),
                     "max": float(a.max()),
-                    "idle_std": idle["std_ms"],
-                    "idle_p99": idle["p99_ms"],
-                    "load_std": busy["std_ms"],
-                    "load_p99": busy["p99_ms"],
-                    "load_max": busy["max_ms"],
-                    "period": busy["expected_ms"],
                     "view_hz": (f1 - f0) / elapsed if f0 is not None else float("nan"),
+                    "period": busy["expected_ms"],
                 }
+                row.update({f"idle_{k}": v for k, v in idle.items()})
+                row.update({f"load_{k}": v for k, v in busy.items()})
                 rows.append(row)
                 print(
-                    f"run {run + 1}: {row['rate']:.0f} req/s ({errors} errors)  latency p50 "
-                    f"{row['p50']:.1f} ms p99 {row['p99']:.1f} ms max {row['max']:.1f} ms | "
-                    f"state interval (expected "
-                    f"{row['period']:.0f} ms) idle std {row['idle_std']:.1f} p99 {row['idle_p99']:.1f} ms; "
-                    f"under load std {row['load_std']:.1f} p99 {row['load_p99']:.1f} "
-                    f"max {row['load_max']:.1f} ms"
-                    f" | 3-D view {row['view_hz']:.1f} Hz",
+                    f"run {run + 1}: {row['rate']:.0f} req/s ({errors} errors), latency p50 {row['p50']:.1f} "
+                    f"p99 {row['p99']:.1f} max {row['max']:.1f} ms | loop cycle std idle "
+                    f"{row['idle_loop_std']:.1f} / load {row['load_loop_std']:.1f} ms, max "
+                    f"{row['idle_loop_max']:.1f} / {row['load_loop_max']:.1f} ms | 3-D view "
+                    f"{row['view_hz']:.1f} Hz",
                     flush=True,
                 )
             med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
             print(
-                f"\nmedian of {args.runs} runs ({args.concurrency} workers, target {args.rate:.0f} req/s, "
-                f"backend {args.backend}, sim speed {args.sim_speed}):"
+                f"\nmedian of {args.runs} runs of {args.seconds:.0f} s ({args.concurrency} workers, target "
+                f"{args.rate:.0f} req/s, backend {args.backend}, sim speed {args.sim_speed}):"
             )
             print(
-                f"  API latency: p50 {med['p50']:.1f} ms, p99 {med['p99']:.1f} ms, "
-                f"max {med['max']:.1f} ms at {med['rate']:.0f} req/s"
+                f"  API latency: p50 {med['p50']:.1f} ms, p99 {med['p99']:.1f} ms, max {med['max']:.1f} ms "
+                f"at {med['rate']:.0f} req/s"
             )
-            print(
-                f"  robot state interval at the server (expected {med['period']:.0f} ms): idle std "
-                f"{med['idle_std']:.1f} ms p99 {med['idle_p99']:.1f} ms; under load std "
-                f"{med['load_std']:.1f} ms "
-                f"p99 {med['load_p99']:.1f} ms max {med['load_max']:.1f} ms"
-            )
+            for label, key in (
+                ("control loop cycle (state stamps)", "loop"),
+                ("state arrival at the server", "arr"),
+            ):
+                print(
+                    f"  {label}, expected {med['period']:.0f} ms: idle std {med[f'idle_{key}_std']:.1f} "
+                    f"p99 {med[f'idle_{key}_p99']:.1f} max {med[f'idle_{key}_max']:.1f} ms; under load std "
+                    f"{med[f'load_{key}_std']:.1f} p99 {med[f'load_{key}_p99']:.1f} "
+                    f"max {med[f'load_{key}_max']:.1f} ms"
+                )
             print(f"  3-D view update rate under load: {med['view_hz']:.1f} Hz")
         finally:
             client.close()

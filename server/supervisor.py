@@ -193,8 +193,9 @@ class RobotSupervisor:
             return time.monotonic() - self._latest_wall if self._latest is not None else float("inf")
 
     def timing(self, last_s: float = 10.0) -> dict[str, Any]:
-        """How regularly states arrive (wall intervals) and how far the robot clock moved between
-        them, over the last ``last_s`` seconds: the control loop's timing as the server sees it."""
+        """Over the last ``last_s`` seconds: intervals between state arrivals at the server (wall
+        clock: loop + queue + server scheduling) and between the states' own stamps (the robot
+        clock; in real-time simulation and on hardware, the control loop's actual cycle times)."""
         with self._lock:
             now = time.monotonic()
             pts = [(w, t) for w, t in self.arrivals if now - w <= last_s]
@@ -209,7 +210,12 @@ class RobotSupervisor:
             "p99": float(np.percentile(w, 99)),
             "max": float(w.max()),
         }
-        out["robot_interval_s"] = {"mean": float(t.mean()), "std": float(t.std()), "max": float(t.max())}
+        out["robot_interval_s"] = {
+            "mean": float(t.mean()),
+            "std": float(t.std()),
+            "p99": float(np.percentile(t, 99)),
+            "max": float(t.max()),
+        }
         return out
 
     @property
