@@ -203,6 +203,25 @@ def test_edit_map_and_save_version(page, server):
     page.mouse.down()
     page.mouse.move(x1, y1, steps=12)
     page.mouse.up()
+    # eraser over the stroke's last part
+    page.click("#tool-eraser")
+    page.mouse.move(*to_page(page, box, 18.0, 2.0))
+    page.mouse.down()
+    page.mouse.move(*to_page(page, box, 18.7, 2.0), steps=6)
+    page.mouse.up()
+    # a speed zone, closed with Enter
+    page.click("#tool-polygon")
+    page.select_option("#poly-action", "speed")
+    page.fill("#zone-name", "ui_slow")
+    page.fill("#zone-speed", "0.4")
+    for px, py in ((19.0, 1.0), (21.0, 1.0), (20.0, 2.5)):
+        page.mouse.click(*to_page(page, box, px, py))
+    page.keyboard.press("Enter")
+    page.wait_for_selector("#zone-list tr[data-name='ui_slow']")
+    # delete an existing station from the list
+    page.click("#station-list tr[data-name='charger']")
+    page.click("#btn-station-delete")
+    page.wait_for_selector("#station-list tr[data-name='charger']", state="detached")
     # a keep-out polygon
     page.click("#tool-polygon")
     page.select_option("#poly-action", "keepout")
@@ -242,20 +261,24 @@ def test_edit_map_and_save_version(page, server):
     assert abs(math.remainder(st["yaw"] - math.pi / 2, math.tau)) < 0.08, st
     zones = {z["name"]: z for z in after["zones"]}
     assert zones["ui_keepout"]["kind"] == "keepout" and len(zones["ui_keepout"]["polygon"]) >= 4
-    # the pen stroke: cells along y = 2.0 between x = 17.2 and 18.3 are occupied in the new version only
+    assert zones["ui_slow"]["kind"] == "speed" and zones["ui_slow"]["max_speed_mps"] == pytest.approx(0.4)
+    assert "charger" in before["stations"] and "charger" not in after["stations"]
+    # the pen stroke: cells along y = 2.0 from x = 17.2 to 17.8 are occupied in the new version only,
+    # and the erased part (18.1 to 18.5) is free again
     import base64
 
     import numpy as np
 
-    def occupied_along(version: int) -> float:
+    def occupied_along(version: int, x0: float = 17.2, x1: float = 17.8) -> float:
         g = server.http.get(f"/api/maps/{name}/grid", params={"version": version}).json()
         data = np.frombuffer(base64.b64decode(g["data"]), dtype=np.int8).reshape(g["height"], g["width"])
         row = int((2.0 - g["origin"]["y"]) / g["resolution"])
-        cols = [int((x - g["origin"]["x"]) / g["resolution"]) for x in np.arange(17.2, 18.3, 0.05)]
+        cols = [int((x - g["origin"]["x"]) / g["resolution"]) for x in np.arange(x0, x1, 0.05)]
         return float(np.mean([data[row, c] >= 65 for c in cols]))
 
     assert occupied_along(before["version"]) == 0.0
     assert occupied_along(after["version"]) == 1.0
+    assert occupied_along(after["version"], 18.1, 18.5) == 0.0
     time.sleep(0.3)
     shot(page, "07_editor_saved")
 
@@ -265,7 +288,7 @@ def test_edit_map_and_save_version(page, server):
         f"document.getElementById('editor-version').textContent.startsWith('version {after['version'] + 1}')"
     )
     restored = server.http.get(f"/api/maps/{name}").json()
-    assert "ui_station" not in restored["stations"]
+    assert "ui_station" not in restored["stations"] and "charger" in restored["stations"]
     assert occupied_along(restored["version"]) == 0.0
 
 
