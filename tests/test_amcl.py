@@ -314,3 +314,51 @@ def test_rotated_map_origin_localizes_the_same(laser):
                           laser.scan(truth.compose(Pose2D(0.2 * (i % 2), 0.0, 0.0)), float(i)), float(i))
     assert est is not None
     assert est.pose.distance_to(truth.compose(Pose2D(0.2 * (3 % 2), 0.0, 0.0))) < 0.05
+
+
+def test_one_scan_cannot_collapse_the_set(hall):
+    """Likelihood tempering: the effective sample size stays at min_effective_fraction of the set."""
+    amcl = _filter(hall, min_particles=1000, max_particles=1000, min_effective_fraction=0.05)
+    rng = np.random.default_rng(8)
+    total = rng.normal(0.0, 1.0, 1000) * 200.0  # wildly different log-likelihoods
+    w = amcl._tempered_weights(np.full(1000, math.log(1e-3)), total)
+    assert 1.0 / np.sum(w**2) >= 50.0
+    assert amcl._likelihood_power_used < amcl.config.likelihood_power
+    calm = amcl._tempered_weights(np.full(1000, math.log(1e-3)), rng.normal(0.0, 0.1, 1000))
+    assert amcl._likelihood_power_used == amcl.config.likelihood_power  # tracking: untouched
+    assert calm.sum() == pytest.approx(1.0)
+
+
+def test_beams_on_an_unmapped_object_are_skipped_but_a_wrong_belief_is_not_shielded(hall, laser):
+    truth = Pose2D(6.0, 3.0, 0.0)
+    scan = laser.scan(truth, 0.0)
+    a = scan.angles
+    blocked = np.abs(a) < math.radians(25)  # a person 1.2 m ahead covers the central beams
+    scan.ranges[blocked] = 1.2
+    amcl = _filter(hall, min_particles=500, max_particles=500)
+    amcl.set_initial_pose(truth, np.diag([0.01**2, 0.01**2, 0.005**2]))
+    amcl._covariance = np.diag([0.01**2, 0.01**2, 0.005**2])
+    beams = select_beams(scan, 60, valid_only=True)
+    full = amcl.model.beam_log_likelihood(amcl.particles, beams)
+    kept = amcl._skip_beams(full)
+    n_blocked = int(np.sum(np.abs(beams.angles) < math.radians(25)))
+    assert n_blocked >= 5
+    assert kept.shape[1] == full.shape[1] - n_blocked  # exactly the blocked beams left out
+    # A belief 3 m off disagrees with most beams: nothing is skipped, the evidence counts.
+    amcl.set_initial_pose(Pose2D(9.0, 1.0, 1.0), np.diag([0.01**2, 0.01**2, 0.005**2]))
+    amcl._covariance = np.diag([0.01**2, 0.01**2, 0.005**2])
+    wrong = amcl.model.beam_log_likelihood(amcl.particles, beams)
+    assert amcl._skip_beams(wrong).shape == wrong.shape
+
+
+def test_ambiguous_estimate_reports_the_whole_cloud_covariance(hall):
+    amcl = _filter(hall)
+    rng = np.random.default_rng(9)
+    a = np.column_stack([rng.normal(2.0, 0.03, 500), rng.normal(1.0, 0.03, 500), rng.normal(0.0, 0.01, 500)])
+    b = np.column_stack([rng.normal(10.0, 0.03, 500), rng.normal(6.0, 0.03, 500), rng.normal(0.0, 0.01, 500)])
+    amcl.particles = np.vstack([a, b])
+    pose, cov = amcl._estimate(np.concatenate([np.full(500, 0.55), np.full(500, 0.45)]) / 500)
+    assert pose.x == pytest.approx(2.0, abs=0.02)  # the heavier hypothesis ...
+    assert math.sqrt(cov[0, 0]) > 3.0  # ... but nobody would call that localized
+    pose, cov = amcl._estimate(np.concatenate([np.full(500, 0.99), np.full(500, 0.01)]) / 500)
+    assert math.sqrt(cov[0, 0]) < 0.1

@@ -20,13 +20,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.ndimage import binary_dilation, binary_erosion
 
 from robot.geometry import Pose2D, wrap_angle
+from robot.grid import OccupancyGrid
 from robot.kinematics import twist_to_limited_wheel
 from robot.mapfile import load_map
 from robot.messages import LaserScan, Odometry
 from robot.nav.amcl import Amcl, AmclConfig
 from robot.odometry import WheelOdometry
+from robot.params import DEFAULT_PARAMS
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import Box, World
 
@@ -208,6 +211,56 @@ def test_laser_tracks_with_unmapped_obstacles(bundle):
           f"(max {tr.pos_err.max() * 100:.2f}), heading RMSE {tr.yaw_rmse_deg:.2f} deg; "
           f"median score {np.median(tr.score):.2f}")
     assert rig.sim.collision_count == 0
+    assert tr.rmse <= 0.05
+    assert tr.yaw_rmse_deg <= 2.0
+
+
+@pytest.mark.slow
+def test_laser_tracks_on_an_imperfect_map(bundle):
+    """The robot's map is not the world: 30 % of the wall edge cells are off by one cell (5 cm),
+    as a map built by SLAM would be; the simulator keeps the true walls."""
+    rng = np.random.default_rng(11)
+    occ = bundle.grid.data >= 65
+    grow = binary_dilation(occ) & ~occ & (bundle.grid.data == 0)
+    shrink = occ & ~binary_erosion(occ)
+    data = bundle.grid.data.copy()
+    data[grow & (rng.random(occ.shape) < 0.3)] = 100
+    data[shrink & (rng.random(occ.shape) < 0.3)] = 0
+    robot_map = OccupancyGrid(data, bundle.grid.resolution, bundle.grid.origin)
+    assert np.mean(data != bundle.grid.data) > 0.01
+    start = bundle.stations["start"]
+    rig = Rig(World(bundle.grid), start, seed=2)
+    amcl = Amcl(robot_map, config=CONFIG, seed=2)
+    amcl.set_initial_pose(start, np.diag([0.02**2, 0.02**2, math.radians(1.0) ** 2]))
+    rows: list = []
+    run(amcl, rig.follow(LAP), rows)
+    tr = track(rows)
+    print(f"\n[amcl laser lap, imperfect map] RMSE {tr.rmse * 100:.2f} cm "
+          f"(max {tr.pos_err.max() * 100:.2f}), heading RMSE {tr.yaw_rmse_deg:.2f} deg")
+    assert tr.rmse <= 0.05
+    assert tr.yaw_rmse_deg <= 2.0
+
+
+@pytest.mark.slow
+def test_laser_tracks_despite_the_thesis_wheel_radius_bug(bundle):
+    """The host configured with the thesis' hard-coded 0.060 m wheel (the real one is 0.0625 m):
+    odometry runs 4 % short; AMCL's alpha3 (7 % distance noise) has to absorb it."""
+    wrong = DEFAULT_PARAMS.with_(wheel_radius_m=0.060)
+    start = bundle.stations["start"]
+    rig = Rig(World(bundle.grid), start, seed=3)
+    rig.drive = rig.sim.make_direct_drivetrain(params=wrong)
+    rig.odometry = WheelOdometry(wrong)
+    rig.odom = rig.odometry.update(rig.drive.feedback())
+    amcl = Amcl(bundle.grid, params=wrong, config=CONFIG, seed=3)
+    amcl.set_initial_pose(start, np.diag([0.02**2, 0.02**2, math.radians(1.0) ** 2]))
+    rows: list = []
+    run(amcl, rig.follow(LAP), rows)
+    tr = track(rows)
+    drift = _odometry_drift(rig, bundle)
+    print(f"\n[amcl laser lap, 0.060 m wheel radius] RMSE {tr.rmse * 100:.2f} cm "
+          f"(max {tr.pos_err.max() * 100:.2f}), heading RMSE {tr.yaw_rmse_deg:.2f} deg; "
+          f"odometry alone drifted {drift:.2f} m")
+    assert drift > 1.0
     assert tr.rmse <= 0.05
     assert tr.yaw_rmse_deg <= 2.0
 
