@@ -7,13 +7,23 @@ an initial pose / global localization) it runs one filter step:
 
 1. prediction: every particle moves by a noisy copy of the odometry delta (``amcl_motion``);
 2. correction: a laser model (likelihood field by default, beam model optional) weighs each
-   particle by its subsampled beams (``amcl_sensor``); weights are ``exp(power * sum log p)``;
+   particle by its subsampled beams (``amcl_sensor``); weights are ``exp(power * sum log p)``.
+   Two guards keep one scan from doing too much: beams that the (concentrated) belief as a whole
+   cannot explain are skipped (unmapped objects, as Nav2's beam skipping), and the power is
+   lowered for that update if it would leave fewer than ``min_effective_fraction`` effective
+   particles (likelihood tempering: no collapse onto the first look-alike);
 3. estimate: weighted mean and covariance of the heaviest cluster (or of all particles);
-4. augmented MCL: short- and long-term averages of the particles' mean beam fit (alpha_fast /
-   alpha_slow); when the short-term one drops below the long-term one, that share of the new set
-   is drawn uniformly over free space, so a kidnapped robot finds itself again;
+4. augmented MCL: short- and long-term averages of the mean beam fit (alpha_fast / alpha_slow);
+   when the short-term one drops below the long-term one, that share of the new set is injected:
+   drawn from the scan's likelihood over random free-space poses and poses around the belief
+   (Mixture-MCL's sensor proposal; uniform with ``recovery_from_scan=False``), entering with a
+   small prior weight, so a kidnapped robot finds itself again within seconds while an unmapped
+   box does not make the filter jump to a look-alike place;
 5. KLD-sampling picks the new particle count between ``min_particles`` and ``max_particles``, and
    low-variance resampling draws the set (``amcl_sampling``).
+
+``global_localization`` spreads the particles over the free space; with ``global_from_scan`` the
+next scan redraws them from its likelihood over a grid of candidate poses (0.25 m, 10 deg).
 
 Without a filter step a scan still yields an estimate (the last correction applied to the new
 odometry pose), so the output runs at the laser rate. No threads, no clocks, no I/O: time comes in
@@ -309,8 +319,8 @@ class Amcl:
         est = AmclEstimate(
             pose=pose,
             covariance=self._covariance.copy(),
-            particles=self.particles,
-            weights=self.weights,
+            particles=self.particles.copy(),
+            weights=self.weights.copy(),
             score=self._score,
             map_to_odom=self.map_to_odom,
             n_particles=len(self.particles),
