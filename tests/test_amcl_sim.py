@@ -216,6 +216,24 @@ def test_laser_tracks_with_unmapped_obstacles(bundle):
 
 
 @pytest.mark.slow
+def test_beam_model_tracks_too(bundle):
+    """The ray-casting beam model (the option): 500 particles, corridor and the door into the lab."""
+    start = bundle.stations["start"]
+    rig = Rig(World(bundle.grid), start, seed=5)
+    amcl = Amcl(bundle.grid, config=AmclConfig(min_particles=500, max_particles=500, laser_model="beam"),
+                seed=5)
+    amcl.set_initial_pose(start, np.diag([0.02**2, 0.02**2, math.radians(1.0) ** 2]))
+    rows: list = []
+    run(amcl, rig.follow(LAP[:3]), rows)
+    tr = track(rows)
+    print(f"\n[amcl beam model] {tr.t[-1]:.0f} s: RMSE {tr.rmse * 100:.2f} cm "
+          f"(max {tr.pos_err.max() * 100:.2f}), heading RMSE {tr.yaw_rmse_deg:.2f} deg")
+    assert tr.t[-1] > 30.0
+    assert tr.rmse <= 0.05
+    assert tr.yaw_rmse_deg <= 2.0
+
+
+@pytest.mark.slow
 def test_laser_tracks_on_an_imperfect_map(bundle):
     """The robot's map is not the world: 30 % of the wall edge cells are off by one cell (5 cm),
     as a map built by SLAM would be; the simulator keeps the true walls."""
