@@ -332,6 +332,8 @@ class Navigator:
             self._abandon_plan()
             return self._plan_failed(now, f"planning took longer than {self.config.plan_budget_s:.1f} s")
         if result is None:
+            if self._future is None:  # nothing running (e.g. abandoned): plan again next cycle
+                self._plan_wanted = True
             return self._zero(steering_rad, info={"planning_s": now - self._plan_started})
         path, why, stats, wall = result
         self.last_plan_wall_s = wall
@@ -351,6 +353,9 @@ class Navigator:
         if out.at_goal:
             return self._arrived(now, pose, steering_rad)
         if out.info.get("off_path"):
+            if self._replans >= self.config.max_replans:
+                return self._fail(now, f"{STUCK}: keeps leaving the path", steering_rad)
+            self._replans += 1
             self._request_replan(now)
             return self._zero(steering_rad, reason="off path: replanning")
         if out.blocked:
@@ -467,7 +472,9 @@ class Navigator:
             self._sync_result = _run_plan(*job)
             return
         if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="planner")
+            # one worker: a planner object is not shared between threads; an abandoned plan ends
+            # on its own time budget before the next one starts
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
         self._future = self._pool.submit(_run_plan, *job)
 
     def _abandon_plan(self) -> None:
