@@ -145,6 +145,35 @@ def test_set_pose_then_two_step_mission_succeeds_and_is_recorded(live):
     assert [e["kind"] for e in run["events"]].count("step") == 2
 
 
+def test_pause_resume_cancel_on_the_real_navigator(live):
+    _, client, _ = live
+    r = client.post("/api/missions", json={"steps": [{"type": "navigate", "station": "bay_3"}]})
+    assert r.status_code == 201, r.text
+    mid = r.json()["id"]
+    wait_until(
+        lambda: (
+            state(client)["navigation"]["state"] == "following" and abs(state(client)["velocity"]["v"]) > 0.05
+        ),
+        timeout=60,
+        what="robot driving",
+    )
+    assert client.post(f"/api/missions/{mid}/pause").json()["status"] == "paused"
+    wait_until(lambda: state(client)["navigation"]["state"] == "paused", timeout=20, what="navigator paused")
+    wait_until(lambda: abs(state(client)["velocity"]["v"]) < 0.01, timeout=20, what="robot stopped")
+    t0 = state(client)["sim_truth"]
+    time.sleep(1.0)  # 5 s of robot time
+    assert dist(state(client)["sim_truth"], t0) < 0.02  # it really stands (ground truth)
+    assert client.post(f"/api/missions/{mid}/resume").json()["status"] == "running"
+    wait_until(lambda: dist(state(client)["sim_truth"], t0) > 0.10, timeout=60, what="moving again")
+    assert client.post(f"/api/missions/{mid}/cancel").json()["status"] == "canceled"
+    wait_until(
+        lambda: state(client)["navigation"]["state"] == "canceled", timeout=20, what="navigator canceled"
+    )
+    wait_until(lambda: abs(state(client)["velocity"]["v"]) < 0.01, timeout=20, what="stopped after cancel")
+    run_id = client.get(f"/api/missions/{mid}").json()["run_id"]
+    assert client.get(f"/api/runs/{run_id}").json()["outcome"] == "canceled"
+
+
 def test_websocket_streams_live_state_with_scan(live):
     _, _, port = live
     with connect(f"ws://127.0.0.1:{port}/api/ws?token={ADMIN}", open_timeout=10) as ws:
