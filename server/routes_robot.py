@@ -9,7 +9,7 @@ from fastapi import APIRouter, HTTPException, Request
 
 from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS
-from robot.runtime.interface import EStop, Reset, SetInitialPose, Teleop
+from robot.runtime.interface import EStop, GlobalLocalization, Reset, SetInitialPose, Teleop
 from server.deps import Anyone, Operator, StationDep, Viewer
 from server.models import GoalIn, InitialPoseIn, TeleopIn
 from server.station import Station
@@ -65,6 +65,16 @@ def initial_pose(*, body: InitialPoseIn, station: StationDep, who: Operator) -> 
     cov = None if body.covariance is None else np.asarray(body.covariance, dtype=float)
     station.supervisor.send(SetInitialPose(Pose2D(body.x, body.y, body.yaw), cov))
     station.store.audit(who.name, who.role, "initial_pose", "robot", body.model_dump())
+    return {"ok": True}
+
+
+@router.post("/robot/global-localization", tags=["robot"])
+def global_localization(*, station: StationDep, who: Operator) -> dict:
+    """Relocalize from scratch: particles over the whole free map (the robot reports when it knows)."""
+    if station.missions.active_id is not None:
+        raise HTTPException(409, f"mission {station.missions.active_id} is running: pause or cancel it first")
+    station.supervisor.send(GlobalLocalization())
+    station.store.audit(who.name, who.role, "global_localization", "robot")
     return {"ok": True}
 
 

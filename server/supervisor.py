@@ -28,7 +28,14 @@ from typing import Any
 
 import numpy as np
 
-from robot.runtime.interface import Command, RobotError, RobotState, SetInitialPose, SetMap
+from robot.runtime.interface import (
+    Command,
+    GlobalLocalization,
+    RobotError,
+    RobotState,
+    SetInitialPose,
+    SetMap,
+)
 
 log = logging.getLogger("forklift.supervisor")
 
@@ -178,8 +185,8 @@ class RobotSupervisor:
                 raise RobotUnavailable("the robot process is not running (it is being restarted)")
             if isinstance(command, SetMap):
                 self.config = self.config.with_(map_yaml=command.grid_yaml_path)
-            if isinstance(command, SetInitialPose):
-                self._needs_pose = False
+            if isinstance(command, SetInitialPose | GlobalLocalization):
+                self._needs_pose = False  # from now on the robot's own localized flag counts
             self._cmd_q.put(command)
 
     # --- state --------------------------------------------------------------------------

@@ -568,3 +568,12 @@ def test_timing_reports_state_arrivals(station, viewer):
     t = viewer.get("/api/robot/timing?window_s=2").json()
     assert t["n"] > 10 and t["wall_interval_s"]["mean"] > 0
     assert viewer.get("/api/robot/timing?window_s=0").status_code == 422
+
+
+def test_global_localization_needs_an_operator_and_is_audited(station, viewer, operator):
+    wait_idle(station)
+    assert viewer.post("/api/robot/global-localization").status_code == 403
+    assert operator.post("/api/robot/global-localization").status_code == 200
+    assert station.store.query("select who from audit where action = 'global_localization'")[-1]["who"] == (
+        "operator-user"
+    )
