@@ -34,6 +34,6 @@ EXPOSE 8000 8001
 
 # Healthy when the API answers and the robot process is alive and publishing.
 HEALTHCHECK --interval=15s --timeout=5s --start-period=60s --retries=3 \
-    CMD python -c "import json, sys, urllib.request as u; h = json.load(u.urlopen('http://127.0.0.1:8000/api/health', timeout=4)); sys.exit(0 if h['status'] == 'ok' else 1)"
+    CMD python -c "import json, os, sys, urllib.request as u; url = 'http://127.0.0.1:%s/api/health' % os.environ.get('FORKLIFT_PORT', '8000'); sys.exit(0 if json.load(u.urlopen(url, timeout=4))['status'] == 'ok' else 1)"
 
 CMD ["forklift", "serve"]
