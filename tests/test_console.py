@@ -52,13 +52,31 @@ def browser():
 def page(browser, server):
     ctx = browser.new_context(viewport={"width": 1440, "height": 900})
     pg = ctx.new_page()
-    pg.errors = []
-    pg.on("pageerror", lambda e: pg.errors.append(str(e)))
+    watch_errors(pg)
     yield pg
     ctx.close()
 
 
 # --- helpers --------------------------------------------------------------------------------
+def watch_errors(pg) -> None:
+    """Collect uncaught exceptions, console errors and error toasts (failed async work) of a page."""
+    pg.errors = []
+    pg.on("pageerror", lambda e: pg.errors.append(f"exception: {e}"))
+    # a 404 from feature detection (GET /api/robot/info on servers without it) is expected
+    pg.on(
+        "console",
+        lambda m: (
+            m.type == "error"
+            and "Failed to load resource" not in m.text
+            and pg.errors.append(f"console: {m.text}")
+        ),
+    )
+
+
+def error_toasts(pg) -> list[str]:
+    return pg.locator(".toast.bad").all_text_contents()
+
+
 def to_page(page, box: str, x: float, y: float) -> tuple[float, float]:
     """Page coordinates of the world point (x, y) on the map canvas inside ``box``."""
     return tuple(
@@ -515,6 +533,7 @@ def test_estop_stops_a_moving_robot(page, server):
     wait_for(lambda: server.state().get("estop") is False, 10, "the e-stop released")
     page.wait_for_selector("#estop-banner", state="hidden")
     assert not page.errors, page.errors
+    assert not error_toasts(page), error_toasts(page)
 
 
 def test_viewer_sees_but_cannot_drive(browser, server):
@@ -522,6 +541,7 @@ def test_viewer_sees_but_cannot_drive(browser, server):
     token = r.json()["token"]
     ctx = browser.new_context(viewport={"width": 1440, "height": 900})
     pg = ctx.new_page()
+    watch_errors(pg)
     try:
         pg.goto(server.url + "/")
         pg.fill("#signin-token", token)
@@ -539,6 +559,7 @@ def test_viewer_sees_but_cannot_drive(browser, server):
         assert pg.is_disabled("#btn-queue")
         assert pg.is_visible("#btn-estop")  # e-stop stays with every role
         shot(pg, "15_viewer_missions")
+        assert not pg.errors and not error_toasts(pg), (pg.errors, error_toasts(pg))
     finally:
         ctx.close()
 

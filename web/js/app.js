@@ -103,17 +103,19 @@ function route() {
   for (const a of document.querySelectorAll("#rail a")) a.classList.toggle("current", a.dataset.view === key);
   if (current?.unmount) current.unmount();
   const el = $("view");
-  el.replaceChildren();
+  // a fresh container per visit: late answers for a view that was left land in a detached tree
+  const box = document.createElement("div");
+  el.replaceChildren(box);
   el.dataset.view = key;
   current = view;
-  view.mount(el, ctx);
+  view.mount(box, ctx);
 }
 
 function updateTop(s, live) {
   const chip = (id, text, kind) => { const c = $(id); c.textContent = text; c.className = `chip ${kind}`; };
   chip("chip-conn", live.connected ? "live" : "reconnecting…", live.connected ? "ok" : "bad");
   if (!s) return;
-  if (s.available === false && !s.pose) chip("chip-loc", "robot offline", "bad");
+  if (s.available === false) chip("chip-loc", "robot offline", "bad");
   else chip("chip-loc", s.localized ? `localized ${Math.round((s.localization_score || 0) * 100)}%` : "not localized", s.localized ? "ok" : "warn");
   const nav = s.navigation?.state || "—";
   chip("chip-nav", `nav ${nav}`, nav === "aborted" ? "bad" : ["following", "planning", "recovering"].includes(nav) ? "info" : "");
@@ -164,5 +166,8 @@ ctx.live.on(updateTop);
   showSignIn();
 })();
 
-window.addEventListener("unhandledrejection", (ev) => toast(ev.reason?.message || String(ev.reason), "bad"));
+window.addEventListener("unhandledrejection", (ev) => {
+  console.error("unhandled:", ev.reason);
+  toast(ev.reason?.message || String(ev.reason), "bad");
+});
 export { ctx };

@@ -32,7 +32,8 @@ export function mount(el, ctx) {
   );
   view = new MapView(mapBox, { interactive: true });
   let map = null;
-  ctx.activeMap().then((m) => { map = m; view.setGrid(m.grid); }).catch(() => {});
+  const mv = view;
+  ctx.activeMap().then((m) => { map = m; mv.setGrid(m.grid); }).catch(() => {});
   view.overlays.push(liveOverlay(view, () => ctx.live.state, () => map));
 
   let missionCache = null;

@@ -28,19 +28,20 @@ export function mount(el, ctx) {
       h("div.card", { style: { overflow: "auto" } }, table),
       h("div.col", h("div.card", { style: { padding: 0 } }, mapBox), detail)));
   view = new MapView(mapBox);
+  const mv = view;
   let run = null;
   let runMap = null;
-  view.overlays.push((c) => {
+  mv.overlays.push((c) => {
     if (!run) return;
-    if (runMap) { view.zones(c, runMap.grid.zones); view.stations(c, runMap.grid.stations); }
+    if (runMap) { mv.zones(c, runMap.grid.zones); mv.stations(c, runMap.grid.stations); }
     const tr = run.trajectory;
     const first = tr.truth[0] || tr.estimate[0];
     const last = tr.truth[tr.truth.length - 1] || tr.estimate[tr.estimate.length - 1];
-    if (first) view.robot(c, { x: first[0], y: first[1], yaw: first[2] }, { ghost: true, stroke: "#5c677d" });
-    if (last) view.robot(c, { x: last[0], y: last[1], yaw: last[2] }, { alpha: 0.55 });
+    if (first) mv.robot(c, { x: first[0], y: first[1], yaw: first[2] }, { ghost: true, stroke: "#5c677d" });
+    if (last) mv.robot(c, { x: last[0], y: last[1], yaw: last[2] }, { alpha: 0.55 });
     // the paths on top of the footprints, so the end of the run stays visible
-    if (tr.truth.length) view.polyline(c, tr.truth, "#1a9a5a", 4.5);
-    view.polyline(c, tr.estimate, "#1f6feb", 1.5, [6, 4]);
+    if (tr.truth.length) mv.polyline(c, tr.truth, "#1a9a5a", 4.5);
+    mv.polyline(c, tr.estimate, "#1f6feb", 1.5, [6, 4]);
   });
   mapBox.append(h("div.map-legend",
     h("span", h("i", { style: { background: "#1a9a5a" } }), "ground truth (simulation)"),
@@ -53,14 +54,14 @@ export function mount(el, ctx) {
       run = await get(`/api/runs/${id}`);
     } catch (e) { toast(e.message, "bad"); return; }
     const map = run.map_version_id ? await mapOfVersion(ctx, run.map_version_id).catch(() => null) : null;
-    if (map) view.setGrid(map.grid);
+    if (map) mv.setGrid(map.grid);
     runMap = map;
     const pts = [...run.trajectory.estimate, ...run.trajectory.truth];
     if (pts.length) {
       const xs = pts.map((p) => p[0]), ys = pts.map((p) => p[1]);
-      view.fitBox(Math.min(...xs), Math.min(...ys), Math.max(...xs), Math.max(...ys), 2.5);
+      mv.fitBox(Math.min(...xs), Math.min(...ys), Math.max(...xs), Math.max(...ys), 2.5);
     }
-    view.redraw();
+    mv.redraw();
     let mission = null;
     if (run.mission_id) mission = await get(`/api/missions/${run.mission_id}`).catch(() => null);
     clear(detail,

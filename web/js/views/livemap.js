@@ -69,7 +69,8 @@ export function mount(el, ctx) {
     hint, coords, legend(h));
   view = new MapView(mapBox);
   let map = null;
-  ctx.activeMap(true).then((m) => { map = m; view.setGrid(m.grid); renderStations(); }).catch((e) => toast(e.message, "bad"));
+  const mv = view;
+  ctx.activeMap(true).then((m) => { map = m; mv.setGrid(m.grid); renderStations(); }).catch((e) => toast(e.message, "bad"));
   view.overlays.push(liveOverlay(view, () => ctx.live.state, () => map, layers));
   view.onHover = (w) => { coords.textContent = `x ${w[0].toFixed(2)}  y ${w[1].toFixed(2)}`; };
   setMode("pan");

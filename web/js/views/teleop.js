@@ -47,14 +47,15 @@ export function mount(el, ctx) {
 
   // --- joystick ---
   const jctx = joy.getContext("2d");
+  let shown = null; // the command the knob shows when the keyboard or a gamepad drives
   const drawJoy = () => {
     const r = 130;
     jctx.clearRect(0, 0, 260, 260);
     jctx.strokeStyle = "#c5ced8"; jctx.lineWidth = 1;
     jctx.beginPath(); jctx.arc(r, r, 110, 0, Math.PI * 2); jctx.stroke();
     jctx.beginPath(); jctx.moveTo(r, 20); jctx.lineTo(r, 240); jctx.moveTo(20, r); jctx.lineTo(240, r); jctx.stroke();
-    const [x, y] = input.joy ? [input.joy.x, input.joy.y] : [0, 0];
-    jctx.fillStyle = input.joy ? "#1f6feb" : "#8a96a3";
+    const [x, y] = input.joy ? [input.joy.x, input.joy.y] : shown ? [shown.x, shown.y] : [0, 0];
+    jctx.fillStyle = input.joy ? "#1f6feb" : shown ? "#69a7ff" : "#8a96a3";
     jctx.beginPath(); jctx.arc(r + x * 100, r - y * 100, 30, 0, Math.PI * 2); jctx.fill();
   };
   const joyPos = (ev) => {
@@ -122,6 +123,8 @@ export function mount(el, ctx) {
     cmd.textContent = `v ${c.v.toFixed(2)} m/s   w ${c.w.toFixed(2)} rad/s`;
     deadman.className = `deadman ${c.active ? "on" : "off"}`;
     deadman.textContent = c.active ? "deadman held — driving" : "released — robot stopped";
+    const next = c.active && !input.joy ? { x: -c.w / limits.w, y: c.v / limits.v } : null;
+    if (JSON.stringify(next) !== JSON.stringify(shown)) { shown = next; drawJoy(); }
     if (c.active) { sending = true; send(c.v, c.w); }
     else if (sending) { sending = false; send(0, 0, true); }
   };
