@@ -142,6 +142,10 @@ class Track:
         return float(self.t[m][bad[-1] + 1] - t0)
 
 
+def _s(seconds: float | None) -> str:
+    return "never" if seconds is None else f"{seconds:.1f} s"
+
+
 def run(amcl: Amcl, stream, rows: list) -> None:
     for odom, scan, truth in stream:
         est = amcl.update(odom, scan, scan.stamp)
@@ -300,7 +304,7 @@ def test_converges_from_one_metre_and_thirty_degrees_off(bundle, direction_deg, 
     settled = tr.settled_after(0.0)
     rest = tr.pos_err[tr.t >= (settled or 0.0)]
     print(f"\n[amcl convergence] guess 1 m towards {direction_deg} deg, {yaw_sign * 30:+d} deg: first error "
-          f"{tr.pos_err[0] * 100:.0f} cm; within 5 cm / 2 deg after {settled} s, then RMSE "
+          f"{tr.pos_err[0] * 100:.0f} cm; within 5 cm / 2 deg after {_s(settled)}, then RMSE "
           f"{np.sqrt(np.mean(rest**2)) * 100:.2f} cm")
     assert guess.distance_to(start) == pytest.approx(1.0)
     assert abs(wrap_angle(guess.yaw - start.yaw)) == pytest.approx(math.radians(30))
@@ -325,7 +329,7 @@ def test_recovers_after_a_kidnap_to_another_room(bundle, seed):
     after = tr.t > t_kidnap
     recovered = tr.settled_after(t_kidnap)
     print(f"\n[amcl kidnap seed {seed}] error right after {tr.pos_err[after][0]:.1f} m; within 5 cm / 2 deg "
-          f"after {recovered} s; max injected share {tr.random_fraction[after].max():.2f}")
+          f"after {_s(recovered)}; max injected share {tr.random_fraction[after].max():.2f}")
     assert tr.pos_err[after][0] > 3.0  # the estimate really was in the wrong room
     assert rig.sim.collision_count == 0
     assert recovered is not None and recovered <= 45.0
@@ -346,7 +350,7 @@ def test_global_localization_finds_the_robot(bundle, station):
     run(amcl, rig.follow(route), rows)
     tr = track(rows)
     settled = tr.settled_after(0.0)
-    print(f"\n[amcl global localization at {station}] within 5 cm / 2 deg after {settled} s; particles "
+    print(f"\n[amcl global localization at {station}] within 5 cm / 2 deg after {_s(settled)}; particles "
           f"{int(tr.n_particles.max())} -> {int(tr.n_particles[-1])}")
     assert settled is not None and settled <= 3.0
     assert tr.n_particles[-1] < tr.n_particles.max()  # KLD shrank the set once localized
