@@ -182,6 +182,7 @@ def test_client_sees_forklift_scan_and_map(station, client):
         ("BoxMessage", "/forklift/forks/tine_1"),
         ("CylinderMessage", "/forklift/rear_wheel/tyre"),
         ("ImageMessage", "/map"),
+        ("PointCloudMessage", "/particles"),
         ("FrameMessage", "/stations/bay_1"),
     ):
         assert named(ms, type_, name), f"{type_} {name} missing"
