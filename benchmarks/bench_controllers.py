@@ -9,6 +9,13 @@ time (``time.thread_time``): on a machine shared with other jobs the wall figure
 the scheduler gave to others, the CPU figure is what the controller itself costs.
 
     python3 benchmarks/bench_controllers.py [--controllers rpp,dwa,mppi] [--repeat 2]
+
+With ``--navigate`` it runs the whole navigator (lattice planner, costmap from the laser,
+controller, recoveries) on the scenario files in ``maps/scenarios`` instead, fed the TRUE pose
+(no AMCL), and prints success, TRUE final errors (goal tolerance 5 cm / 2 deg), replans and
+collisions per scenario and controller:
+
+    python3 benchmarks/bench_controllers.py --navigate [--controllers rpp,dwa,mppi]
 """
 
 from __future__ import annotations
@@ -29,7 +36,7 @@ from robot.nav.costmap import Costmap
 from robot.nav.planners import make_planner
 from robot.sim.clock import SteppedClock
 from robot.sim.simulator import ForkliftSimulator
-from robot.sim.world import World, make_hall_grid
+from robot.sim.world import Box, Circle, World, make_hall_grid
 
 MAPS = FsPath(__file__).resolve().parents[1] / "maps"
 
@@ -78,12 +85,69 @@ def one_run(name: str, world_map, start: Pose2D, goal: Pose2D, docking: bool, pa
     return np.array(times), np.array(cpu), done, p.distance_to(goal), sim.ever_collided
 
 
+NAV_SCENARIOS = (
+    "thesis_6_2_1_2_door_challenge", "thesis_6_2_1_3_door_other_side", "thesis_6_2_1_4_door_obstacles",
+    "thesis_6_2_1_5_turning_manoeuvre", "station_bay_docking", "thesis_6_2_2_2_tracked_room_obstacle",
+)
+
+
+def navigate(names: list[str]) -> int:
+    import yaml
+
+    from robot.geometry import wrap_angle
+    from robot.nav.navigator import Navigator, NavigatorConfig
+
+    print(f"{'scenario':<38} {'ctrl':<5} goals (state: TRUE xy error / yaw error)  replans  collided  sim s")
+    for sc_name in NAV_SCENARIOS:
+        sc_path = MAPS / "scenarios" / f"{sc_name}.yaml"
+        sc = yaml.safe_load(sc_path.read_text())
+        bundle = load_map((sc_path.parent / sc["map"]).resolve())
+
+        def pose(d: dict, bundle=bundle) -> Pose2D:
+            return bundle.station(d["station"]) if "station" in d else Pose2D(d["x"], d["y"], d["yaw"])
+
+        obstacles = [Box(o["x"], o["y"], o.get("yaw", 0.0), o["length"], o["width"]) if o["type"] == "box"
+                     else Circle(o["x"], o["y"], o["radius"]) for o in sc.get("obstacles", [])]
+        for name in names:
+            sim = ForkliftSimulator(World(bundle.grid, obstacles), start_pose=pose(sc["start"]), depth=False)
+            clock = SteppedClock(0.005)
+            sim.attach(clock)
+            drv = sim.make_direct_drivetrain(clock=clock)
+            nav = Navigator(sim.params, bundle, "lattice", name, NavigatorConfig(synchronous=True))
+            results = []
+            for g in sc["goals"]:
+                goal = pose(g)
+                nav.set_goal(goal, docking=bool(g.get("docking", False)))
+                t_end = clock.now() + 150.0
+                while clock.now() < t_end:
+                    fb = drv.feedback()
+                    v, w = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad)
+                    out = nav.update(clock.now(), sim.ground_truth(), v, w, fb.steering_angle_rad,
+                                     sim.latest_scan("laser"))
+                    if out.state in ("succeeded", "aborted", "canceled"):
+                        break
+                    drv.command(out.wheel_speed, out.steering_rad)
+                    clock.sleep(0.05)
+                p = sim.ground_truth()
+                results.append(f"{nav.state}: {p.distance_to(goal) * 100:.1f} cm / "
+                               f"{math.degrees(abs(wrap_angle(p.yaw - goal.yaw))):.2f} deg")
+                if nav.state != "succeeded":
+                    results[-1] += f" ({nav.reason})"
+                    break
+            print(f"{sc_name:<38} {name:<5} {'; '.join(results)}  {nav.replans:>3}  {sim.ever_collided!s:>8}"
+                  f"  {clock.now():5.0f}", flush=True)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controllers", default=",".join(available_controllers()))
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--navigate", action="store_true", help="run the navigator on the scenario files")
     args = ap.parse_args(argv)
     names = [n for n in args.controllers.split(",") if n]
+    if args.navigate:
+        return navigate(names)
     planner = make_planner("lattice")
     cases = []
     for label, world_map, start, goal, docking in scenarios():
