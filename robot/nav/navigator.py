@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -205,8 +206,8 @@ class Navigator:
         self.goal: Pose2D | None = None
         self._global_path: Path | None = None
         self._estop = False
-        self._last_scan: LaserScan | None = None
-        self._last_scan_stamp: float | None = None
+        self._last_scan: LaserScan | list[LaserScan] | None = None
+        self._seen_scans: dict[str, float] = {}
         self._reset_goal_state()
 
     # --- commands ----------------------------------------------------------------------------
@@ -278,15 +279,23 @@ class Navigator:
 
     # --- the cycle -----------------------------------------------------------------------------
     def update(self, now: float, pose_map: Pose2D, v: float, w: float, steering_rad: float,
-               scan: LaserScan | None = None, *, localized: bool = True, estop: bool = False) -> NavOutput:
-        """One control cycle. ``pose_map``: base_link in the map frame (AMCL, or truth in tests)."""
+               scan: LaserScan | Sequence[LaserScan] | None = None, *, localized: bool = True,
+               estop: bool = False) -> NavOutput:
+        """One control cycle. ``pose_map``: base_link in the map frame (AMCL, or truth in tests).
+
+        ``scan``: the newest scan(s) (laser, depth pseudo-scan); each new one (by stamp and frame)
+        goes into the costmap once; all of them go to the collision monitor.
+        """
         vals = (now, pose_map.x, pose_map.y, pose_map.yaw, v, w, steering_rad)
         if not all(math.isfinite(a) for a in vals):
             raise ValueError(f"navigator input is not finite: {vals}")
-        if scan is not None and scan.stamp != self._last_scan_stamp:
-            self._last_scan_stamp = scan.stamp
-            self._last_scan = scan
-            self.costmap.update_from_scan(scan, pose_map.compose(scan.sensor_pose), now)
+        scans = [] if scan is None else ([scan] if isinstance(scan, LaserScan) else [s for s in scan if s])
+        for sc in scans:
+            if self._seen_scans.get(sc.frame_id) != sc.stamp:
+                self._seen_scans[sc.frame_id] = sc.stamp
+                self.costmap.update_from_scan(sc, pose_map.compose(sc.sensor_pose), now)
+        if scans:
+            self._last_scan = scans[0] if len(scans) == 1 else scans
         if estop:
             self._estop = True
             return self._zero(steering_rad, reason="e-stop")
