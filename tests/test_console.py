@@ -205,6 +205,24 @@ def test_goal_by_drag_and_robot_arrives(page, server):
     shot(page, "05_live_map_arrived")
 
 
+def test_live_map_pan_and_zoom(page, server):
+    view = "document.querySelector('#live-map').mapView"
+    before = page.evaluate(f"[{view}.scale, {view}.cx, {view}.cy]")
+    cx, cy = to_page(page, "#live-map", before[1], before[2])
+    page.mouse.move(cx, cy)
+    page.mouse.wheel(0, -400)  # zoom in about the cursor
+    page.wait_for_function(f"{view}.scale > {before[0] * 1.3}")
+    scale = page.evaluate(f"{view}.scale")
+    page.mouse.down()  # pan: drag 100 px to the right moves the view centre 100/scale m left
+    page.mouse.move(cx + 100, cy, steps=5)
+    page.mouse.up()
+    after = page.evaluate(f"[{view}.scale, {view}.cx, {view}.cy]")
+    assert after[1] == pytest.approx(before[1] - 100 / scale, abs=0.05)
+    assert after[2] == pytest.approx(before[2], abs=0.05)
+    page.click("button:has-text('Fit')")
+    assert page.evaluate(f"{view}.scale") == pytest.approx(before[0], rel=1e-6)
+
+
 def test_edit_map_and_save_version(page, server):
     name = server.http.get("/api/maps").json()[0]["name"]
     before = server.http.get(f"/api/maps/{name}").json()
@@ -263,6 +281,11 @@ def test_edit_map_and_save_version(page, server):
     page.wait_for_selector("#station-list tr[data-name='ui_station']", state="detached")
     page.click("#btn-redo")
     page.wait_for_selector("#station-list tr[data-name='ui_station']")
+    # move it by dragging (the station tool is still active)
+    page.mouse.move(*to_page(page, box, 17.5, 9.0))
+    page.mouse.down()
+    page.mouse.move(*to_page(page, box, 18.0, 8.5), steps=6)
+    page.mouse.up()
     shot(page, "06_editor_edited")
 
     page.fill("#save-note", "console test edit")
@@ -275,7 +298,7 @@ def test_edit_map_and_save_version(page, server):
     assert len(after["versions"]) == len(before["versions"]) + 1
     assert after["versions"][-1]["note"] == "console test edit"
     st = after["stations"]["ui_station"]
-    assert abs(st["x"] - 17.5) < 0.06 and abs(st["y"] - 9.0) < 0.06, st
+    assert abs(st["x"] - 18.0) < 0.06 and abs(st["y"] - 8.5) < 0.06, st  # placed, then moved
     assert abs(math.remainder(st["yaw"] - math.pi / 2, math.tau)) < 0.08, st
     zones = {z["name"]: z for z in after["zones"]}
     assert zones["ui_keepout"]["kind"] == "keepout" and len(zones["ui_keepout"]["polygon"]) >= 4
