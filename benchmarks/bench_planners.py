@@ -21,8 +21,12 @@ import argparse
 import math
 import os
 import statistics
+import sys
 import time
 from pathlib import Path
+
+# run from anywhere: this checkout's packages, not an installed copy
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 

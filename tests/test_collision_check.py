@@ -140,3 +140,28 @@ def test_bad_input_refused():
         ch.collides_many(np.zeros((3, 2)))
     with pytest.raises(ValueError, match="non-finite"):
         ch.collides_many(np.array([[np.nan, 0.0, 0.0]]))
+
+
+def test_incremental_distance_field_matches_full_transform():
+    from robot.nav.collision import distance_field, update_distance_field
+
+    rng = np.random.default_rng(11)
+    res = 0.05
+    old = rng.random((160, 220)) < 0.003
+    d_old = distance_field(old, res)
+    for _ in range(3):
+        new = old.copy()
+        r, c = rng.integers(0, 160), rng.integers(0, 220)
+        new[max(r - 3, 0): r + 3, max(c - 2, 0): c + 2] ^= True  # add or remove a small obstacle
+        got = update_distance_field(old, d_old, new, res, exact_m=1.0)
+        want = distance_field(new, res)
+        near = want <= 1.0
+        np.testing.assert_allclose(got[near], want[near])
+        assert np.all(got[~near] > 1.0)
+    # and a checker updated this way gives the same answers as one built from scratch
+    base = FootprintChecker(old, res)
+    new = old.copy()
+    new[60:70, 100:104] = True
+    upd, full = base.updated(new), FootprintChecker(new, res)
+    poses = np.column_stack([rng.uniform(0, 11, 3000), rng.uniform(0, 8, 3000), rng.uniform(-3, 3, 3000)])
+    assert np.array_equal(upd.collides_many(poses), full.collides_many(poses))

@@ -283,6 +283,58 @@ def _collides_many(prefix, dist, poses, ox, oy, oyaw, inv_res, bins, subcell, ru
     return out
 
 
+def distance_field(lethal: np.ndarray, resolution: float, outside_is_lethal: bool = True) -> np.ndarray:
+    """Metres from each cell centre to the nearest lethal cell centre (map border lethal if asked)."""
+    if outside_is_lethal:
+        padded = np.zeros((lethal.shape[0] + 2, lethal.shape[1] + 2), dtype=bool)
+        padded[1:-1, 1:-1] = ~lethal
+        d = ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
+    elif lethal.any():
+        d = ndimage.distance_transform_edt(~lethal)
+    else:
+        return np.full(lethal.shape, np.inf)
+    return np.ascontiguousarray(d * resolution)
+
+
+def update_distance_field(old_lethal: np.ndarray, old_dist: np.ndarray, new_lethal: np.ndarray,
+                          resolution: float, outside_is_lethal: bool = True,
+                          exact_m: float = 2.0) -> np.ndarray:
+    """The distance field of ``new_lethal`` from that of ``old_lethal``, recomputed in a window.
+
+    Exact wherever the true distance is at most ``exact_m`` (the window reaches ``2 * exact_m``
+    beyond the changed cells and only its inner part is kept); elsewhere a value may stay the old
+    one, which is then still above ``exact_m``. Every consumer (checker early outs, heuristic
+    passability, proximity cost) uses thresholds below 1.5 m, so ``exact_m`` = 2 m keeps them all
+    exact. Falls back to the full transform when the change is large."""
+    changed = old_lethal != new_lethal
+    if not changed.any():
+        return old_dist
+    rows = np.flatnonzero(changed.any(axis=1))
+    cols = np.flatnonzero(changed.any(axis=0))
+    m = math.ceil(exact_m / resolution)
+    h, w = new_lethal.shape
+    r0, r1 = max(rows[0] - 2 * m, 0), min(rows[-1] + 2 * m + 1, h)
+    c0, c1 = max(cols[0] - 2 * m, 0), min(cols[-1] + 2 * m + 1, w)
+    if (r1 - r0) * (c1 - c0) > 0.5 * h * w:
+        return distance_field(new_lethal, resolution, outside_is_lethal)
+    win = new_lethal[r0:r1, c0:c1]
+    # the map border counts as lethal where the window touches it
+    pad_top, pad_bot = int(r0 == 0 and outside_is_lethal), int(r1 == h and outside_is_lethal)
+    pad_l, pad_r = int(c0 == 0 and outside_is_lethal), int(c1 == w and outside_is_lethal)
+    free = np.zeros((win.shape[0] + pad_top + pad_bot, win.shape[1] + pad_l + pad_r), dtype=bool)
+    free[pad_top: pad_top + win.shape[0], pad_l: pad_l + win.shape[1]] = ~win
+    if free.all():
+        d = np.full(win.shape, np.inf)
+    else:
+        d = ndimage.distance_transform_edt(free)[pad_top: pad_top + win.shape[0], pad_l: pad_l + win.shape[1]]
+    out = old_dist.copy()
+    # keep the inner part: m cells in from every window edge that is not the map's edge
+    ir0, ir1 = (0 if r0 == 0 else m), win.shape[0] - (0 if r1 == h else m)
+    ic0, ic1 = (0 if c0 == 0 else m), win.shape[1] - (0 if c1 == w else m)
+    out[r0 + ir0: r0 + ir1, c0 + ic0: c0 + ic1] = d[ir0:ir1, ic0:ic1] * resolution
+    return out
+
+
 def lethal_from_grid(grid: OccupancyGrid, threshold: int = 65, unknown_is_lethal: bool = True) -> np.ndarray:
     """Lethal cells of an occupancy grid: occupied at ``threshold`` or above, and (by default) unknown."""
     return grid.occupied_mask(threshold, unknown_is_occupied=unknown_is_lethal)
@@ -344,16 +396,21 @@ class FootprintChecker:
         return other
 
     def _distance_field(self, lethal: np.ndarray) -> np.ndarray:
-        """Metres from each cell centre to the nearest lethal cell centre (map border lethal if asked)."""
-        if self.outside_is_lethal:
-            padded = np.zeros((lethal.shape[0] + 2, lethal.shape[1] + 2), dtype=bool)
-            padded[1:-1, 1:-1] = ~lethal
-            d = ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
-        elif lethal.any():
-            d = ndimage.distance_transform_edt(~lethal)
-        else:
-            return np.full(lethal.shape, np.inf)
-        return np.ascontiguousarray(d * self.resolution)
+        return distance_field(lethal, self.resolution, self.outside_is_lethal)
+
+    def updated(self, lethal: np.ndarray, exact_m: float = 2.0) -> FootprintChecker:
+        """A checker for a changed lethal grid of the same geometry, recomputing the distance field
+        only around the changed cells (``update_distance_field``); masks are shared."""
+        lethal = np.asarray(lethal)
+        if lethal.shape != self.lethal.shape or lethal.dtype != np.bool_:
+            raise ValueError(f"updated() needs a bool grid of shape {self.lethal.shape}")
+        other = copy.copy(self)
+        other.lethal = lethal
+        other.prefix = np.zeros_like(self.prefix)
+        np.cumsum(lethal, axis=1, dtype=np.int32, out=other.prefix[:, 1:])
+        other.clearance = update_distance_field(self.lethal, self.clearance, lethal, self.resolution,
+                                                self.outside_is_lethal, exact_m)
+        return other
 
     # --- construction helpers ---------------------------------------------------------------
     @classmethod

@@ -270,13 +270,19 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
 class _Prepared:
     """Per-map data reused across plans on the same map content."""
 
-    def __init__(self, pmap: PlanningMap, params: RobotParams, cfg: LatticeConfig) -> None:
+    def __init__(self, pmap: PlanningMap, params: RobotParams, cfg: LatticeConfig,
+                 previous: _Prepared | None = None) -> None:
         self.pmap = pmap
         res = pmap.resolution
         # swept checks: primitives move footprint points at most one cell between samples, so half a
         # cell of margin covers the area between samples; poses themselves (start, goal) are
         # checked without margin.
-        self.strict = FootprintChecker(pmap.lethal, res, Pose2D(), params)
+        same_geometry = (previous is not None and previous.pmap.lethal.shape == pmap.lethal.shape
+                         and previous.pmap.resolution == res and previous.pmap.origin == pmap.origin)
+        if same_geometry:  # a costmap update: recompute the distance field only around the change
+            self.strict = previous.strict.updated(pmap.lethal)
+        else:
+            self.strict = FootprintChecker(pmap.lethal, res, Pose2D(), params)
         self.checker = self.strict.with_margin(0.5 * res)
         self.prims: PrimitiveSet = build_primitives(params, res, cfg.heading_bins, cfg.step_m, cfg.arc_bins,
                                                     cfg.pivot_bins, cfg.allow_reverse)
@@ -337,7 +343,7 @@ class LatticePlanner:
         pmap = PlanningMap.from_any(world)
         key = pmap.fingerprint()
         if self._prep is None or key != self._prep_key:
-            self._prep = _Prepared(pmap, self.params, self.config)
+            self._prep = _Prepared(pmap, self.params, self.config, previous=self._prep)
             self._prep_key = key
         return self._prep
 
