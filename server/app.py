@@ -14,8 +14,10 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from swagger_ui_bundle import swagger_ui_path
 
 from robot.mapfile import MapFileError
 from server import routes_admin, routes_maps, routes_missions, routes_robot
@@ -53,6 +55,7 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
         title="forklift-station",
         version="0.1.0",
         lifespan=lifespan,
+        docs_url=None,  # served below from local files: a station has no internet for a CDN
         description="Battery-exchange forklift station: robot, missions, maps, history.",
     )
     app.state.station = station
@@ -103,6 +106,19 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
             pass
         finally:
             reader_task.cancel()
+
+    app.mount("/docs-assets", StaticFiles(directory=swagger_ui_path), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        """Swagger UI for the OpenAPI document, with its scripts served by this server."""
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title="forklift-station API",
+            swagger_js_url="/docs-assets/swagger-ui-bundle.js",
+            swagger_css_url="/docs-assets/swagger-ui.css",
+            swagger_favicon_url="/docs-assets/favicon-32x32.png",
+        )
 
     web_dir = station.settings.web_dir
     if web_dir.is_dir():

@@ -577,3 +577,17 @@ def test_global_localization_needs_an_operator_and_is_audited(station, viewer, o
     assert station.store.query("select who from audit where action = 'global_localization'")[-1]["who"] == (
         "operator-user"
     )
+
+
+def test_docs_are_served_without_internet(app):
+    """Swagger UI and its scripts come from this server (a station has no CDN), and the spec lists the API."""
+    c = SyncASGIClient(app, None)
+    page = c.get("/docs")
+    js = c.get("/docs-assets/swagger-ui-bundle.js")
+    spec = c.get("/openapi.json").json()
+    c.close()
+    assert page.status_code == 200
+    assert "/docs-assets/swagger-ui-bundle.js" in page.text
+    assert "cdn" not in page.text.lower()
+    assert js.status_code == 200 and len(js.content) > 100_000
+    assert "/api/missions" in spec["paths"] and "/api/robot/state" in spec["paths"]
