@@ -83,14 +83,28 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
     for r in (routes_robot.router, routes_missions.router, routes_maps.router, routes_admin.router):
         app.include_router(r)
 
+    def _missions(ids: list[int] | None) -> list[dict]:
+        """The missions ``ids`` as the REST API gives them (None: the 50 newest)."""
+        if ids is None:
+            return station.missions.list(limit=50)
+        out = []
+        for mid in ids:
+            with contextlib.suppress(MissionNotFound):
+                out.append(station.missions.get(mid))
+        return out
+
     @app.websocket("/api/ws")
     async def ws(websocket: WebSocket, token: str = "", full: bool = True) -> None:
-        """Live robot state (as ``GET /api/robot/state?full=true``) at 10 Hz; ``?token=`` authenticates."""
+        """Live robot state (as ``GET /api/robot/state?full=true``) at 10 Hz, and a ``missions``
+        message (the changed missions, as ``GET /api/missions/{id}``) whenever a mission's status or
+        step changes; ``?token=`` authenticates, and a token revoked meanwhile closes the socket
+        (code 4401) within one cycle."""
         who = station.tokens.authenticate(token)
         if who is None:
             await websocket.close(code=4401, reason="unknown or missing token (?token=...)")
             return
         await websocket.accept()
+        seq = station.mission_seq
 
         async def reader() -> None:  # notices the client going away
             with contextlib.suppress(WebSocketDisconnect, RuntimeError):
@@ -100,6 +114,13 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
         reader_task = asyncio.create_task(reader())
         try:
             while not reader_task.done():
+                if station.tokens.authenticate(token) is None:  # revoking clears the token cache
+                    await websocket.close(code=4401, reason="the token was revoked")
+                    break
+                seq, changed = station.missions_changed_since(seq)
+                if changed is None or changed:
+                    missions = await asyncio.to_thread(_missions, changed)
+                    await websocket.send_json({"type": "missions", "missions": missions})
                 await websocket.send_json({"type": "state", "state": station.state_dict(full=full)})
                 await asyncio.sleep(WS_PERIOD_S)
         except (WebSocketDisconnect, RuntimeError):

@@ -69,6 +69,12 @@ class GoalIn(Strict):
         return self
 
 
+class ErrorsClearIn(Strict):
+    codes: list[str] | None = Field(
+        None, min_length=1, description="error codes to acknowledge; default: every listed error"
+    )
+
+
 # --- mission steps --------------------------------------------------------------------------
 class NavigateStep(Strict):
     type: Literal["navigate"]

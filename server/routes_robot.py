@@ -11,7 +11,7 @@ from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS
 from robot.runtime.interface import EStop, GlobalLocalization, Reset, SetInitialPose, Teleop
 from server.deps import Anyone, Operator, StationDep, Viewer
-from server.models import GoalIn, InitialPoseIn, TeleopIn
+from server.models import ErrorsClearIn, GoalIn, InitialPoseIn, TeleopIn
 from server.station import Station
 
 router = APIRouter(prefix="/api")
@@ -93,6 +93,17 @@ def reset(*, station: StationDep, who: Operator) -> dict:
     station.supervisor.send(Reset())
     station.store.audit(who.name, who.role, "reset", "robot")
     return {"ok": True}
+
+
+@router.post("/robot/errors/clear", tags=["robot"])
+def clear_errors(*, body: ErrorsClearIn | None = None, station: StationDep, who: Operator) -> dict:
+    """Acknowledge listed errors (all, or the given codes) without releasing the e-stop: acknowledged
+    warnings leave ``errors`` for ``acknowledged_errors``; fatal ones stay listed, flagged. The same
+    error appearing again later is listed anew."""
+    codes = None if body is None else body.codes
+    done = station.errors.acknowledge(codes)
+    station.store.audit(who.name, who.role, "errors_clear", "robot", {"codes": done})
+    return {"ok": True, "acknowledged": done}
 
 
 @router.post("/robot/teleop", tags=["robot"])

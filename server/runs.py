@@ -140,6 +140,14 @@ def get_run(store: Store, run_id: int) -> dict[str, Any] | None:
         return None
     t0, t1 = run.get("robot_t0"), run.get("robot_t1")
     run["duration_s"] = (t1 - t0) if (t0 is not None and t1 is not None) else None
+    run["map"] = None  # the map version the run ran on, so a client need not search all maps
+    if run.get("map_version_id") is not None:
+        rows = store.query(
+            "select m.name, v.version from map_versions v join maps m on m.id = v.map_id where v.id = ?",
+            [run["map_version_id"]],
+        )
+        if rows:
+            run["map"] = {"name": rows[0]["name"], "version": rows[0]["version"]}
     events = store.query(
         "select at, robot_t, kind, message, data_json from run_events where run_id = ? order by id", [run_id]
     )

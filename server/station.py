@@ -7,6 +7,7 @@ or the real one, and a temporary data directory.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import threading
@@ -20,6 +21,7 @@ from robot.runtime.config import CanBusConfig, RuntimeConfig
 from robot.runtime.interface import RobotState
 from server.auth import TokenStore
 from server.db import Store
+from server.errors import ErrorBook
 from server.maps import MapStore
 from server.missions import MissionExecutor
 from server.runs import RunRecorder
@@ -27,6 +29,7 @@ from server.settings import Settings
 from server.supervisor import DEFAULT_TARGET, RobotSupervisor
 
 log = logging.getLogger("forklift.station")
+NAV_ACTIVE = ("planning", "following", "recovering", "paused")  # a global path is shown only in these
 
 
 def _pose(p: Pose2D | None) -> dict[str, float] | None:
@@ -73,7 +76,12 @@ class Station:
         self.missions = MissionExecutor(
             self.store, self.supervisor.send, self.recorder, map_version=self.maps.active_version_id
         )
+        self.errors = ErrorBook()
+        self.supervisor.state_listeners.append(self._observe_errors)
         self.supervisor.state_listeners.append(self.missions.on_state)
+        self.missions.listeners.append(self._on_mission_change)
+        self.mission_seq = 0  # counts mission changes; WebSocket clients push the ones they missed
+        self._mission_changes: collections.deque[tuple[int, int]] = collections.deque(maxlen=200)
         self.supervisor.event_listeners.append(self._on_robot_event)
         self.robot_events: list[dict[str, Any]] = []
         self.view3d = None
@@ -118,6 +126,31 @@ class Station:
         self.supervisor.stop()
         self.store.close()
 
+    def _observe_errors(self, s: RobotState) -> None:
+        self.errors.observe("robot", [e.code for e in s.errors], s.stamp)
+
+    def _on_mission_change(self, mission_id: int) -> None:
+        with self._lock:
+            self.mission_seq += 1
+            self._mission_changes.append((self.mission_seq, mission_id))
+
+    def missions_changed_since(self, seq: int) -> tuple[int, list[int] | None]:
+        """(current sequence number, ids of missions changed after ``seq`` in order of their last
+        change); the ids are None when more changes happened than are remembered (re-read all)."""
+        with self._lock:
+            cur = self.mission_seq
+            if cur == seq:
+                return cur, []
+            changes = [c for c in self._mission_changes if c[0] > seq]
+            if len(changes) < cur - seq:
+                return cur, None
+        ids = list(dict.fromkeys(mid for _, mid in reversed(changes)))[::-1]
+        return cur, ids
+
+    def _server_errors(self, errors: list[dict[str, Any]]) -> tuple[list[dict], list[dict]]:
+        self.errors.observe("server", [e["code"] for e in errors])
+        return self.errors.annotate("server", errors)
+
     def _on_robot_event(self, kind: str, message: str) -> None:
         self.robot_events.append({"kind": kind, "message": message})
         del self.robot_events[:-50]
@@ -141,15 +174,21 @@ class Station:
         }
         mission = self.missions.active_summary()
         if s is None:
+            errors, acked = self._server_errors(
+                [{"code": "no_state", "message": "no state from the robot yet", "level": "warning"}]
+            )
             return {
                 "available": False,
                 "process": process,
                 "mission": mission,
                 "localized": False,
-                "errors": [
-                    {"code": "no_state", "message": "no state from the robot yet", "level": "warning"}
-                ],
+                "errors": errors,
+                "acknowledged_errors": acked,
+                "battery_state": {"battery_charge": None, "charging": False},
             }
+        errors, acked = self.errors.annotate(
+            "robot", [{"code": e.code, "message": e.message, "level": e.level} for e in s.errors]
+        )
         d: dict[str, Any] = {
             "available": sup.alive,
             "stamp": s.stamp,
@@ -166,18 +205,25 @@ class Station:
             "navigation": {"state": s.nav_state, "reason": s.nav_reason, "goal": _pose(s.goal)},
             "mission": mission,
             "queue_held": self.missions.hold_reason or None,
-            "errors": [{"code": e.code, "message": e.message, "level": e.level} for e in s.errors],
+            "errors": errors,
+            "acknowledged_errors": acked,
+            "battery_state": {
+                "battery_charge": None if s.battery_charge is None else round(float(s.battery_charge), 2),
+                "charging": bool(s.charging),
+            },
             "collision": bool(s.collision),
             "process": process,
         }
-        if not sup.alive:
-            d["errors"].append(
-                {
-                    "code": "robot_process_down",
-                    "level": "fatal",
-                    "message": process["last_death"] or "robot process is not running",
-                }
-            )
+        down = [] if sup.alive else [
+            {
+                "code": "robot_process_down",
+                "level": "fatal",
+                "message": process["last_death"] or "robot process is not running",
+            }
+        ]
+        server_errors, server_acked = self._server_errors(down)
+        d["errors"] += server_errors
+        d["acknowledged_errors"] += server_acked
         if s.sim_truth is not None:
             d["sim_truth"] = _pose(s.sim_truth)
         if full:
@@ -185,7 +231,8 @@ class Station:
             if cached is None or cached[0] is not s:  # once per snapshot, however many clients ask
                 arrays = {
                     "scan_points": _arr(s.scan_points),
-                    "global_path": _arr(s.global_path),
+                    # a finished navigation's path is history, not a plan: shown only while navigating
+                    "global_path": _arr(s.global_path) if s.nav_state in NAV_ACTIVE else None,
                     "local_path": _arr(s.local_path),
                     "particles": _arr(s.particles),
                 }

@@ -5,6 +5,8 @@ is trivial: the pose moves straight toward a NavigateTo goal at a fixed speed (t
 speed), then turns to the goal heading and reports ``succeeded``. The supervisor, the mission
 queue and the kill/restart paths are tested against it where the real stack adds nothing but
 run time. A goal with x or y below 0.3 m (the test map's walls) is refused (``aborted``).
+Its battery starts at 80 % and loses BATTERY_DRAIN_PCT_S per robot second while driving; while the
+e-stop is pressed it reports an ``estop_active`` warning.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ SPEED_MPS = 0.5
 TURN_RAD_S = 1.0
 LIFT_MPS = 0.05
 RATE_HZ = 50.0
+BATTERY_DRAIN_PCT_S = 0.05
 
 
 def run_fake_robot(config, commands, states) -> None:
@@ -37,6 +40,7 @@ def run_fake_robot(config, commands, states) -> None:
     teleop = (0.0, 0.0)
     teleop_until = -1.0
     dt = 1.0 / RATE_HZ
+    battery = 80.0
     map_yaml = config.map_yaml  # reported back as a warning so tests see which map it runs with
     while True:
         t0 = time.monotonic()
@@ -108,7 +112,12 @@ def run_fake_robot(config, commands, states) -> None:
                 )
             if lift != lift_target:
                 lift += math.copysign(min(abs(lift_target - lift), LIFT_MPS * step), lift_target - lift)
+        if v or w:
+            battery = max(0.0, battery - BATTERY_DRAIN_PCT_S * step)
         t += step
+        errors = [I.RobotError("fake_map", map_yaml, "warning")]
+        if estop:
+            errors.append(I.RobotError("estop_active", "the e-stop is pressed", "warning"))
         truth = Pose2D(pose.x + 0.01, pose.y - 0.01, pose.yaw)
         states.put(
             I.RobotState(
@@ -123,7 +132,7 @@ def run_fake_robot(config, commands, states) -> None:
                 lift_height_m=lift,
                 drives_ok=True,
                 homed=True,
-                errors=[I.RobotError("fake_map", map_yaml, "warning")],
+                errors=errors,
                 estop=estop,
                 nav_state=nav_state,
                 nav_reason=nav_reason,
@@ -134,6 +143,8 @@ def run_fake_robot(config, commands, states) -> None:
                 if goal is None
                 else np.array([[pose.x, pose.y, pose.yaw, 1.0], [goal.x, goal.y, goal.yaw, 1.0]]),
                 sim_truth=truth,
+                battery_charge=battery,
+                charging=False,
             )
         )
         time.sleep(max(0.0, dt - (time.monotonic() - t0)))
