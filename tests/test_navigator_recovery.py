@@ -1,0 +1,106 @@
+"""The navigator's own manoeuvres: fine positioning, the escape move, straight paths.
+
+The closed-loop check runs the simulator (TRUE pose fed to the controller, error on the TRUE
+pose); the rest is geometry against a lethal grid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from robot.geometry import Pose2D, wrap_angle
+from robot.grid import OCCUPIED, OccupancyGrid
+from robot.kinematics import wheel_to_twist
+from robot.nav.collision import FootprintChecker
+from robot.nav.controllers import make_controller
+from robot.nav.path import PIVOT
+from robot.nav.recovery import escape_path, fine_positioning_path, path_is_free, straight_path
+from robot.params import DEFAULT_PARAMS
+from robot.sim.clock import SteppedClock
+from robot.sim.simulator import ForkliftSimulator
+from robot.sim.world import World
+
+
+def room() -> OccupancyGrid:
+    grid = OccupancyGrid.empty(8.0, 6.0, 0.05, origin=Pose2D(-4.0, -3.0, 0.0))
+    for poly in (np.array([[-4, -3], [4, -3], [4, -2.9], [-4, -2.9]]),
+                 np.array([[-4, 2.9], [4, 2.9], [4, 3], [-4, 3]]),
+                 np.array([[-4, -3], [-3.9, -3], [-3.9, 3], [-4, 3]]),
+                 np.array([[3.9, -3], [4, -3], [4, 3], [3.9, 3]])):
+        grid.fill_polygon(poly, OCCUPIED)
+    return grid
+
+
+def test_fine_positioning_is_pivot_straight_pivot_and_ends_on_the_goal() -> None:
+    pose, goal = Pose2D(0.0, 0.0, 0.0), Pose2D(0.02, 0.06, math.radians(3.0))
+    p = fine_positioning_path(pose, goal).poses
+    assert np.allclose(p[-1, :3], goal.as_tuple())
+    kinds = ["pivot" if d == PIVOT else "drive" for d in p[1:, 3]]
+    collapsed = [k for i, k in enumerate(kinds) if i == 0 or k != kinds[i - 1]]
+    assert collapsed == ["pivot", "drive", "pivot"]
+    # the straight part runs along the heading the first pivot left
+    drive = p[1:][p[1:, 3] != PIVOT]
+    assert np.ptp(np.unwrap(drive[:, 2])) < 1e-9
+    # an error along the heading needs no pivot at all (and reverses when the goal is behind)
+    q = fine_positioning_path(pose, Pose2D(-0.04, 0.0, 0.0)).poses
+    assert np.all(q[1:, 3] == -1.0)
+
+
+def test_fine_positioning_closes_a_small_error_in_closed_loop() -> None:
+    """From 4 cm beside and 3 deg off the goal to within 1 cm and 1 deg (TRUE pose)."""
+    grid = room()
+    start, goal = Pose2D(0.0, 0.0, 0.0), Pose2D(0.01, 0.04, math.radians(3.0))
+    path = fine_positioning_path(start, goal)
+    assert path_is_free(path, grid, DEFAULT_PARAMS)
+    sim = ForkliftSimulator(World(grid), start_pose=start, laser=False, depth=False)
+    clock = SteppedClock(0.005)
+    sim.attach(clock)
+    drv = sim.make_direct_drivetrain(clock=clock)
+    ctrl = make_controller("rpp")
+    ctrl.set_path(path, docking=True)
+    while clock.now() < 30.0:
+        fb = drv.feedback()
+        v, w = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad)
+        out = ctrl.compute(sim.ground_truth(), v, w, fb.steering_angle_rad, grid, clock.now())
+        if out.at_goal:
+            break
+        drv.command(out.wheel_speed, out.steering_rad)
+        clock.sleep(0.05)
+    truth = sim.ground_truth()
+    assert out.at_goal
+    assert truth.distance_to(goal) < 0.01
+    assert abs(wrap_angle(truth.yaw - goal.yaw)) < math.radians(1.0)
+
+
+def test_escape_moves_away_from_the_wall_it_hugs() -> None:
+    """Tail 2 cm from the wall behind: the planner's check calls the start blocked; the escape
+    move goes forward to a pose that check accepts, and its sweep is free."""
+    grid = room()
+    rear = DEFAULT_PARAMS.chassis_x_m[0]
+    pose = Pose2D(-2.9 - rear + 0.02, 0.0, 0.0)  # a thick wall whose face is at x = -2.9
+    grid.fill_polygon(np.array([[-3.9, -3], [-2.9, -3], [-2.9, 3], [-3.9, 3]]), OCCUPIED)
+    margin = 0.5 * grid.resolution + 0.01
+    checker = FootprintChecker(grid.occupied_mask(), grid.resolution, grid.origin, DEFAULT_PARAMS,
+                               margin_m=margin)
+    assert checker.collides(pose.x, pose.y, pose.yaw)
+    move = escape_path(pose, grid, DEFAULT_PARAMS, margin)
+    assert move is not None
+    assert np.all(move.poses[1:, 3] == 1.0)  # forward, away from the wall
+    end = move.poses[-1]
+    assert not checker.collides(end[0], end[1], end[2])
+    assert path_is_free(move, grid, DEFAULT_PARAMS)
+
+
+def test_escape_gives_up_when_boxed_in() -> None:
+    grid = OccupancyGrid.empty(3.0, 3.0, 0.05, value=OCCUPIED, origin=Pose2D(-1.5, -1.5, 0.0))
+    assert escape_path(Pose2D(), grid, DEFAULT_PARAMS, 0.035) is None
+
+
+def test_straight_path_refuses_zero_length() -> None:
+    with pytest.raises(ValueError, match="non-zero"):
+        straight_path(Pose2D(), 0.0)
+    p = straight_path(Pose2D(1.0, 2.0, math.pi / 2), -0.5)
+    assert np.allclose(p.poses[-1, :2], [1.0, 1.5]) and np.all(p.poses[1:, 3] == -1.0)
