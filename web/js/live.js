@@ -1,4 +1,5 @@
-// Live robot state over the server's WebSocket (/api/ws?token=...), with reconnect and a REST fallback.
+// Live robot state over the server's WebSocket (/api/ws?token=...), with reconnect and a REST fallback;
+// the same socket pushes the missions whose status or step changed ("missions" messages).
 import { get, getToken, hooks } from "./api.js";
 
 export class Live {
@@ -6,12 +7,20 @@ export class Live {
     this.state = null;
     this.connected = false;
     this.listeners = new Set();
+    this.missionListeners = new Set();
     this.ws = null;
     this._retry = 500;
     this._stopped = true;
   }
 
   on(fn) { this.listeners.add(fn); if (this.state) fn(this.state); return () => this.listeners.delete(fn); }
+
+  /** ``fn(missions)`` for every pushed batch of changed missions (as GET /api/missions/{id}). */
+  onMissions(fn) { this.missionListeners.add(fn); return () => this.missionListeners.delete(fn); }
+
+  _emitMissions(list) {
+    for (const fn of this.missionListeners) { try { fn(list); } catch (e) { console.error(e); } }
+  }
 
   _emit() { for (const fn of this.listeners) { try { fn(this.state, this); } catch (e) { console.error(e); } } }
 
@@ -36,6 +45,7 @@ export class Live {
       try {
         const msg = JSON.parse(ev.data);
         if (msg.type === "state") { this.state = msg.state; this._emit(); }
+        else if (msg.type === "missions") this._emitMissions(msg.missions);
       } catch (e) { console.error("bad live message", e); }
     };
     ws.onclose = (ev) => {

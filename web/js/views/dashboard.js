@@ -7,6 +7,7 @@ import { act, badge, clear, fmt, h, stepLabel } from "../ui.js";
 let off = null;
 let view = null;
 let timer = 0;
+let offMissions = null;
 
 export function mount(el, ctx) {
   const kpis = h("div.grid.kpis#kpis");
@@ -16,8 +17,14 @@ export function mount(el, ctx) {
     type: "button",
     disabled: !ctx.can("operator"),
     title: ctx.can("operator") ? "clear drive faults and release the e-stop" : "needs the operator role",
-    onclick: (ev) => act(ev.currentTarget, () => post("/api/robot/reset"), "Faults cleared"),
-  }, "Clear faults");
+    onclick: (ev) => act(ev.currentTarget, () => post("/api/robot/reset"), "Faults cleared, e-stop released"),
+  }, "Reset e-stop / faults");
+  const ackBtn = h("button.btn#btn-ack-errors", {
+    type: "button",
+    disabled: !ctx.can("operator"),
+    title: ctx.can("operator") ? "acknowledge the listed errors (the e-stop stays as it is)" : "needs the operator role",
+    onclick: (ev) => act(ev.currentTarget, () => post("/api/robot/errors/clear"), "Errors acknowledged"),
+  }, "Acknowledge");
   const mapBox = h("div.mapbox", { style: { flex: "1", minHeight: "360px", border: "0" } });
   el.append(
     h("div.page-head", h("h2", "Dashboard"), h("span.spacer"), h("span.muted#dash-stamp")),
@@ -25,7 +32,7 @@ export function mount(el, ctx) {
     h("div.split", { style: { marginTop: "14px" } },
       h("div.card", { style: { padding: "0", display: "flex", overflow: "hidden" } }, mapBox),
       h("div.col",
-        h("div.card", h("div.row", h("h3", { style: { flex: 1, margin: 0 } }, "Errors"), clearBtn), errors),
+        h("div.card", h("div.row", h("h3", { style: { flex: 1, margin: 0 } }, "Errors"), ackBtn, clearBtn), errors),
         h("div.card", h("h3", "Current mission"), mission),
         h("div.card", h("h3", "System"), h("dl.kv#dash-system")),
         h("div.card", h("h3", "Recent missions"), h("table.list#dash-recent")))),
@@ -37,13 +44,22 @@ export function mount(el, ctx) {
   view.overlays.push(liveOverlay(view, () => ctx.live.state, () => map));
 
   let missionCache = null;
+  // the socket pushes mission changes; a read happens only for a mission not pushed yet, or while
+  // the socket is down (fallback)
   const refreshMission = async () => {
     const s = ctx.live.state;
     if (s?.mission?.id) {
-      try { missionCache = await get(`/api/missions/${s.mission.id}`); } catch { missionCache = null; }
+      if (!ctx.live.connected || missionCache?.id !== s.mission.id) {
+        try { missionCache = await get(`/api/missions/${s.mission.id}`); } catch { missionCache = null; }
+      }
     } else missionCache = null;
     renderMission(mission, missionCache);
   };
+  offMissions = ctx.live.onMissions((list) => {
+    const id = ctx.live.state?.mission?.id ?? missionCache?.id;
+    const m = list.find((x) => x.id === id);
+    if (m) { missionCache = ["running", "paused"].includes(m.status) ? m : null; renderMission(mission, missionCache); }
+  });
   let tick = 0;
   const refreshSlow = async () => {
     try {
@@ -66,6 +82,8 @@ export function mount(el, ctx) {
 
 export function unmount() {
   if (off) off();
+  if (offMissions) offMissions();
+  offMissions = null;
   clearInterval(timer);
   if (view) view.destroy();
   off = view = null;
@@ -89,8 +107,7 @@ function renderKpis(el, s) {
     kpi("kpi-nav", "Navigation", nav.state || "—", nav.reason || (nav.goal ? `goal (${fmt.num(nav.goal.x)}, ${fmt.num(nav.goal.y)})` : "no goal")),
     kpi("kpi-drives", "Drives", s.drives_ok ? "OK" : (s.available === false ? "Offline" : "Fault"),
       `${s.homed ? "steering homed" : "steering not homed"}${s.estop ? " · e-stop" : ""}`),
-    kpi("kpi-battery", "Battery", s.battery_percent !== undefined ? fmt.pct(s.battery_percent / 100) : "n/a",
-      s.battery_percent !== undefined ? "" : "not reported by this robot"),
+    batteryKpi(s.battery_state),
     kpi("kpi-mission", "Mission", s.mission ? `#${s.mission.id}` : "Idle",
       s.mission ? `step ${s.mission.step + 1} · ${s.mission.status}` : "no mission running"),
     kpi("kpi-speed", "Speed", s.velocity ? `${s.velocity.v.toFixed(2)} m/s` : "—",
@@ -98,10 +115,22 @@ function renderKpis(el, s) {
   );
 }
 
+function batteryKpi(b) {
+  const charge = b?.battery_charge;
+  if (charge === null || charge === undefined) return kpi("kpi-battery", "Battery", "n/a", "not reported by this robot");
+  return kpi("kpi-battery", "Battery", `${charge.toFixed(0)} %`, b.charging ? "charging" : "discharging", "", charge / 100);
+}
+
 function renderErrors(el, s) {
   const errs = s?.errors || [];
-  if (!errs.length) { clear(el, h("li.muted", "✓ no errors")); return; }
-  clear(el, errs.map((e) => h("li", badge(e.level, e.level), h("div", h("b", e.code), h("div.muted", e.message)))));
+  const acked = s?.acknowledged_errors || [];
+  const since = (e) => (e.since ? `since ${fmt.time(e.since)}` : "");
+  const note = acked.length ? h("li.muted#errors-acked", `${acked.length} acknowledged: ${acked.map((e) => e.code).join(", ")}`) : null;
+  if (!errs.length) { clear(el, h("li.muted", "✓ no errors"), note); return; }
+  clear(el, errs.map((e) => h("li", { dataset: { code: e.code, acknowledged: String(!!e.acknowledged) } },
+    badge(e.level, e.level),
+    h("div", h("b", e.code), e.acknowledged ? h("span.muted", " (acknowledged)") : null,
+      h("div.muted", e.message), h("div.muted.since", { style: { fontSize: "11.5px" } }, since(e))))), note);
 }
 
 function renderMission(el, m) {

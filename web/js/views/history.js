@@ -8,14 +8,10 @@ let view = null;
 let timer = 0;
 let selected = null;
 
-async function mapOfVersion(ctx, versionId) {
-  const maps = await get("/api/maps");
-  for (const m of maps) {
-    const versions = await get(`/api/maps/${encodeURIComponent(m.name)}/versions`);
-    const v = versions.find((x) => x.id === versionId);
-    if (v) return { name: m.name, version: v.version, grid: await ctx.grid(m.name, v.version) };
-  }
-  return null;
+/** The map version a run ran on (the run names it), decoded for drawing. */
+async function mapOfRun(ctx, run) {
+  if (!run.map) return null;
+  return { name: run.map.name, version: run.map.version, grid: await ctx.grid(run.map.name, run.map.version) };
 }
 
 export function mount(el, ctx) {
@@ -53,7 +49,7 @@ export function mount(el, ctx) {
     try {
       run = await get(`/api/runs/${id}`);
     } catch (e) { toast(e.message, "bad"); return; }
-    const map = run.map_version_id ? await mapOfVersion(ctx, run.map_version_id).catch(() => null) : null;
+    const map = await mapOfRun(ctx, run).catch(() => null);
     if (map) mv.setGrid(map.grid);
     runMap = map;
     const pts = [...run.trajectory.estimate, ...run.trajectory.truth];

@@ -4,6 +4,7 @@ import { get, post } from "../api.js";
 import { act, badge, clear, fmt, h, stepLabel, toast } from "../ui.js";
 
 let timer = 0;
+let offMissions = null;
 const draft = { name: "", steps: [] }; // kept across visits to the view
 
 const STEP_DEFAULTS = {
@@ -105,9 +106,25 @@ export function mount(el, ctx) {
     refresh();
   }
 
+  let shown = [];
   async function refresh() {
     let list;
-    try { list = await get("/api/missions?limit=25"); } catch (e) { clear(queue, h("div.empty", e.message)); return; }
+    try { list = await get("/api/missions?limit=25"); } catch (e) {
+      if (!shown.length) clear(queue, h("div.empty", e.message)); // else keep the cards (pushes update them)
+      return;
+    }
+    render(list);
+  }
+
+  /** Missions pushed by the live socket replace their cards (new ones go on top). */
+  function merge(changed) {
+    const byId = new Map(shown.map((m) => [m.id, m]));
+    for (const m of changed) byId.set(m.id, m);
+    render([...byId.values()].sort((a, b) => b.id - a.id).slice(0, 25));
+  }
+
+  function render(list) {
+    shown = list;
     const held = ctx.live.state?.queue_held;
     const waiting = list.some((m) => m.status === "queued");
     clear(queue,
@@ -148,7 +165,10 @@ export function mount(el, ctx) {
 
   renderComposer();
   refresh();
-  timer = setInterval(refresh, 1000);
+  offMissions = ctx.live.onMissions(merge);
+  // the socket pushes every change; polling is the fallback while it is down (and a slow resync)
+  let tick = 0;
+  timer = setInterval(() => { if (!ctx.live.connected || ++tick % 10 === 0) refresh(); }, 1000);
 }
 
 const BAR = { succeeded: "#1a9a5a", failed: "#d0342c", canceled: "#adb5bd", paused: "#d48806" };
@@ -165,4 +185,8 @@ function repeatStep(s) {
   }
 }
 
-export function unmount() { clearInterval(timer); }
+export function unmount() {
+  clearInterval(timer);
+  if (offMissions) offMissions();
+  offMissions = null;
+}

@@ -1,0 +1,166 @@
+"""The console's battery tile, error acknowledgement, missions pushed over the live socket and the
+run's map in history: headless Chromium (Playwright) against a real uvicorn server on loopback with
+the test-only fake robot process (tests/fake_robot.py), so these checks need no navigation stack.
+What the robot and server did is read from the server, not from the page."""
+
+from __future__ import annotations
+
+import socket
+import threading
+from pathlib import Path
+
+import httpx
+import pytest
+import uvicorn
+from console_support import CHROMIUM, CHROMIUM_ARGS
+from server_support import ADMIN, FAKE_TARGET, auth, make_map, wait_until
+
+from server.app import create_app
+from server.settings import Settings
+from server.station import Station
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def srv(tmp_path_factory):
+    d = tmp_path_factory.mktemp("console_followups")
+    port = free_port()
+    s = Settings(
+        data_dir=d / "data",
+        map=make_map(d),
+        viser_port=0,
+        admin_token=ADMIN,
+        sim_speed=20.0,
+        restart_delay_s=0.2,
+        port=port,
+    )
+    station = Station(s, robot_target=FAKE_TARGET)
+    server = uvicorn.Server(
+        uvicorn.Config(create_app(station), host="127.0.0.1", port=port, log_level="warning")
+    )
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    wait_until(lambda: server.started, timeout=30, what="uvicorn started")
+    station.supervisor.wait_for_state(timeout=60)
+    url = f"http://127.0.0.1:{port}"
+    client = httpx.Client(base_url=url, headers=auth(), timeout=30)
+    yield url, client
+    client.close()
+    server.should_exit = True
+    thread.join(30)
+
+
+@pytest.fixture(scope="module")
+def page(srv):
+    url, _ = srv
+    with playwright_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        ctx = b.new_context(viewport={"width": 1440, "height": 900})
+        pg = ctx.new_page()
+        pg.errors = []
+        pg.on("pageerror", lambda e: pg.errors.append(str(e)))
+        pg.goto(url + "/")
+        pg.fill("#signin-token", ADMIN)
+        pg.click("#signin-submit")
+        pg.wait_for_selector("#shell:not([hidden])")
+        yield pg
+        ctx.close()
+        b.close()
+
+
+def goto(page, url: str, view: str) -> None:
+    page.goto(f"{url}/#/{view}")
+    page.wait_for_selector(f"#view[data-view='{view}']")
+
+
+def state(client) -> dict:
+    return client.get("/api/robot/state").json()
+
+
+def test_dashboard_shows_the_battery(page, srv):
+    url, client = srv
+    goto(page, url, "dashboard")
+    page.wait_for_selector("#kpi-battery .value")
+    charge = state(client)["battery_state"]["battery_charge"]  # idle: it does not drain
+    assert charge is not None
+    wait_until(
+        lambda: page.text_content("#kpi-battery .value").strip() == f"{charge:.0f} %",
+        timeout=10,
+        what="battery tile",
+    )
+    assert "discharging" in page.text_content("#kpi-battery .sub")
+
+
+def test_acknowledge_errors_keeps_the_estop(page, srv):
+    url, client = srv
+    goto(page, url, "dashboard")
+    assert client.post("/api/robot/estop").status_code == 200
+    page.wait_for_selector("#errors li[data-code='estop_active']", timeout=10000)
+    assert "since" in page.text_content("#errors li[data-code='estop_active'] .since")
+    page.click("#btn-ack-errors")
+    wait_until(
+        lambda: "estop_active" in [e["code"] for e in state(client)["acknowledged_errors"]],
+        timeout=10,
+        what="acknowledged on the server",
+    )
+    assert state(client)["estop"] is True
+    page.wait_for_selector("#errors-acked", timeout=10000)
+    assert page.locator("#errors li[data-code='estop_active']").count() == 0
+    page.click("#btn-clear-errors")  # the reset button releases the e-stop
+    wait_until(lambda: not state(client)["estop"], timeout=10, what="e-stop released")
+    assert not page.errors, page.errors
+
+
+def test_missions_view_follows_pushes_without_polling(page, srv):
+    url, client = srv
+    goto(page, url, "missions")
+    first = client.post("/api/missions", json={"steps": [{"type": "wait", "seconds": 1}]}).json()["id"]
+    done = f"#mission-list .mission[data-id='{first}'][data-status='succeeded']"
+    page.wait_for_selector(done, timeout=15000)
+    # from now on the queue cannot be read by REST: only the socket's pushes can update the page
+    page.route("**/api/missions?limit=25", lambda route: route.abort())
+    try:
+        blocked = page.evaluate(
+            "fetch('/api/missions?limit=25', {headers: {Authorization: 'Bearer ' + arguments[0]}})"
+            ".then(() => false, () => true)".replace("arguments[0]", repr(ADMIN))
+        )
+        assert blocked, "the route does not block the queue's REST read"
+        r = client.post(
+            "/api/missions",
+            json={"steps": [{"type": "navigate", "station": "bay_1"}, {"type": "wait", "seconds": 20}]},
+        )
+        mid = r.json()["id"]
+        card = f"#mission-list .mission[data-id='{mid}']"
+        page.wait_for_selector(f"{card}[data-status='running'] li[data-status='running']", timeout=15000)
+        page.wait_for_selector(f"{card}[data-status='succeeded']", timeout=20000)
+        assert page.locator(f"{card} li[data-status='succeeded']").count() == 2
+    finally:
+        page.unroute("**/api/missions?limit=25")
+    assert client.get(f"/api/missions/{mid}").json()["status"] == "succeeded"
+
+
+def test_history_uses_the_runs_map(page, srv):
+    url, client = srv
+    run_id = client.get("/api/runs?limit=1").json()[0]["id"]
+    run_map = client.get(f"/api/runs/{run_id}").json()["map"]
+    version_reads: list[str] = []
+    page.on("request", lambda r: "/versions" in r.url and version_reads.append(r.url))
+    goto(page, url, "history")
+    page.wait_for_selector(f"#runs-table tr[data-id='{run_id}']")
+    page.click(f"#runs-table tr[data-id='{run_id}']")
+    wait_until(
+        lambda: f"{run_map['name']} v{run_map['version']}" in (page.text_content("#run-detail") or ""),
+        timeout=10,
+        what="the run's map in the detail",
+    )
+    page.wait_for_function("document.querySelector('#view .mapbox').mapView.grid != null", timeout=10000)
+    assert version_reads == []  # no scan over every map's versions
+    assert not page.errors, page.errors
