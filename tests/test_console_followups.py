@@ -12,7 +12,7 @@ from pathlib import Path
 import httpx
 import pytest
 import uvicorn
-from console_support import CHROMIUM, CHROMIUM_ARGS
+from console_support import CHROMIUM, CHROMIUM_ARGS, shot
 from server_support import ADMIN, FAKE_TARGET, auth, make_map, wait_until
 
 from server.app import create_app
@@ -105,6 +105,7 @@ def test_acknowledge_errors_keeps_the_estop(page, srv):
     assert client.post("/api/robot/estop").status_code == 200
     page.wait_for_selector("#errors li[data-code='estop_active']", timeout=10000)
     assert "since" in page.text_content("#errors li[data-code='estop_active'] .since")
+    shot(page, "20_dashboard_errors_battery")
     page.click("#btn-ack-errors")
     wait_until(
         lambda: "estop_active" in [e["code"] for e in state(client)["acknowledged_errors"]],

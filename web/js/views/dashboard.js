@@ -13,13 +13,13 @@ export function mount(el, ctx) {
   const kpis = h("div.grid.kpis#kpis");
   const errors = h("ul.errors#errors");
   const mission = h("div#dash-mission");
-  const clearBtn = h("button.btn#btn-clear-errors", {
+  const clearBtn = h("button.btn.small#btn-clear-errors", {
     type: "button",
     disabled: !ctx.can("operator"),
     title: ctx.can("operator") ? "clear drive faults and release the e-stop" : "needs the operator role",
     onclick: (ev) => act(ev.currentTarget, () => post("/api/robot/reset"), "Faults cleared, e-stop released"),
-  }, "Reset e-stop / faults");
-  const ackBtn = h("button.btn#btn-ack-errors", {
+  }, "Reset e-stop");
+  const ackBtn = h("button.btn.small#btn-ack-errors", {
     type: "button",
     disabled: !ctx.can("operator"),
     title: ctx.can("operator") ? "acknowledge the listed errors (the e-stop stays as it is)" : "needs the operator role",
@@ -130,7 +130,7 @@ function renderErrors(el, s) {
   clear(el, errs.map((e) => h("li", { dataset: { code: e.code, acknowledged: String(!!e.acknowledged) } },
     badge(e.level, e.level),
     h("div", h("b", e.code), e.acknowledged ? h("span.muted", " (acknowledged)") : null,
-      h("div.muted", e.message), h("div.muted.since", { style: { fontSize: "11.5px" } }, since(e))))), note);
+      h("div.muted", { style: { overflowWrap: "anywhere" } }, e.message), h("div.muted.since", { style: { fontSize: "11.5px" } }, since(e))))), note);
 }
 
 function renderMission(el, m) {
