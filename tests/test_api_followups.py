@@ -4,6 +4,7 @@ the WebSocket's mission pushes and revoked-token close: over real HTTP and a rea
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
 import socket
@@ -87,6 +88,16 @@ def test_battery_state_is_reported_and_drains_while_driving(srv):
     assert m["status"] == "succeeded"
     after = state(client)["battery_state"]
     assert after["battery_charge"] < before["battery_charge"]
+
+
+def test_battery_not_measured_is_null(srv, monkeypatch):
+    station, _, _ = srv
+    s0 = station.supervisor.latest()
+    blank = dataclasses.replace(s0, battery_charge=None, charging=False)  # the interface's defaults
+    monkeypatch.setattr(station.supervisor, "latest", lambda: blank)
+    assert station.state_dict()["battery_state"] == {"battery_charge": None, "charging": False}
+    monkeypatch.setattr(station.supervisor, "latest", lambda: dataclasses.replace(s0, charging=True))
+    assert station.state_dict()["battery_state"]["charging"] is True
 
 
 # --- the run's map ------------------------------------------------------------------------------
