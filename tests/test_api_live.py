@@ -125,7 +125,7 @@ def test_set_pose_then_two_step_mission_succeeds_and_is_recorded(live):
     )
     assert r.status_code == 201, r.text
     m = wait_mission(client, r.json()["id"])
-    assert m["status"] == "succeeded", m
+    assert m["status"] == "succeeded", (m.get("reason"), m.get("steps"), state(client).get("errors"))
     s = state(client)
     # measured against the simulator's ground truth: the tolerance plus the localization error
     assert dist(s["sim_truth"], stations["bay_2"]) < 0.10 + 0.05, s["sim_truth"]

@@ -91,7 +91,8 @@ def test_zone_grows_with_speed(mon):
 
 def test_only_the_direction_of_travel_matters(mon):
     rear = Pose2D(-0.80, 0.0, math.pi)  # a sensor looking backwards
-    close = scan_with(cluster(-0.85 - 0.04, 0.0), mount=rear)
+    inside = mon.config.stop_margin_m - 0.01  # within the stop margin, whatever its setting
+    close = scan_with(cluster(-0.85 - inside, 0.0), mount=rear)
     assert mon.limit(0.5, 0.0, close, 10.0).action == "none"  # driving away from it
     assert mon.limit(-0.3, 0.0, close, 10.0) == (0.0, 0.0, "stop")  # reversing into it
     near = scan_with(cluster(-0.85 - 0.10, 0.0), mount=rear)
@@ -111,8 +112,9 @@ def test_pivot_sweeps_the_rear_corners(mon):
 
 
 def test_a_single_spurious_return_is_ignored(mon):
-    assert mon.limit(0.3, 0.0, scan_with([(0.75, 0.2)]), 10.0).action == "none"
-    assert mon.limit(0.3, 0.0, scan_with(cluster(0.75, 0.2)), 10.0).action == "stop"
+    x = 0.70 + mon.config.stop_margin_m - 0.01  # ahead of the tine tip, within the stop margin
+    assert mon.limit(0.3, 0.0, scan_with([(x, 0.2)]), 10.0).action == "none"
+    assert mon.limit(0.3, 0.0, scan_with(cluster(x, 0.2)), 10.0).action == "stop"
 
 
 def test_reversing_blind_is_capped(mon):
@@ -186,7 +188,8 @@ def test_closed_loop_stops_for_an_object_not_on_the_map():
 
 def test_the_gap_between_the_tines_is_not_the_footprint(mon):
     """A post between the fork tines (a pallet's middle block) is 0.6 m from the chassis face."""
-    between = scan_with(cluster(0.75, 0.0))
-    on_tine = scan_with(cluster(0.75, 0.2))
+    x = 0.70 + mon.config.stop_margin_m - 0.01  # within the stop margin of the tine tips
+    between = scan_with(cluster(x, 0.0))
+    on_tine = scan_with(cluster(x, 0.2))
     assert mon.limit(0.2, 0.0, on_tine, 10.0).action == "stop"
     assert mon.limit(0.2, 0.0, between, 10.0).action != "stop"

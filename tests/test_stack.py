@@ -213,3 +213,31 @@ def test_canopen_backend_homes_drives_and_stops_on_estop(room):
     s = stack.state()
     assert s.estop and abs(s.v) < 0.01
     stack.close()
+
+
+
+def test_localized_judged_by_the_heaviest_cluster_not_the_whole_cloud():
+    """Random particles injected by augmented MCL widen the cloud but not the robot's uncertainty."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from robot.nav.amcl_sampling import best_cluster_estimate, weighted_mean_and_cov
+    from robot.runtime.stack import is_localized
+
+    rng = np.random.default_rng(3)
+    w = np.full(1000, 1e-3)
+
+    def estimate(cloud):  # the fields is_localized reads, computed as Amcl computes them
+        _, cluster_cov, share = best_cluster_estimate(cloud, w, 0.5, np.radians(10))
+        return SimpleNamespace(covariance=weighted_mean_and_cov(cloud, w)[1],
+                               cluster_covariance=cluster_cov, cluster_weight=share)
+
+    tight = np.column_stack([rng.normal(5, 0.02, 950), rng.normal(5, 0.02, 950), rng.normal(0, 0.01, 950)])
+    stray = np.column_stack([rng.uniform(0, 10, 50), rng.uniform(0, 10, 50), rng.uniform(-3, 3, 50)])
+    tracking = estimate(np.vstack([tight, stray]))
+    assert np.sqrt(tracking.covariance[0, 0] + tracking.covariance[1, 1]) > 0.5  # whole cloud: wide
+    assert is_localized(tracking)
+    lost = estimate(np.column_stack([rng.uniform(0, 10, 1000), rng.uniform(0, 10, 1000),
+                                     rng.uniform(-3, 3, 1000)]))
+    assert not is_localized(lost)

@@ -151,6 +151,7 @@ class AmclEstimate:
     filter_updated: bool  # False: no filter step this scan (not moved enough), pose carried by odometry
     random_fraction: float = 0.0  # share of the last resampled set drawn uniformly (augmented MCL)
     cluster_weight: float = 1.0  # weight share of the cluster the pose comes from
+    cluster_covariance: np.ndarray | None = None  # 3x3 of the heaviest cluster alone (never the cloud's)
 
 
 class Amcl:
@@ -185,6 +186,7 @@ class Amcl:
         self._score = 0.0
         self._random_fraction = 0.0
         self._cluster_weight = 1.0
+        self._cluster_covariance = np.zeros((3, 3))
         self._pose = Pose2D()
         self._likelihood_power_used = self.config.likelihood_power
         self._global_pending = False
@@ -275,7 +277,7 @@ class Amcl:
         self._force_update = True
         self._global_pending = False
         self._w_slow = self._w_fast = 0.0
-        self._pose, self._covariance = pose, cov
+        self._pose, self._covariance, self._cluster_covariance = pose, cov, cov
         self._score, self._random_fraction, self._cluster_weight = 0.0, 0.0, 1.0
         if self._odom_at_update is not None:
             self.map_to_odom = pose.compose(self._odom_at_update.inverse())
@@ -328,6 +330,7 @@ class Amcl:
             filter_updated=updated,
             random_fraction=self._random_fraction,
             cluster_weight=self._cluster_weight,
+            cluster_covariance=self._cluster_covariance.copy(),
         )
         self.last_estimate = est
         return est
@@ -431,12 +434,14 @@ class Amcl:
         c = self.config
         if c.estimate_from == "best_cluster":
             mean, cov, share = best_cluster_estimate(self.particles, w, c.kld_bin_xy, c.kld_bin_yaw)
+            self._cluster_covariance = cov
             if share < c.ambiguous_cluster_share:
                 # Several hypotheses: the pose is the heaviest one's, but the covariance is the whole
                 # cloud's, so nobody mistakes a tight but uncertain cluster for a localized robot.
                 cov = weighted_mean_and_cov(self.particles, w)[1]
         else:
             (mean, cov), share = weighted_mean_and_cov(self.particles, w), 1.0
+            self._cluster_covariance = cov
         self._cluster_weight = share
         return Pose2D(float(mean[0]), float(mean[1]), wrap_angle(float(mean[2]))), cov
 

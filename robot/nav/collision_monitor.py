@@ -57,7 +57,8 @@ class Limit(NamedTuple):
 
 @dataclass(frozen=True)
 class CollisionMonitorConfig:
-    stop_margin_m: float = 0.05  # around the footprint, at any speed
+    # around the footprint at any speed: under the 90 cm door's 14 cm a side, over the laser noise
+    stop_margin_m: float = 0.03
     slow_margin_m: float = 0.25
     reaction_time_s: float = 0.25  # scan age + control period + drive latency
     decel_mps2: float = 0.5  # braking the monitor may count on (the robot's planned deceleration)

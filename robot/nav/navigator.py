@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from robot.footprint import circumscribed_radius
 from robot.geometry import Pose2D, wrap_angle
 from robot.grid import OccupancyGrid
 from robot.messages import LaserScan
@@ -70,6 +71,11 @@ class NavigatorConfig:
     monitor_stop_abort_s: float = 8.0  # collision monitor holding the robot this long: recover
     max_fine_attempts: int = 2
     wall_halo_cells: int = 1  # scan marks this close to a mapped wall are ignored (0: keep all)
+    # Plans keep this much more room from obstacles the map does not know than the planner's own
+    # check does, so the collision monitor's stop zone (5 cm around the footprint) does not halt
+    # the robot on a plan that brushes a box; 0 turns it off. Marks near the robot stay as they are
+    # so it can always plan its way off an obstacle it already stands close to.
+    unmapped_clearance_m: float = 0.10
     xy_tolerance_m: float = DEFAULT_PARAMS.goal_xy_tolerance_m
     yaw_tolerance_rad: float = DEFAULT_PARAMS.goal_yaw_tolerance_rad
 
@@ -468,9 +474,32 @@ class Navigator:
 
     # --- planning worker -----------------------------------------------------------------------
     def _snapshot(self) -> _Snapshot:
-        """A copy of the costmap's lethal cells (unknown space counts as lethal for planning)."""
+        """A copy of the costmap's lethal cells (unknown space counts as lethal for planning),
+        with obstacles seen by the sensors (not on the map) grown by ``unmapped_clearance_m``."""
         lethal = np.array(self.world.lethal_mask(unknown_is_lethal=True), dtype=bool)
+        grown = self._grown_unmapped(lethal)
+        if grown is not None:
+            lethal |= grown
         return _Snapshot(lethal, self.grid.resolution, self.grid.origin)
+
+    def _grown_unmapped(self, lethal: np.ndarray) -> np.ndarray | None:
+        r = self.config.unmapped_clearance_m
+        marks = getattr(self.costmap, "obstacles", None)
+        if r <= 0 or marks is None or np.shape(marks) != lethal.shape:
+            return None
+        unmapped = lethal & np.asarray(marks, dtype=bool)
+        if not unmapped.any():
+            return None
+        from scipy.ndimage import distance_transform_edt
+
+        res = self.grid.resolution
+        grown = distance_transform_edt(~unmapped) * res <= r
+        if self._last_pose is not None:
+            near = circumscribed_radius(self.params) + r
+            col, row = self.grid.world_to_cell(self._last_pose.x, self._last_pose.y)
+            rr, cc = np.ogrid[: lethal.shape[0], : lethal.shape[1]]
+            grown &= (rr - row) ** 2 + (cc - col) ** 2 > (near / res) ** 2
+        return grown
 
     def _start_plan(self, now: float, pose: Pose2D, steering_rad: float) -> None:
         assert self.goal is not None

@@ -152,6 +152,13 @@ def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock)
         raise ValueError("the simulated drives live on python-can's virtual bus, not "
                          f"{config.can.interface!r}; set sim=False to use real drives")
     channel = f"{config.can.channel}.{os.getpid()}.{next(_channel_counter)}"
-    master_cfg = MasterConfig(bus=BusConfig("virtual", channel, config.can.bitrate))
+    # The drives count heartbeat time on the simulated clock; in real time sped up N times, the
+    # host's wall-clock tolerance would shrink N-fold (20 ms at 5x: homing then fails on a busy
+    # machine). Scale period and timeout so the wall-clock figures stay those of the real robot.
+    speed = max(1.0, config.sim_speed or 1.0)
+    base = MasterConfig()
+    master_cfg = MasterConfig(bus=BusConfig("virtual", channel, config.can.bitrate),
+                              heartbeat_period_s=base.heartbeat_period_s * speed,
+                              heartbeat_timeout_s=base.heartbeat_timeout_s * speed)
     drivetrain, drives = attach_can_drivetrain(sim, clock, channel=channel, home=True, config=master_cfg)
     return drivetrain, _Closer(drives.stop)

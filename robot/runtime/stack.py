@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,11 +30,28 @@ from robot.runtime import interface as ri
 from robot.runtime.config import RuntimeConfig
 from robot.sim.clock import Clock, SteppedClock
 
+if TYPE_CHECKING:
+    from robot.nav.amcl import AmclEstimate
+
 ScanSource = Callable[[], "LaserScan | None"]  # the newest scan not yet returned, or None
 
 DEFAULT_INITIAL_COV = np.diag([0.05**2, 0.05**2, 0.05**2])
 MAX_ERRORS = 20
 LOCALIZED_MAX_STD_M = 0.5
+LOCALIZED_MIN_CLUSTER_WEIGHT = 0.5
+
+
+def is_localized(est: AmclEstimate) -> bool:
+    """Localized while the heaviest particle cluster is tight and carries most of the weight.
+
+    The whole cloud's spread is the wrong measure while tracking: augmented MCL keeps injecting a
+    few random particles (they widen the cloud, not the robot's uncertainty), and judging by it
+    aborted good runs as "localization lost". A global localization or a kidnap leaves no tight
+    cluster holding most of the weight, so those still read as not localized.
+    """
+    cov = est.cluster_covariance if est.cluster_covariance is not None else est.covariance
+    spread = math.sqrt(max(float(cov[0, 0] + cov[1, 1]), 0.0))
+    return spread < LOCALIZED_MAX_STD_M and est.cluster_weight >= LOCALIZED_MIN_CLUSTER_WEIGHT
 ALIGN_STOP_RAD = math.radians(30.0)
 
 
@@ -220,10 +237,7 @@ class RobotStack:
         self._covariance = np.asarray(est.covariance, dtype=float)
         self._particles = getattr(est, "particles", None)
         self._score = float(getattr(est, "score", 0.0))
-        # Localized while the estimate's position spread stays below LOCALIZED_MAX_STD_M (a
-        # global localization starts spread over the whole map and becomes localized as it converges).
-        self._localized = bool(math.sqrt(max(self._covariance[0, 0] + self._covariance[1, 1], 0.0))
-                               < LOCALIZED_MAX_STD_M)
+        self._localized = is_localized(est)
 
     def _decide(self, now: float, scan: LaserScan | None, fb: DriveFeedback) -> WheelCommand | None:
         """The wheel set point of this cycle: None while e-stopped (nothing is commanded)."""

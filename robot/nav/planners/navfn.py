@@ -55,6 +55,17 @@ class NavfnConfig:
     max_expansions: int = 20_000_000
 
 
+_compiled = False
+
+
+def _compile_search() -> None:
+    """Run the numba A* once on a 2x2 grid so its compile time never counts against a plan's budget."""
+    global _compiled
+    if not _compiled:
+        astar(np.ones((2, 2)), 0, 0, 1, 1, 1.0, 1.0, 10)
+        _compiled = True
+
+
 @register("navfn")
 class NavfnPlanner:
     name = "navfn"
@@ -95,6 +106,7 @@ class NavfnPlanner:
              docking: bool = False, start_steering_rad: float = 0.0,
              clock: Callable[[], float] | None = None) -> PlanResult:
         check_request(start, goal, time_budget_s)
+        _compile_search()  # once per process, before the clock starts: compiling is not planning
         clock = clock or default_clock()
         t0 = clock()
         pmap = PlanningMap.from_any(world)
