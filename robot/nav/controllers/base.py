@@ -84,7 +84,9 @@ COMMON_DEFAULTS: dict[str, float] = {
     "off_path_m": 0.5,  # farther from the leg than this: stop and report off_path
     "docking_speed": 0.12,  # m/s on the last docking_zone_m of a docking goal
     "docking_zone_m": 1.0,
-    "safety_margin_m": 0.03,  # footprint clearance below this counts as a collision
+    # footprint clearance below this counts as a collision: half the outline sample spacing, and
+    # below the half cell the lattice planner keeps (3 cm made freshly certified plans "blocked")
+    "safety_margin_m": 0.02,
     "field_radius_m": 2.2,  # half-size of the local clearance field around the robot
     "outline_spacing_m": 0.04,  # footprint outline sample spacing for clearance checks
     "final_yaw_correction": 1.0,  # 1: pivot at the end when the yaw is off by more than half the tol
