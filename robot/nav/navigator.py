@@ -36,7 +36,7 @@ from robot.geometry import Pose2D, wrap_angle
 from robot.grid import OccupancyGrid
 from robot.messages import LaserScan
 from robot.nav.controllers import Controller, ControlOutput, make_controller
-from robot.nav.path import Path
+from robot.nav.path import FORWARD, Path
 from robot.nav.recovery import escape_path, fine_positioning_path, path_is_free
 from robot.params import DEFAULT_PARAMS, RobotParams
 
@@ -282,6 +282,24 @@ class Navigator:
     @property
     def replans(self) -> int:
         return self._replans
+
+    def warm_up(self, pose: Pose2D) -> None:
+        """Compile the planner's and controller's numba kernels and prepare the map, once, now.
+
+        In a fresh install the first plan otherwise compiles for seconds: inside the planning
+        budget ("planning took longer than 2 s"), and, in real time, holding the interpreter while
+        the drives wait for the host heartbeat. Call it before the drives are started.
+        """
+        prepare = getattr(self.planner, "prepare", None)
+        if callable(prepare):
+            prepare(self._snapshot())
+        else:
+            self.planner.plan(pose, pose, self._snapshot(), time_budget_s=30.0)
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        self.controller.set_path(np.array([[pose.x, pose.y, pose.yaw, FORWARD],
+                                           [pose.x + 0.3 * c, pose.y + 0.3 * s, pose.yaw, FORWARD]]))
+        self.controller.compute(pose, 0.0, 0.0, 0.0, self.world, 0.0)
+        self.controller.clear_path()
 
     # --- the cycle -----------------------------------------------------------------------------
     def update(self, now: float, pose_map: Pose2D, v: float, w: float, steering_rad: float,

@@ -111,6 +111,11 @@ class RobotStack:
         self.bundle: MapBundle = load_map(config.map_yaml)
         self._sim: Any = None  # simulation handle (truth probe, collision flag); None on hardware
         self.errors: list[ri.RobotError] = []
+        # Navigation first: its JIT warm-up must not run while the drives watch the heartbeat.
+        self._synchronous_planning = config.fast if clock is None else isinstance(clock, SteppedClock)
+        self._build_algorithms()
+        if self.navigator is not None:
+            self.navigator.warm_up(config.start_pose or self.bundle.station("start"))
         if config.sim and drivetrain is None:
             from robot.runtime.simbuild import build_simulation
 
@@ -127,7 +132,6 @@ class RobotStack:
         self.drivetrain = drivetrain
         self.scan_source: ScanSource = scan_source or (lambda: None)
         self.clock = clock
-        self._build_algorithms()
         self._estop = False
         self._teleop: _Teleop | None = None
         self._cmd_v = 0.0
@@ -177,7 +181,7 @@ class RobotStack:
         # not pass while planning); in real time it runs in the navigator's worker thread.
         return Navigator(self.params, self.bundle, planner=self.config.planner,
                          controller=self.config.controller,
-                         config=NavigatorConfig(synchronous=isinstance(self.clock, SteppedClock)),
+                         config=NavigatorConfig(synchronous=self._synchronous_planning),
                          collision_monitor=self.collision_monitor)
 
     def _make_collision_monitor(self) -> Any:
