@@ -52,7 +52,34 @@ def _approach(value: float, target: float, max_step: float) -> float:
     return value + min(max(target - value, -max_step), max_step)
 
 
-class TractionDriveModel:
+class _DriveState:
+    """Enable and quick-stop flags every simulated drive has; the DS402 layer above sets them.
+
+    Enabling a drive clears a quick stop; a quick stop holds until the drive is enabled again.
+    """
+
+    _enabled = False
+    _quick_stopped = False
+
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    @enabled.setter
+    def enabled(self, value: bool) -> None:
+        self._enabled = bool(value)
+        if value:
+            self._quick_stopped = False
+
+    @property
+    def quick_stopped(self) -> bool:
+        return self._quick_stopped
+
+    def quick_stop(self) -> None:
+        self._quick_stopped = True
+
+
+class TractionDriveModel(_DriveState):
     """DC motor, 46:1 gearbox and 0.0625 m wheel behind a velocity loop.
 
     The loop follows the motor-rpm set point with a first-order lag, an acceleration ramp and
@@ -76,28 +103,11 @@ class TractionDriveModel:
         self._rpm_per_mps = rpm_per_mps
 
     @property
-    def enabled(self) -> bool:
-        return self._enabled
-
-    @enabled.setter
-    def enabled(self, value: bool) -> None:
-        self._enabled = bool(value)
-        if value:
-            self._quick_stopped = False
-
-    @property
-    def quick_stopped(self) -> bool:
-        return self._quick_stopped
-
-    @property
     def set_point_rpm(self) -> float:
         return self._set_rpm
 
     def set_velocity_rpm(self, rpm: float) -> None:
         self._set_rpm = _check_finite("traction set point (rpm)", rpm)
-
-    def quick_stop(self) -> None:
-        self._quick_stopped = True
 
     def step(self, dt: float) -> None:
         _check_dt(dt)
@@ -141,7 +151,7 @@ class TractionDriveModel:
         return self._current
 
 
-class SteeringDriveModel:
+class SteeringDriveModel(_DriveState):
     """Steering motor with a relative encoder, two inductive end switches and mechanical stops.
 
     The encoder counts 0 at the (unknown) angle the wheel had at power-up. Position mode
@@ -182,20 +192,6 @@ class SteeringDriveModel:
 
     # --- configuration -------------------------------------------------------------------
     @property
-    def enabled(self) -> bool:
-        return self._enabled
-
-    @enabled.setter
-    def enabled(self, value: bool) -> None:
-        self._enabled = bool(value)
-        if value:
-            self._quick_stopped = False
-
-    @property
-    def quick_stopped(self) -> bool:
-        return self._quick_stopped
-
-    @property
     def mode(self) -> str:
         return self._mode
 
@@ -214,9 +210,6 @@ class SteeringDriveModel:
 
     def set_velocity_rpm(self, rpm: float) -> None:
         self._set_rpm = _check_finite("steering velocity (rpm)", rpm)
-
-    def quick_stop(self) -> None:
-        self._quick_stopped = True
 
     # --- dynamics ------------------------------------------------------------------------
     def _rpm_to_rad_s(self, rpm: float) -> float:
@@ -302,7 +295,7 @@ class SteeringDriveModel:
         return self._current
 
 
-class LiftDriveModel:
+class LiftDriveModel(_DriveState):
     """Linear lift axis in position mode: increments from the bottom of the stroke, speed-limited."""
 
     def __init__(self, params: RobotParams = DEFAULT_PARAMS, rng: np.random.Generator | None = None,
@@ -320,28 +313,11 @@ class LiftDriveModel:
         self._current = 0.0
 
     @property
-    def enabled(self) -> bool:
-        return self._enabled
-
-    @enabled.setter
-    def enabled(self, value: bool) -> None:
-        self._enabled = bool(value)
-        if value:
-            self._quick_stopped = False
-
-    @property
-    def quick_stopped(self) -> bool:
-        return self._quick_stopped
-
-    @property
     def target_increments(self) -> int:
         return self._target_inc
 
     def set_target_increments(self, inc: int) -> None:
         self._target_inc = int(inc)
-
-    def quick_stop(self) -> None:
-        self._quick_stopped = True
 
     def step(self, dt: float) -> None:
         _check_dt(dt)
