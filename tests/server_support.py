@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,8 @@ def auth(token: str = ADMIN) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
 
 
-__all__ = ["ADMIN", "FAKE_TARGET", "SyncASGIClient", "auth", "make_map", "np", "wait_until"]
+__all__ = ["ADMIN", "FAKE_TARGET", "SyncASGIClient", "auth", "free_port", "make_map", "np", "station_server",
+           "wait_until"]
 
 
 class SyncASGIClient:
@@ -81,3 +83,41 @@ class SyncASGIClient:
     def close(self) -> None:
         self._loop.run_until_complete(self._client.aclose())
         self._loop.close()
+
+
+def free_port() -> int:
+    """A loopback TCP port nobody listens on right now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def station_server(settings_kw: dict, robot_target: str | None = None):
+    """A real uvicorn server on loopback around a ``Station`` built from ``Settings(**settings_kw)``.
+
+    Yields ``(station, port)``; ``robot_target`` picks a test robot process (default: the real one).
+    """
+    import threading
+
+    import uvicorn
+
+    from server.app import create_app
+    from server.settings import Settings
+    from server.station import Station
+
+    port = free_port()
+    extra = {"robot_target": robot_target} if robot_target else {}
+    station = Station(Settings(port=port, **settings_kw), **extra)
+    config = uvicorn.Config(create_app(station), host="127.0.0.1", port=port, log_level="warning")
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        wait_until(lambda: server.started, timeout=30, what="uvicorn started")
+        yield station, port
+    finally:
+        server.should_exit = True
+        thread.join(30)

@@ -7,55 +7,27 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import json
-import socket
-import threading
 import time
 
 import httpx
 import pytest
-import uvicorn
-from server_support import ADMIN, FAKE_TARGET, auth, make_map, wait_until
+from server_support import ADMIN, FAKE_TARGET, auth, make_map, station_server, wait_until
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from server.app import create_app
 from server.errors import ErrorBook
-from server.settings import Settings
-from server.station import Station
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory):
     d = tmp_path_factory.mktemp("followups")
-    port = free_port()
-    s = Settings(
-        data_dir=d / "data",
-        map=make_map(d),
-        viser_port=0,
-        admin_token=ADMIN,
-        sim_speed=20.0,
-        restart_delay_s=0.2,
-        port=port,
-    )
-    station = Station(s, robot_target=FAKE_TARGET)
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(station), host="127.0.0.1", port=port, log_level="warning")
-    )
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    wait_until(lambda: server.started, timeout=30, what="uvicorn started")
-    station.supervisor.wait_for_state(timeout=60)
-    client = httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=auth(), timeout=30)
-    yield station, client, port
-    client.close()
-    server.should_exit = True
-    thread.join(30)
+    settings = {"data_dir": d / "data", "map": make_map(d), "viser_port": 0, "admin_token": ADMIN,
+                "sim_speed": 20.0, "restart_delay_s": 0.2}
+    with station_server(settings, FAKE_TARGET) as (station, port):
+        station.supervisor.wait_for_state(timeout=60)
+        client = httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=auth(), timeout=30)
+        yield station, client, port
+        client.close()
 
 
 def state(client, full: bool = False) -> dict:

@@ -12,61 +12,40 @@ import json
 import math
 import os
 import signal
-import socket
-import threading
 import time
 
 import httpx
 import pytest
-import uvicorn
-from server_support import ADMIN, auth, wait_until
+from server_support import ADMIN, auth, station_server, wait_until
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from server.app import create_app
-from server.settings import REPO_ROOT, Settings
-from server.station import Station
+from server.settings import REPO_ROOT
 
 SIM_SPEED = 5.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     d = tmp_path_factory.mktemp("live")
-    port = free_port()
-    s = Settings(
-        data_dir=d / "data",
-        map=REPO_ROOT / "maps" / "service_station.yaml",
-        viser_port=0,
-        admin_token=ADMIN,
-        sim_speed=SIM_SPEED,
-        backend="auto",  # CANopen drives on the virtual bus (real time x SIM_SPEED)
-        port=port,
-        restart_delay_s=0.5,
-    )
-    station = Station(s)
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(station), host="127.0.0.1", port=port, log_level="warning")
-    )
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    wait_until(lambda: server.started, timeout=30, what="uvicorn started")
-    client = httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=auth(), timeout=30)
-    wait_until(
-        lambda: client.get("/api/health").json()["state_age_s"] is not None,
-        timeout=120,
-        what="first robot state",
-    )
-    yield station, client, port
-    client.close()
-    server.should_exit = True
-    thread.join(30)
+    settings = {
+        "data_dir": d / "data",
+        "map": REPO_ROOT / "maps" / "service_station.yaml",
+        "viser_port": 0,
+        "admin_token": ADMIN,
+        "sim_speed": SIM_SPEED,
+        "backend": "auto",  # CANopen drives on the virtual bus (real time x SIM_SPEED)
+        "restart_delay_s": 0.5,
+    }
+    with station_server(settings) as (station, port):
+        client = httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=auth(), timeout=30)
+        wait_until(
+            lambda: client.get("/api/health").json()["state_age_s"] is not None,
+            timeout=120,
+            what="first robot state",
+        )
+        yield station, client, port
+        client.close()
 
 
 def state(client) -> dict:

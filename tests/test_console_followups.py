@@ -5,57 +5,28 @@ What the robot and server did is read from the server, not from the page."""
 
 from __future__ import annotations
 
-import socket
-import threading
 from pathlib import Path
 
 import httpx
 import pytest
-import uvicorn
 from console_support import CHROMIUM, CHROMIUM_ARGS, shot
-from server_support import ADMIN, FAKE_TARGET, auth, make_map, wait_until
-
-from server.app import create_app
-from server.settings import Settings
-from server.station import Station
+from server_support import ADMIN, FAKE_TARGET, auth, make_map, station_server, wait_until
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory):
     d = tmp_path_factory.mktemp("console_followups")
-    port = free_port()
-    s = Settings(
-        data_dir=d / "data",
-        map=make_map(d),
-        viser_port=0,
-        admin_token=ADMIN,
-        sim_speed=20.0,
-        restart_delay_s=0.2,
-        port=port,
-    )
-    station = Station(s, robot_target=FAKE_TARGET)
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(station), host="127.0.0.1", port=port, log_level="warning")
-    )
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    wait_until(lambda: server.started, timeout=30, what="uvicorn started")
-    station.supervisor.wait_for_state(timeout=60)
-    url = f"http://127.0.0.1:{port}"
-    client = httpx.Client(base_url=url, headers=auth(), timeout=30)
-    yield url, client
-    client.close()
-    server.should_exit = True
-    thread.join(30)
+    settings = {"data_dir": d / "data", "map": make_map(d), "viser_port": 0, "admin_token": ADMIN,
+                "sim_speed": 20.0, "restart_delay_s": 0.2}
+    with station_server(settings, FAKE_TARGET) as (station, port):
+        station.supervisor.wait_for_state(timeout=60)
+        url = f"http://127.0.0.1:{port}"
+        client = httpx.Client(base_url=url, headers=auth(), timeout=30)
+        yield url, client
+        client.close()
 
 
 @pytest.fixture(scope="module")
