@@ -136,6 +136,9 @@ class _Closer:
             fn()
 
 
+SIM_HEARTBEAT_TOLERANCE = 3.0  # see _can_drivetrain
+
+
 def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock) -> tuple[DriveTrain, Any]:
     """CANopen over python-can's virtual bus, with simulated controllers around the simulator's drives.
 
@@ -155,10 +158,13 @@ def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock)
     # The drives count heartbeat time on the simulated clock; in real time sped up N times, the
     # host's wall-clock tolerance would shrink N-fold (20 ms at 5x: homing then fails on a busy
     # machine). Scale period and timeout so the wall-clock figures stay those of the real robot.
+    # The simulated world also shares this host with the whole stack (no real-time scheduling),
+    # so its drives tolerate SIM_HEARTBEAT_TOLERANCE times the real robot's timeout; the real
+    # robot's figures (MasterConfig defaults) are what the CANopen tests check on a stepped clock.
     speed = max(1.0, config.sim_speed or 1.0)
     base = MasterConfig()
     master_cfg = MasterConfig(bus=BusConfig("virtual", channel, config.can.bitrate),
                               heartbeat_period_s=base.heartbeat_period_s * speed,
-                              heartbeat_timeout_s=base.heartbeat_timeout_s * speed)
+                              heartbeat_timeout_s=base.heartbeat_timeout_s * speed * SIM_HEARTBEAT_TOLERANCE)
     drivetrain, drives = attach_can_drivetrain(sim, clock, channel=channel, home=True, config=master_cfg)
     return drivetrain, _Closer(drives.stop)
