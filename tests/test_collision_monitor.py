@@ -139,7 +139,8 @@ def test_bad_input_is_refused(mon):
 
 
 # --- closed loop with the simulator ------------------------------------------------------
-def _drive_at(world: World, start: Pose2D, v_cmd: float, seconds: float, monitor: CollisionMonitor | None):
+def _drive_at(world: World, start: Pose2D, v_cmd: float, seconds: float, monitor: CollisionMonitor | None,
+              w_cmd: float = 0.0):
     sim = ForkliftSimulator(world, seed=4, start_pose=start, depth=False)
     drive = sim.make_direct_drivetrain()
     dt, t_ctrl, phi = 0.01, 0.0, 0.0
@@ -148,11 +149,11 @@ def _drive_at(world: World, start: Pose2D, v_cmd: float, seconds: float, monitor
     while sim.now() < seconds:
         if sim.now() >= t_ctrl - 1e-9:  # 20 Hz control
             t_ctrl += 0.05
-            cmd_v = v_cmd
+            cmd_v, cmd_w = v_cmd, w_cmd
             if monitor is not None:
-                cmd_v, _, action = monitor.limit(v_cmd, 0.0, sim.latest_scan("laser"), sim.now())
+                cmd_v, cmd_w, action = monitor.limit(v_cmd, w_cmd, sim.latest_scan("laser"), sim.now())
                 actions.append(str(action))
-            cmd = twist_to_limited_wheel(cmd_v, 0.0, sim.params, phi)
+            cmd = twist_to_limited_wheel(cmd_v, cmd_w, sim.params, phi)
             phi = cmd.steering_rad
             drive.command(cmd.speed_mps, cmd.steering_rad)
         sim.step(sim.now(), dt)
@@ -193,3 +194,37 @@ def test_the_gap_between_the_tines_is_not_the_footprint(mon):
     on_tine = scan_with(cluster(x, 0.2))
     assert mon.limit(0.2, 0.0, on_tine, 10.0).action == "stop"
     assert mon.limit(0.2, 0.0, between, 10.0).action != "stop"
+
+
+def test_standing_inside_the_margin_it_may_move_away_but_not_closer(mon):
+    """A box 1.5 cm beside the right tine (inside the 3 cm stop margin) — where the robot ends up
+    when a box the plan did not know appears next to it. Driving parallel to it, either way,
+    or turning away is allowed; turning towards it is not, nor is driving at the box."""
+    side = scan_with([(0.40, -0.265), (0.42, -0.265), (0.44, -0.265)])
+    for v, w in ((-0.15, 0.0), (0.15, 0.0), (-0.15, -1e-4), (0.1, 0.2)):
+        v2, w2, action = mon.limit(v, w, side, 10.0)
+        assert action != "stop" and v2 != 0.0, (v, w, action.reason)
+    v2, w2, action = mon.limit(0.1, -0.2, side, 10.0)  # tines swing right, into the box
+    assert (v2, w2, action) == (0.0, 0.0, "stop")
+    ahead = scan_with(cluster(0.715, -0.2))  # 1.5 cm in front of the right tine's tip
+    assert mon.limit(0.1, 0.0, ahead, 10.0)[2] == "stop"
+    assert mon.limit(-0.1, 0.0, ahead, 10.0)[2] != "stop"
+
+
+@pytest.mark.parametrize("w_cmd, may_move", [(0.0, True), (0.02, True), (-0.02, False)])
+def test_backing_away_along_a_box_inside_the_margin_but_not_into_it(w_cmd, may_move):
+    """Closed loop, reversing at creep speed with a box 2 cm beside the right tine (inside the
+    3 cm stop margin: where the robot stands when a box no plan knew appears next to it).
+    Straight back or turning the tines away it may go; turning them into the box (1.4 cm/s
+    sideways at the tips) it is held, although each cycle would close in only 0.7 mm: a
+    tolerance per cycle would let a slow robot creep into the box."""
+    box = Box(0.45, -0.37, 0.0, 0.6, 0.2)  # face at y = -0.27 from x = 0.15 to 0.75
+    world = World(_room(), [box])
+    start = Pose2D(0.0, 0.0, 0.0)
+    sim, actions = _drive_at(world, start, -0.05, 12.0, CollisionMonitor(), w_cmd=w_cmd)
+    assert not sim.ever_collided
+    travelled = sim.ground_truth().distance_to(start)
+    if may_move:
+        assert travelled > 0.3 and "stop" not in actions
+    else:
+        assert travelled < 0.05 and actions[-1] == "stop"

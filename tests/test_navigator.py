@@ -158,15 +158,38 @@ def test_door_challenge_90cm_at_an_acute_angle(controller: str) -> None:
     assert not run.sim.ever_collided
 
 
-def test_goal_behind_a_box_that_is_not_on_the_map() -> None:
-    """A 1.2 m wide box stands on the straight line to the goal but not on the map.
-
-    The first plan goes straight through it; the laser puts it in the costmap, the controller
-    stops short, the navigator replans around it and reaches the goal without touching it.
-    """
+def test_a_goal_given_before_the_first_scan_waits_for_it() -> None:
+    """Right after start-up no scan has reached the costmap yet: the navigator waits for one, so
+    the first plan already goes around the box the map does not have (no replan needed)."""
     grid = make_hall_grid(0.05)
     box = Box(3.2, 0.0, 0.0, 0.4, 1.2)
     run = Run(grid, Pose2D(0.0, 0.0, 0.0), obstacles=[box])
+    plans: list = []
+
+    def first_plan(r: Run) -> None:
+        if not plans and r.nav.global_path is not None:
+            plans.append(r.nav.global_path.poses)
+
+    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=90.0, hook=first_plan) == SUCCEEDED
+    assert not run.sim.ever_collided
+    first = plans[0]
+    beside = np.abs(first[:, 0] - 3.2) < 0.3
+    assert np.abs(first[beside, 1]).min() > 0.6  # around the box's end, not through it
+
+
+@pytest.mark.parametrize("controller", ["rpp", "dwa", "mppi"])
+def test_goal_behind_a_box_that_is_not_on_the_map(controller: str) -> None:
+    """A 1.2 m wide box stands on the straight line to the goal but not on the map.
+
+    The first plan is made blind (no wait for a scan) and goes straight through it; the laser
+    puts it in the costmap, the navigator sees the plan ahead blocked and replans around it
+    (DWA and MPPI would otherwise try to squeeze past on their own) and reaches the goal
+    without touching it.
+    """
+    grid = make_hall_grid(0.05)
+    box = Box(3.2, 0.0, 0.0, 0.4, 1.2)
+    run = Run(grid, Pose2D(0.0, 0.0, 0.0), obstacles=[box], controller=controller,
+              config=NavigatorConfig(synchronous=True, first_scan_wait_s=0.0))
     assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=90.0) == SUCCEEDED
     assert not run.sim.ever_collided
     assert run.nav.replans >= 1

@@ -94,6 +94,36 @@ def test_escape_moves_away_from_the_wall_it_hugs() -> None:
     assert path_is_free(move, grid, DEFAULT_PARAMS)
 
 
+@pytest.mark.parametrize("controller", ["rpp", "dwa", "mppi"])
+def test_escape_from_inside_the_margin_beside_a_box_and_the_controller_drives_it(controller) -> None:
+    """A box the plan did not know, its edge cells overlapping the right tine (as a 5 cm cell
+    does when the box is a few cm away): inside the controllers' 2 cm margin and in collision
+    for the planners. The escape move
+    may not demand the margin at the pose the robot already stands in (it would never exist),
+    only that no pose comes closer; each controller then drives it instead of calling it blocked."""
+    grid = room()
+    grid.fill_polygon(np.array([[0.45, -0.21], [0.75, -0.21], [0.75, -0.6], [0.45, -0.6]]), OCCUPIED)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    margin = 0.5 * grid.resolution + 0.01
+    checker = FootprintChecker(grid.occupied_mask(), grid.resolution, grid.origin, DEFAULT_PARAMS,
+                               margin_m=margin)
+    assert checker.collides(pose.x, pose.y, pose.yaw)
+    assert not path_is_free(straight_path(pose, -0.3), grid, DEFAULT_PARAMS)  # the start is inside 2 cm
+    move = escape_path(pose, grid, DEFAULT_PARAMS, margin)
+    assert move is not None
+    end = move.poses[-1]
+    assert not checker.collides(end[0], end[1], end[2])
+    ctrl = make_controller(controller)
+    ctrl.set_path(move, 0.1, math.radians(45.0))
+    out = None
+    for k in range(20):  # standing: the wheel may first turn to straight, then it drives back
+        out = ctrl.compute(pose, 0.0, 0.0, 0.0, grid, 0.05 * k)
+        assert not out.blocked, out.info
+        if out.wheel_speed != 0.0:
+            break
+    assert out is not None and out.wheel_speed < 0.0
+
+
 def test_escape_gives_up_when_boxed_in() -> None:
     grid = OccupancyGrid.empty(3.0, 3.0, 0.05, value=OCCUPIED, origin=Pose2D(-1.5, -1.5, 0.0))
     assert escape_path(Pose2D(), grid, DEFAULT_PARAMS, 0.035) is None

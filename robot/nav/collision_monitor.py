@@ -10,6 +10,8 @@ base_link) and the commanded twist (v, w), as Nav2's collision monitor does:
   reversing, a sector around base_link when pivoting. A scan point inside it means the robot
   could not stop in time at this speed: the command is scaled down (curvature kept) to the
   fastest of a few candidate speeds whose own stop zone is clear ("slow"), or zeroed ("stop").
+  A point the zone already covers where the robot stands blocks only motions that bring the
+  footprint closer to it, so the robot can always move away from what it has come close to.
 - Slow zone: the footprint grown by ``slow_margin_m``, swept further (``slow_horizon_s`` more):
   something there caps the speed at ``slow_speed_mps`` / ``slow_yaw_rate_rad_s`` ("slow").
 - Stale data: no scan, or the newest one older than ``scan_timeout_s``: stop ("stale_scan").
@@ -34,6 +36,11 @@ from robot.messages import LaserScan
 from robot.params import DEFAULT_PARAMS, RobotParams
 
 NONE, SLOW, STOP, STALE = "none", "slow", "stop", "stale_scan"
+APPROACH_SLOPE = 0.02
+"""A point already in the stop zone blocks a motion that brings the footprint closer to it by
+more than this per metre the footprint's rim travels: a straight move away that drifts by a
+hair of yaw passes; a move at more than about 1 deg towards the point does not. A fixed tolerance
+per cycle would instead let a slow robot creep into the point a little every cycle."""
 
 
 class MonitorAction(str):
@@ -127,8 +134,14 @@ class CollisionMonitor:
         return np.column_stack([x, y, th])
 
     def points_in_zone(self, points: np.ndarray, v: float, w: float, t0: float, t1: float,
-                       margin: float) -> np.ndarray:
-        """Which (N, 2) base_link points the footprint grown by ``margin`` sweeps over in (t0, t1]."""
+                       margin: float, approaching_only: bool = False) -> np.ndarray:
+        """Which (N, 2) base_link points the footprint grown by ``margin`` sweeps over in (t0, t1].
+
+        ``approaching_only``: a point the grown footprint already covers where the robot stands
+        counts only if the motion brings the footprint closer to it. Without that, a box the
+        robot has come to stand next to (within the margin) would forbid every motion, including
+        the one straight away from it.
+        """
         if len(points) == 0:
             return np.zeros(0, dtype=bool)
         poses = self._sweep_poses(v, w, t0, t1)
@@ -141,16 +154,28 @@ class CollisionMonitor:
         if len(near) == 0:
             return inside
         p = points[near]
+        gap = self._box_gap(p, poses)  # (P, K)
+        hit = gap <= margin
+        if approaching_only:
+            gap_now = self._box_gap(p, np.zeros((1, 3)))  # (P, 1)
+            travel = np.hypot(poses[:, 0], poses[:, 1]) + np.abs(poses[:, 2]) * self._rim
+            hit &= (gap_now > margin) | (gap < gap_now - APPROACH_SLOPE * travel[None, :] - 1e-9)
+        inside[near] = hit.any(axis=1)
+        return inside
+
+    def _box_gap(self, p: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """(P, K): how far each point lies outside the footprint at each pose, per axis of the
+        nearest part (the larger of the x and y overhangs: the zone's grown boxes are square)."""
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
         dx = p[:, None, 0] - poses[None, :, 0]
         dy = p[:, None, 1] - poses[None, :, 1]
         lx = c[None, :] * dx + s[None, :] * dy  # (P, K) in each sampled pose's frame
         ly = -s[None, :] * dx + c[None, :] * dy
-        hit = np.zeros(lx.shape, dtype=bool)
+        gap = np.full(lx.shape, np.inf)
         for x0, x1, y0, y1 in self._boxes:
-            hit |= (lx >= x0 - margin) & (lx <= x1 + margin) & (ly >= y0 - margin) & (ly <= y1 + margin)
-        inside[near] = hit.any(axis=1)
-        return inside
+            out = np.maximum(np.maximum(x0 - lx, lx - x1), np.maximum(y0 - ly, ly - y1))
+            gap = np.minimum(gap, np.maximum(out, 0.0))
+        return gap
 
     # --- the check -----------------------------------------------------------------------
     def limit(self, v: float, w: float, scan: LaserScan | Sequence[LaserScan] | None, now: float) -> Limit:
@@ -174,7 +199,8 @@ class CollisionMonitor:
         points = np.vstack([sc.points_in_base() for sc in scans])
 
         def stop_clear(sv: float, sw: float) -> tuple[bool, int]:
-            n = int(self.points_in_zone(points, sv, sw, 0.0, self.stop_time(sv, sw), c.stop_margin_m).sum())
+            n = int(self.points_in_zone(points, sv, sw, 0.0, self.stop_time(sv, sw), c.stop_margin_m,
+                                        approaching_only=True).sum())
             return n < c.min_points, n
 
         clear, n_stop = stop_clear(v, w)

@@ -35,6 +35,7 @@ from robot.footprint import circumscribed_radius
 from robot.geometry import Pose2D, wrap_angle
 from robot.grid import OccupancyGrid
 from robot.messages import LaserScan
+from robot.nav.collision import FootprintChecker
 from robot.nav.controllers import Controller, ControlOutput, make_controller
 from robot.nav.path import FORWARD, Path
 from robot.nav.recovery import escape_path, fine_positioning_path, path_is_free
@@ -76,6 +77,22 @@ class NavigatorConfig:
     # the robot on a plan that brushes a box; 0 turns it off. Marks near the robot stay as they are
     # so it can always plan its way off an obstacle it already stands close to.
     unmapped_clearance_m: float = 0.10
+    # A goal given before any scan has reached the costmap (right after start-up) waits this long
+    # for one before planning on the map alone: a plan made blind brushes the boxes the first
+    # scan would have shown, and the robot then has to back away from them (0: never wait).
+    first_scan_wait_s: float = 1.0
+    # The navigator's own manoeuvres (the escape/back-up move, fine positioning) are exact short
+    # paths of pivots and straights; this controller drives them whatever controller follows the
+    # plans ("" : that one). Sampling controllers optimise a cost over rollouts, not the
+    # geometry: on a 30 cm escape beside a box DWA swung the wheel between -62 and +80 deg for
+    # 15 s without moving; the path tracker drives such a path exactly.
+    maneuver_controller: str = "rpp"
+    # While following, every path_check_s the next path_check_ahead_m of the plan are checked
+    # against what the sensors have added since (with the unmapped clearance, as a new plan
+    # would be): a box that now stands on or beside the plan triggers a replan early, before a
+    # controller that leaves the path (DWA, MPPI) squeezes past it (0: no check).
+    path_check_s: float = 0.5
+    path_check_ahead_m: float = 4.0
     xy_tolerance_m: float = DEFAULT_PARAMS.goal_xy_tolerance_m
     yaw_tolerance_rad: float = DEFAULT_PARAMS.goal_yaw_tolerance_rad
 
@@ -85,6 +102,10 @@ class NavigatorConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"navigator config {name} must be a positive number, got {v!r}")
+        for name in ("first_scan_wait_s", "unmapped_clearance_m", "path_check_s", "path_check_ahead_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"navigator config {name} must be a number >= 0, got {v!r}")
         unknown = [r for r in self.recoveries if r not in ("clear", "backup", "wait")]
         if unknown or not self.recoveries:
             raise ValueError("recoveries must be a non-empty sequence of clear/backup/wait, "
@@ -194,6 +215,13 @@ class Navigator:
         if isinstance(controller, str):
             controller = make_controller(controller, params, **(controller_cfg or {}))
         self.controller: Controller = controller
+        name = self.config.maneuver_controller
+        if name and name != getattr(controller, "name", None):
+            self.maneuver_controller: Controller = make_controller(name, params)
+        else:
+            self.maneuver_controller = controller
+        self._driver: Controller = controller  # the one driving the current path
+        self._ahead_checker: FootprintChecker | None = None
         if costmap is None:
             from robot.nav.costmap import Costmap
 
@@ -230,14 +258,14 @@ class Navigator:
         self.goal = goal
         self.xy_tol, self.yaw_tol, self.docking = xy, yaw, bool(docking)
         self._global_path = None
-        self.controller.clear_path()
+        self._clear_paths()
         self._set_state(PLANNING, "")
         self._plan_wanted = True
 
     def cancel(self) -> None:
         if self._state not in TERMINAL:
             self._abandon_plan()
-            self.controller.clear_path()
+            self._clear_paths()
             self._set_state(CANCELED, "canceled")
 
     def pause(self) -> None:
@@ -273,7 +301,7 @@ class Navigator:
 
     @property
     def local_path(self) -> np.ndarray | None:
-        return self.controller.local_plan
+        return self._driver.local_plan
 
     @property
     def recoveries_used(self) -> int:
@@ -299,7 +327,12 @@ class Navigator:
         self.controller.set_path(np.array([[pose.x, pose.y, pose.yaw, FORWARD],
                                            [pose.x + 0.3 * c, pose.y + 0.3 * s, pose.yaw, FORWARD]]))
         self.controller.compute(pose, 0.0, 0.0, 0.0, self.world, 0.0)
-        self.controller.clear_path()
+        self._clear_paths()
+        if self.maneuver_controller is not self.controller:
+            turn = fine_positioning_path(pose, Pose2D(pose.x, pose.y, pose.yaw + 0.1))
+            self.maneuver_controller.set_path(turn)
+            self.maneuver_controller.compute(pose, 0.0, 0.0, 0.0, self.world, 0.0)
+            self.maneuver_controller.clear_path()
 
     # --- the cycle -----------------------------------------------------------------------------
     def update(self, now: float, pose_map: Pose2D, v: float, w: float, steering_rad: float,
@@ -348,6 +381,11 @@ class Navigator:
     # --- states --------------------------------------------------------------------------------
     def _planning(self, now: float, pose: Pose2D, steering_rad: float) -> NavOutput:
         assert self.goal is not None
+        if self._plan_wanted and not self._seen_scans and self.config.first_scan_wait_s > 0:
+            if self._scan_wait_since is None:
+                self._scan_wait_since = now
+            if now - self._scan_wait_since < self.config.first_scan_wait_s:
+                return self._zero(steering_rad, reason="waiting for the first scan")
         if self._plan_wanted:
             self._plan_wanted = False
             self._start_plan(now, pose, steering_rad)
@@ -374,7 +412,7 @@ class Navigator:
         if path is None:
             return self._plan_failed(now, why)
         self._global_path = path
-        self.controller.set_path(path, self.xy_tol, self.yaw_tol, self.docking)
+        self._drive(self.controller, path, self.xy_tol, self.yaw_tol, self.docking)
         self._set_state(FOLLOWING, "")
         self._mark_motion(now, pose)
         self._blocked_since = None
@@ -382,7 +420,11 @@ class Navigator:
 
     def _following(self, now: float, pose: Pose2D, v: float, w: float, steering_rad: float) -> NavOutput:
         assert self.goal is not None
-        out = self.controller.compute(pose, v, w, steering_rad, self.world, now)
+        if self._replans < self.config.max_replans and self._new_obstacle_ahead(now, pose):
+            self._replans += 1
+            self._request_replan(now)
+            return self._zero(steering_rad, reason="new obstacle on the path: replanning")
+        out = self._driver.compute(pose, v, w, steering_rad, self.world, now)
         if out.at_goal:
             return self._arrived(now, pose, steering_rad)
         if out.info.get("off_path"):
@@ -417,10 +459,17 @@ class Navigator:
             if elapsed >= self.config.wait_s:
                 return self._after_recovery(now, steering_rad)
             return self._zero(steering_rad, reason="recovering: wait")
-        # backup: follow a short straight reverse path with the controller
-        out = self.controller.compute(pose, v, w, steering_rad, self.world, now)
-        if out.at_goal or out.blocked or elapsed > self.config.recovery_timeout_s:
-            self.controller.clear_path()
+        # backup: the escape move, driven by the manoeuvre controller
+        out = self._driver.compute(pose, v, w, steering_rad, self.world, now)
+        if out.blocked:  # a cell at a box's surface flickers in and out of the costmap: not at once
+            if self._blocked_since is None:
+                self._blocked_since = now
+        else:
+            self._blocked_since = None
+        blocked = self._blocked_since is not None and now - self._blocked_since > self.config.blocked_replan_s
+        if out.at_goal or blocked or elapsed > self.config.recovery_timeout_s:
+            self._blocked_since = None
+            self._clear_paths()
             return self._after_recovery(now, steering_rad)
         return self._emit(out, now, reason="recovering: backup")
 
@@ -431,17 +480,17 @@ class Navigator:
         dyaw = abs(wrap_angle(self.goal.yaw - pose.yaw))
         info = {"xy_error": dxy, "yaw_error": dyaw}
         if dxy <= self.xy_tol and dyaw <= self.yaw_tol:
-            self.controller.clear_path()
+            self._clear_paths()
             self._set_state(SUCCEEDED, "")
             return self._zero(steering_rad, info=info)
         if self._fine_attempts < self.config.max_fine_attempts:
             self._fine_attempts += 1
             fine = fine_positioning_path(pose, self.goal)
             if path_is_free(fine, self.world, self.params):
-                self.controller.set_path(fine, self.xy_tol, self.yaw_tol, docking=True)
+                self._drive(self.maneuver_controller, fine, self.xy_tol, self.yaw_tol, docking=True)
                 self._mark_motion(now, pose)
                 return self._zero(steering_rad, reason="fine positioning", info=info)
-        self.controller.clear_path()
+        self._clear_paths()
         self._abort(f"{TOLERANCE}: {dxy * 100:.1f} cm, {math.degrees(dyaw):.1f} deg")
         return self._zero(steering_rad, info=info)
 
@@ -450,7 +499,7 @@ class Navigator:
 
     def _fail(self, now: float, reason: str, steering_rad: float) -> NavOutput:
         """Something went wrong: start the next recovery, or abort when they are used up."""
-        self.controller.clear_path()
+        self._clear_paths()
         if self._recoveries >= self.config.max_recoveries:
             self._abort(reason)
             return self._zero(steering_rad)
@@ -472,7 +521,7 @@ class Navigator:
                 move = escape_path(p, self._snapshot(), self.params, margin, self.config.backup_m)
             if move is None:
                 return self._after_recovery(now, steering_rad)
-            self.controller.set_path(move, 0.1, math.radians(45.0))
+            self._drive(self.maneuver_controller, move, 0.1, math.radians(45.0))
         return self._zero(steering_rad)
 
     def _after_recovery(self, now: float, steering_rad: float) -> NavOutput:
@@ -481,13 +530,13 @@ class Navigator:
 
     def _request_replan(self, now: float) -> None:
         self._abandon_plan()
-        self.controller.clear_path()
+        self._clear_paths()
         self._plan_wanted = True
         self._set_state(PLANNING, self._reason)
 
     def _abort(self, reason: str) -> None:
         self._abandon_plan()
-        self.controller.clear_path()
+        self._clear_paths()
         self._set_state(ABORTED, reason)
 
     # --- planning worker -----------------------------------------------------------------------
@@ -558,11 +607,69 @@ class Navigator:
         self._blocked_since: float | None = None
         self._monitor_stop_since: float | None = None
         self._lost_since: float | None = None
+        self._scan_wait_since: float | None = None
+        self._path_checked_t = -math.inf
+        self._path_i = 0
+        self._arc: np.ndarray | None = None
         self._motion_pose: Pose2D | None = None
         self._motion_t = 0.0
         self._last_pose: Pose2D | None = None
         self._paused_from = ""
         self.controller_steer_hint = 0.0
+
+    def _new_obstacle_ahead(self, now: float, pose: Pose2D) -> bool:
+        """Does the plan ahead now collide with obstacles the sensors found (see path_check_s)?"""
+        cfg = self.config
+        path = self._global_path
+        if cfg.path_check_s <= 0 or path is None or self._driver is not self.controller:
+            return False
+        if now - self._path_checked_t < cfg.path_check_s:
+            return False
+        self._path_checked_t = now
+        marks = getattr(self.costmap, "obstacles", None)
+        if marks is None or not np.any(marks):
+            return False  # the plan was certified against the map itself
+        ahead = self._path_ahead(path, pose)
+        if len(ahead) == 0:
+            return False
+        snap = self._snapshot()
+        if self._ahead_checker is None or self._ahead_checker.lethal.shape != snap.lethal.shape:
+            self._ahead_checker = FootprintChecker(snap.lethal, snap.resolution, snap.origin, self.params)
+        else:
+            self._ahead_checker = self._ahead_checker.updated(snap.lethal)
+        return self._ahead_checker.any_collision(ahead)
+
+    def _path_ahead(self, path: Path, pose: Pose2D) -> np.ndarray:
+        """The plan's poses from the robot's place on it to ``path_check_ahead_m`` beyond.
+
+        The place only moves forward (searched within a metre of the last one), so a path that
+        comes back past the same spot (a turning manoeuvre) is not confused with its later part.
+        """
+        poses = path.poses
+        if self._arc is None or len(self._arc) != len(poses):
+            steps = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
+            self._arc = np.concatenate([[0.0], np.cumsum(steps)])
+        arc = self._arc
+        i = min(self._path_i, len(poses) - 1)
+        j1 = int(np.searchsorted(arc, arc[i] + 1.0, side="right"))
+        window = poses[i:max(j1, i + 1)]
+        i += int(np.argmin(np.hypot(window[:, 0] - pose.x, window[:, 1] - pose.y)))
+        self._path_i = i
+        j = int(np.searchsorted(arc, arc[i] + self.config.path_check_ahead_m, side="right"))
+        return poses[i:j, :3]
+
+    def _drive(self, controller: Controller, path: Path, xy_tol: float, yaw_tol: float,
+               docking: bool = False) -> None:
+        """Hand ``path`` to ``controller``, which drives from now on (the other one stands)."""
+        self._clear_paths()
+        controller.set_path(path, xy_tol, yaw_tol, docking)
+        self._driver = controller
+        self._path_i, self._arc = 0, None
+
+    def _clear_paths(self) -> None:
+        self.controller.clear_path()
+        if self.maneuver_controller is not self.controller:
+            self.maneuver_controller.clear_path()
 
     def _set_state(self, state: str, reason: str) -> None:
         self._state = state

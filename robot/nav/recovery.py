@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from robot.geometry import Pose2D, wrap_angle
+from robot.geometry import Pose2D, wrap_angle, wrap_angles
 from robot.nav.controllers.clearance import ObstacleField, outline_points
 from robot.nav.path import FORWARD, PIVOT, REVERSE, Path
 from robot.params import RobotParams
@@ -72,11 +72,14 @@ def _add_pivot(rows: list[list[float]], x: float, y: float, yaw: float, turn: fl
         rows.append([x, y, wrap_angle(yaw + turn * k / n), PIVOT])
 
 
-def path_is_free(path: Path, obstacles: object, params: RobotParams, margin_m: float = 0.02) -> bool:
-    """Every pose of the path (pivots swept every 2 deg) keeps ``margin_m`` from lethal cells."""
+def path_clearance(path: Path, obstacles: object, params: RobotParams) -> np.ndarray | None:
+    """Footprint clearance (m, capped) at every pose of the path, pivots swept every 2 deg.
+
+    None when ``obstacles`` gives no lethal grid (nothing to collide with).
+    """
     field = ObstacleField.from_any(obstacles)
     if field is None:
-        return True
+        return None
     p = path.poses
     dense = [p[:1, :3]]
     for i in range(1, len(p)):
@@ -90,19 +93,59 @@ def path_is_free(path: Path, obstacles: object, params: RobotParams, margin_m: f
     poses = np.vstack(dense)
     cx, cy = float(poses[:, 0].mean()), float(poses[:, 1].mean())
     reach = float(np.hypot(poses[:, 0] - cx, poses[:, 1] - cy).max()) + 1.2
-    local = field.local(cx, cy, reach)
-    return bool(local.clearance(poses, outline_points(params)).min() >= margin_m)
+    return field.local(cx, cy, reach).clearance(poses, outline_points(params))
+
+
+def path_is_free(path: Path, obstacles: object, params: RobotParams, margin_m: float = 0.02) -> bool:
+    """Every pose of the path (pivots swept every 2 deg) keeps ``margin_m`` from lethal cells."""
+    clear = path_clearance(path, obstacles, params)
+    return clear is None or bool(clear.min() >= margin_m)
+
+
+def arc_path(start: Pose2D, distance_m: float, radius_m: float, spacing_m: float = 0.05) -> Path:
+    """Drive an arc of base_link: ``distance_m`` signed by gear, ``radius_m`` > 0 turns left."""
+    if not (math.isfinite(distance_m) and abs(distance_m) > 1e-6 and math.isfinite(radius_m)
+            and abs(radius_m) > 1e-6):
+        raise ValueError(f"arc needs a finite non-zero distance and radius, got {distance_m}, {radius_m}")
+    n = max(2, math.ceil(abs(distance_m) / spacing_m) + 1)
+    d = np.linspace(0.0, distance_m, n)
+    th = d / radius_m
+    lx, ly = radius_m * np.sin(th), radius_m * (1.0 - np.cos(th))
+    c, s = math.cos(start.yaw), math.sin(start.yaw)
+    direction = FORWARD if distance_m > 0 else REVERSE
+    poses = np.column_stack([start.x + c * lx - s * ly, start.y + s * lx + c * ly,
+                             wrap_angles(start.yaw + th), np.full(n, direction)])
+    return Path(poses, planner="arc")
+
+
+def pivot_path(start: Pose2D, turn_rad: float) -> Path:
+    """Turn on the spot about base_link by ``turn_rad`` (the wheel at +-90 deg)."""
+    rows: list[list[float]] = [[start.x, start.y, start.yaw, FORWARD]]
+    _add_pivot(rows, start.x, start.y, start.yaw, turn_rad)
+    return Path(np.array(rows), planner="pivot")
+
+
+ESCAPE_PIVOTS_DEG = tuple(range(5, 50, 5))
+ESCAPE_ARC_RADII_M = (1.7, 0.86)
 
 
 def escape_path(pose: Pose2D, obstacles: object, params: RobotParams, planner_margin_m: float,
-                preferred_m: float = 0.3, max_m: float = 0.6) -> Path | None:
-    """A short straight move (reverse first) to a pose the planners accept as a start.
+                preferred_m: float = 0.3, max_m: float = 0.6, sweep_margin_m: float = 0.02) -> Path | None:
+    """A short move to a pose the planners accept as a start: straight first, else pivot or arc.
 
     A controller may bring the robot closer to a wall than a planner's conservative check allows
     (the planner then reports "start in collision"). This looks for the shortest straight move,
     back or forth, whose end pose is free under a ``FootprintChecker`` with ``planner_margin_m``
-    and whose whole sweep keeps the controller's margin; at least ``preferred_m`` when possible
-    (room to turn), never more than ``max_m``. None if no such move exists.
+    and whose whole sweep keeps ``sweep_margin_m`` (the controllers' margin); at least
+    ``preferred_m`` when possible (room to turn), never more than ``max_m``. When the robot
+    stands along an obstacle (a tine beside a box's long side) no straight move of that length
+    frees it; then the smallest pivot (up to 45 deg), then the shortest arc (either gear, either
+    way, the lattice's radii) that does. None if nothing does.
+
+    A robot that already stands closer than ``sweep_margin_m`` (the collision monitor let it
+    approach a box the plan had not known) may still move, as long as no pose of the move comes
+    closer than it already is: otherwise the one manoeuvre that frees it would be refused for
+    the very closeness it is meant to cure.
     """
     from robot.nav.collision import FootprintChecker
 
@@ -111,19 +154,35 @@ def escape_path(pose: Pose2D, obstacles: object, params: RobotParams, planner_ma
         return straight_path(pose, -preferred_m)
     checker = FootprintChecker(field.lethal, field.resolution, field.origin, params,
                                margin_m=planner_margin_m)
+
+    def frees(path: Path) -> bool:
+        end = path.poses[-1]
+        if checker.collides(end[0], end[1], end[2]):
+            return False
+        clear = path_clearance(path, field, params)
+        return clear is None or bool(clear[1:].min() >= min(sweep_margin_m, clear[0]))
+
     steps = np.arange(0.05, max_m + 1e-9, 0.05)
     found: list[Path] = []
     for d in steps:
         for sign in (-1.0, 1.0):
-            c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-            x, y = pose.x + sign * d * c, pose.y + sign * d * s
-            if checker.collides(x, y, pose.yaw):
-                continue
             path = straight_path(pose, sign * d)
-            if path_is_free(path, field, params):
+            if frees(path):
                 found.append(path)
         if found and d >= preferred_m - 1e-9:
             break
-    if not found:
-        return None
-    return found[-1] if len(found) > 0 and abs(found[-1].length_m) >= preferred_m - 1e-9 else found[0]
+    if found:
+        return found[-1] if abs(found[-1].length_m) >= preferred_m - 1e-9 else found[0]
+    for deg in ESCAPE_PIVOTS_DEG:
+        for sign in (-1.0, 1.0):
+            path = pivot_path(pose, sign * math.radians(deg))
+            if frees(path):
+                return path
+    for d in steps[1:]:
+        for gear in (-1.0, 1.0):
+            for radius in ESCAPE_ARC_RADII_M:
+                for side in (1.0, -1.0):
+                    path = arc_path(pose, gear * d, side * radius)
+                    if frees(path):
+                        return path
+    return None

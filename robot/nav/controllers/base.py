@@ -94,6 +94,10 @@ COMMON_DEFAULTS: dict[str, float] = {
     "curve_radius_m": 1.5,  # ... and slow down in proportion below this radius
 }
 
+MARGIN_SLACK_M = 0.002
+"""Clearance a move may lose when the robot already stands inside the safety margin (outline
+sampling makes the clearance of a parallel move wobble by a few millimetres)."""
+
 _REGISTRY: dict[str, type[Controller]] = {}
 
 
@@ -134,6 +138,7 @@ class Controller(ABC):
         self.params = params
         self.cfg: dict[str, float] = {**allowed, **{k: float(v) for k, v in cfg.items()}}
         self.outline = FootprintProbe.build(outline_points(params, self.cfg["outline_spacing_m"]), params)
+        self._margin = self.cfg["safety_margin_m"]  # this cycle's collision threshold (see compute)
         self._legs: list[Leg] | None = None
         self.goal: np.ndarray | None = None
         self.xy_tol = params.goal_xy_tolerance_m
@@ -202,6 +207,7 @@ class Controller(ABC):
         if self._legs is None or self.goal is None:
             return self._stand(steering_rad, info={"reason": "no path"})
         local = local_field(costmap_or_lethal, pose.x, pose.y, self.cfg["field_radius_m"])
+        self._margin = self._collision_margin(pose, local)
         s_now = wheel_speed_from_state(v, w, steering_rad, self.params.wheelbase_m)
         if first:
             self._last_cmd = s_now  # ramp from what the wheel does now
@@ -241,6 +247,20 @@ class Controller(ABC):
         return self._stand(steering_rad, info={"reason": "leg sequencing did not settle"})
 
     # --- helpers -------------------------------------------------------------------------
+    def _collision_margin(self, pose: Pose2D, local: LocalField | None) -> float:
+        """Footprint clearance below which a pose counts as a collision in this cycle.
+
+        The safety margin; but when the robot already stands closer than that (the collision
+        monitor let it approach a box no plan knew, or a planner accepted a start its half-cell
+        check allows), a few millimetres less than its present clearance: a move that does not
+        come closer is allowed, or the robot could never back away from where it stands.
+        """
+        margin = self.cfg["safety_margin_m"]
+        if local is None:
+            return margin
+        here = float(local.clearance(np.array([[pose.x, pose.y, pose.yaw]]), self.outline)[0])
+        return min(margin, here - MARGIN_SLACK_M)
+
     def _goal_errors(self, pose: Pose2D) -> dict[str, Any]:
         g = self.goal
         assert g is not None
@@ -279,7 +299,7 @@ class Controller(ABC):
             n = max(2, int(abs(rem) / math.radians(2.0)) + 1)
             yaws = pose.yaw + np.linspace(0.0, rem, n)
             sweep = np.column_stack([np.full(n, pose.x), np.full(n, pose.y), yaws])
-            if float(local.clearance(sweep, self.outline).min()) < self.cfg["safety_margin_m"]:
+            if float(local.clearance(sweep, self.outline).min()) < self._margin:
                 return self._stand(phi_t, blocked=True,
                                    info={"mode": "pivot", "reason": "pivot sweep collides"})
         if abs(phi - phi_t) > self.cfg["steer_ready_rad"]:
@@ -345,7 +365,7 @@ class Controller(ABC):
         if len(poses) == 0:
             return math.inf
         c = ctx.field.clearance(poses, self.outline)
-        bad = np.flatnonzero(c < self.cfg["safety_margin_m"])
+        bad = np.flatnonzero(c < self._margin)
         if len(bad) == 0:
             return math.inf
         return max(float(leg.arc[i0 + 2 * bad[0]] - ctx.proj.s), 0.0)

@@ -94,7 +94,7 @@ class DynamicWindow(Controller):
             clr_t = np.full((k, steps), 1.0)
         # admissible: no contact before the robot could have stopped (brake time plus a lag margin);
         # a contact later in the horizon only costs, since the command is re-chosen every cycle
-        hit = clr_t < c["safety_margin_m"]
+        hit = clr_t < self._margin
         t_hit = np.where(hit.any(axis=1), (np.argmax(hit, axis=1) + 1) * c["dt_s"], np.inf)
         t_stop = np.abs(ss) / c["decel"] + c["stop_lag_s"]
         valid = t_hit > np.minimum(t_stop, c["horizon_s"] - 1e-9)

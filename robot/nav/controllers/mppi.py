@@ -123,7 +123,7 @@ class Mppi(Controller):
         first = np.full(k, steps)
         if ctx.field is not None:
             clr = ctx.field.clearance(flat, self.outline).reshape(k, steps)
-            hit = clr < c["safety_margin_m"]
+            hit = clr < self._margin
             hit_any = hit.any(axis=1)
             clr_min = clr.min(axis=1)
             cost += c["w_clear"] * (np.maximum(0.0, c["clear_safe_m"] - clr) / c["clear_safe_m"]).mean(axis=1)
@@ -146,7 +146,7 @@ class Mppi(Controller):
                         c["dt_s"], prm)[0]
         if ctx.field is not None:
             cc = ctx.field.clearance(check, self.outline)
-            if np.any(cc[: max(2, steps // 2)] < c["safety_margin_m"]):
+            if np.any(cc[: max(2, steps // 2)] < self._margin):
                 best = int(np.argmin(cost))
                 new_u = ctrl[best].copy()
                 check = traj[best]

@@ -94,7 +94,7 @@ class RegulatedPurePursuit(Controller):
                            np.full((1, steps), phi_cmd), 0.1, self.params)[0]
             clr = ctx.field.clearance(traj, self.outline)
             self._local_plan = traj[:, :3]
-            hit = np.flatnonzero(clr < c["safety_margin_m"])
+            hit = np.flatnonzero(clr < self._margin)
             if len(hit):
                 t_hit = 0.1 * (hit[0] + 1)
                 s_cmd *= min(1.0, t_hit / c["rollout_s"]) ** 2
