@@ -11,13 +11,20 @@ import math
 import numpy as np
 import pytest
 
-from robot.geometry import Pose2D, wrap_angle
+from robot.geometry import Pose2D, wrap_angle, wrap_angles
 from robot.grid import OCCUPIED, OccupancyGrid
 from robot.kinematics import wheel_to_twist
 from robot.nav.collision import FootprintChecker
 from robot.nav.controllers import make_controller
 from robot.nav.path import PIVOT
-from robot.nav.recovery import escape_path, fine_positioning_path, path_is_free, straight_path
+from robot.nav.recovery import (
+    escape_path,
+    fine_positioning_path,
+    fine_positioning_paths,
+    path_is_free,
+    sidestep_path,
+    straight_path,
+)
 from robot.params import DEFAULT_PARAMS
 from robot.sim.clock import SteppedClock
 from robot.sim.simulator import ForkliftSimulator
@@ -49,12 +56,39 @@ def test_fine_positioning_is_pivot_straight_pivot_and_ends_on_the_goal() -> None
     assert np.all(q[1:, 3] == -1.0)
 
 
-def test_fine_positioning_closes_a_small_error_in_closed_loop() -> None:
-    """From 4 cm beside and 3 deg off the goal to within 1 cm and 1 deg (TRUE pose)."""
+def lane() -> OccupancyGrid:
+    """A 1.0 m lane: room for the 0.62 m chassis, none for a 90 deg pivot of the 1.55 m body."""
     grid = room()
+    grid.fill_polygon(np.array([[-4, -3], [4, -3], [4, -0.5], [-4, -0.5]]), OCCUPIED)
+    grid.fill_polygon(np.array([[-4, 0.5], [4, 0.5], [4, 3], [-4, 3]]), OCCUPIED)
+    return grid
+
+
+def test_sidestep_ends_on_the_goal_and_swings_only_its_angle() -> None:
+    pose, goal = Pose2D(0.0, 0.0, 0.3), Pose2D(0.1, 0.05, 0.32)
+    for gear in (1.0, -1.0):
+        p = sidestep_path(pose, goal, math.radians(20.0), gear).poses
+        assert np.allclose(p[-1, :3], goal.as_tuple())
+        assert np.abs(wrap_angles(p[:, 2] - pose.yaw)).max() <= math.radians(20.0) + 1e-9
+        driven = p[1:][p[1:, 3] != PIVOT]
+        assert driven[0, 3] == gear  # the slanted leg in the gear asked for
+    with pytest.raises(ValueError):
+        sidestep_path(pose, goal, math.radians(90.0), 1.0)
+
+
+@pytest.mark.parametrize("kind", ["pivot", "sidestep"])
+def test_fine_positioning_closes_a_small_error_in_closed_loop(kind: str) -> None:
+    """From 4 cm beside and 3 deg off the goal to within 1 cm and 1 deg (TRUE pose): in the open
+    the pivot-straight-pivot manoeuvre; in a 1 m lane, where its 90 deg pivot would hit the walls,
+    the first free candidate is a sidestep."""
+    grid = room() if kind == "pivot" else lane()
     start, goal = Pose2D(0.0, 0.0, 0.0), Pose2D(0.01, 0.04, math.radians(3.0))
-    path = fine_positioning_path(start, goal)
-    assert path_is_free(path, grid, DEFAULT_PARAMS)
+    free = [p for p in fine_positioning_paths(start, goal) if path_is_free(p, grid, DEFAULT_PARAMS)]
+    assert free
+    path = free[0]
+    exact = fine_positioning_path(start, goal)
+    is_exact = path.poses.shape == exact.poses.shape and np.allclose(path.poses, exact.poses)
+    assert is_exact == (kind == "pivot")
     sim = ForkliftSimulator(World(grid), start_pose=start, laser=False, depth=False)
     clock = SteppedClock(0.005)
     sim.attach(clock)

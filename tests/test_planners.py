@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from robot.footprint import circumscribed_radius
 from robot.geometry import Pose2D, wrap_angle, wrap_angles
 from robot.grid import OCCUPIED, OccupancyGrid
 from robot.nav.collision import FootprintChecker
@@ -152,7 +153,7 @@ def test_door_at_acute_angle_lattice_succeeds(lattice):
 
 def test_navfn_fails_at_the_door_as_in_the_thesis():
     g = door_map()
-    safe = make_planner("navfn")  # radius = distance to the farthest footprint point, 0.91 m
+    safe = make_planner("navfn", robot_radius_m=circumscribed_radius())  # the farthest footprint point
     assert safe.robot_radius_m == pytest.approx(math.hypot(0.85, 0.31), abs=0.01)
     # the circle does not even fit the 1.6 m corridor (thesis 6.2.1.1) ...
     r = safe.plan(DOOR_START, DOOR_GOAL, g)
@@ -162,11 +163,13 @@ def test_navfn_fails_at_the_door_as_in_the_thesis():
     r = safe.plan(Pose2D(1.5, 1.3, 0.0), Pose2D(4.05, 4.4, math.radians(120)), wide)
     assert not r.ok and r.reason == NO_PATH
     assert lattice_ok(wide, Pose2D(1.5, 1.3, 0.0), Pose2D(4.05, 4.4, math.radians(120)))
-    # shrunk so the circle passes the door, its plan drives the real footprint into the walls
-    small = make_planner("navfn", robot_radius_m=0.40, inflation_radius_m=0.2)
-    r2 = small.plan(DOOR_START, DOOR_GOAL, g)
-    assert r2.ok
-    assert FootprintChecker.from_grid(g).collides_many(r2.path.poses).any()
+    # with Nav2's radius (inscribed in the outline: half the chassis width) or any circle small
+    # enough to pass the door, the plan drives the real footprint into the walls
+    for navfn in (make_planner("navfn"), make_planner("navfn", robot_radius_m=0.40, inflation_radius_m=0.2)):
+        r2 = navfn.plan(DOOR_START, DOOR_GOAL, g)
+        assert r2.ok
+        assert FootprintChecker.from_grid(g).collides_many(r2.path.poses).any()
+    assert make_planner("navfn").robot_radius_m == pytest.approx(0.31)
 
 
 def test_turn_impossible_without_reversing(lattice):

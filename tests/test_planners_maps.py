@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from robot.footprint import circumscribed_radius
 from robot.geometry import Pose2D
 from robot.mapfile import load_map
 from robot.nav.collision import FootprintChecker
@@ -48,8 +49,11 @@ def test_institute_door_lattice_passes_navfn_does_not(lattice):
     p = check(r, s, g, cm)
     door = b.station("door_south")
     assert np.any(np.hypot(p[:, 0] - door.x, p[:, 1] - (door.y + 1.35)) < 0.5)  # through the door
-    n = make_planner("navfn").plan(s, g, cm)
-    assert not n.ok and n.reason in (NO_PATH, START_IN_COLLISION)
+    safe = make_planner("navfn", robot_radius_m=circumscribed_radius()).plan(s, g, cm)
+    assert not safe.ok and safe.reason in (NO_PATH, START_IN_COLLISION)
+    # with Nav2's radius (half the chassis width) the circle passes; whether the forklift can
+    # follow is for the scenarios to show (docs/evaluation.md), not this planner test
+    assert make_planner("navfn").plan(s, g, cm).ok
 
 
 def test_test_room_turning_manoeuvre_backs_out(lattice):

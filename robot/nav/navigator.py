@@ -38,7 +38,7 @@ from robot.messages import LaserScan
 from robot.nav.collision import FootprintChecker
 from robot.nav.controllers import Controller, ControlOutput, make_controller
 from robot.nav.path import FORWARD, Path
-from robot.nav.recovery import escape_path, fine_positioning_path, path_is_free
+from robot.nav.recovery import escape_path, fine_positioning_path, fine_positioning_paths, path_is_free
 from robot.params import DEFAULT_PARAMS, RobotParams
 
 IDLE, PLANNING, FOLLOWING, RECOVERING, PAUSED = "idle", "planning", "following", "recovering", "paused"
@@ -337,17 +337,20 @@ class Navigator:
     # --- the cycle -----------------------------------------------------------------------------
     def update(self, now: float, pose_map: Pose2D, v: float, w: float, steering_rad: float,
                scan: LaserScan | Sequence[LaserScan] | None = None, *, localized: bool = True,
-               estop: bool = False) -> NavOutput:
+               estop: bool = False, mark_obstacles: bool = True) -> NavOutput:
         """One control cycle. ``pose_map``: base_link in the map frame (AMCL, or truth in tests).
 
         ``scan``: the newest scan(s) (laser, depth pseudo-scan); each new one (by stamp and frame)
         goes into the costmap once; all of them go to the collision monitor.
+        ``mark_obstacles``: False while the pose is too uncertain to place a scan in the map (a
+        scan placed 6 cm off paints a ghost wall 6 cm in front of every real one, beyond the
+        wall halo; in a 90 cm door that closes the door): such scans reach only the monitor.
         """
         vals = (now, pose_map.x, pose_map.y, pose_map.yaw, v, w, steering_rad)
         if not all(math.isfinite(a) for a in vals):
             raise ValueError(f"navigator input is not finite: {vals}")
         scans = [] if scan is None else ([scan] if isinstance(scan, LaserScan) else [s for s in scan if s])
-        for sc in scans:
+        for sc in scans if mark_obstacles else ():
             if self._seen_scans.get(sc.frame_id) != sc.stamp:
                 self._seen_scans[sc.frame_id] = sc.stamp
                 self.costmap.update_from_scan(sc, pose_map.compose(sc.sensor_pose), now)
@@ -485,11 +488,11 @@ class Navigator:
             return self._zero(steering_rad, info=info)
         if self._fine_attempts < self.config.max_fine_attempts:
             self._fine_attempts += 1
-            fine = fine_positioning_path(pose, self.goal)
-            if path_is_free(fine, self.world, self.params):
-                self._drive(self.maneuver_controller, fine, self.xy_tol, self.yaw_tol, docking=True)
-                self._mark_motion(now, pose)
-                return self._zero(steering_rad, reason="fine positioning", info=info)
+            for fine in fine_positioning_paths(pose, self.goal):
+                if path_is_free(fine, self.world, self.params):
+                    self._drive(self.maneuver_controller, fine, self.xy_tol, self.yaw_tol, docking=True)
+                    self._mark_motion(now, pose)
+                    return self._zero(steering_rad, reason="fine positioning", info=info)
         self._clear_paths()
         self._abort(f"{TOLERANCE}: {dxy * 100:.1f} cm, {math.degrees(dyaw):.1f} deg")
         return self._zero(steering_rad, info=info)

@@ -66,6 +66,60 @@ def fine_positioning_path(pose: Pose2D, goal: Pose2D, along_tol_m: float = 0.01)
     return Path(np.array(rows), planner="fine")
 
 
+SIDESTEP_ANGLES_DEG = (45.0, 30.0, 20.0, 10.0)
+
+
+def sidestep_path(pose: Pose2D, goal: Pose2D, angle_rad: float, gear: float) -> Path:
+    """Fix a sideways error without turning across: pivot by a small angle, drive until the
+    sideways error is gone, pivot back, drive the rest along the heading, pivot to the goal yaw.
+
+    ``fine_positioning_path`` turns base_link to face the goal, up to 90 deg for a purely
+    sideways error: a 1.55 m long forklift next to a wall cannot. Here the swing is
+    ``angle_rad``; ``gear`` +1 drives the slanted leg forward, -1 backward (pivoting the other way).
+    """
+    if not (0.0 < angle_rad < math.pi / 2) or gear not in (1.0, -1.0):
+        raise ValueError(f"sidestep needs 0 < angle < 90 deg and gear +-1, got {angle_rad}, {gear}")
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    dx, dy = goal.x - pose.x, goal.y - pose.y
+    along, across = c * dx + s * dy, -s * dx + c * dy
+    rows: list[list[float]] = [[pose.x, pose.y, pose.yaw, FORWARD]]
+    beta = math.copysign(angle_rad, across) * gear  # forward: turn towards the side; reverse: away
+    slant = across / math.sin(beta)
+    _add_pivot(rows, pose.x, pose.y, pose.yaw, beta)
+    yaw1 = pose.yaw + beta
+    x1, y1 = pose.x + slant * math.cos(yaw1), pose.y + slant * math.sin(yaw1)
+    _add_straight(rows, pose.x, pose.y, x1, y1, yaw1, FORWARD if slant > 0 else REVERSE)
+    _add_pivot(rows, x1, y1, yaw1, -beta)
+    rest = along - slant * math.cos(beta)
+    if abs(rest) > 1e-4:
+        _add_straight(rows, x1, y1, goal.x, goal.y, pose.yaw, FORWARD if rest > 0 else REVERSE)
+    turn = wrap_angle(goal.yaw - pose.yaw)
+    if abs(turn) > 1e-4:
+        _add_pivot(rows, goal.x, goal.y, pose.yaw, turn)
+    rows[-1][0], rows[-1][1] = goal.x, goal.y
+    return Path(np.array(rows), planner="fine")
+
+
+def fine_positioning_paths(pose: Pose2D, goal: Pose2D) -> list[Path]:
+    """Candidate manoeuvres from ``pose`` to ``goal``, simplest first: pivot-straight-pivot, then
+    sidesteps with ever smaller swings (for use next to walls), each in both gears."""
+    paths = [fine_positioning_path(pose, goal)]
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    across = -s * (goal.x - pose.x) + c * (goal.y - pose.y)
+    if abs(across) > 1e-3:
+        for deg in SIDESTEP_ANGLES_DEG:
+            for gear in (1.0, -1.0):
+                paths.append(sidestep_path(pose, goal, math.radians(deg), gear))
+    return paths
+
+
+def _add_straight(rows: list[list[float]], x0: float, y0: float, x1: float, y1: float, yaw: float,
+                  direction: float, spacing_m: float = 0.02) -> None:
+    n = max(1, math.ceil(math.hypot(x1 - x0, y1 - y0) / spacing_m))
+    for t in np.linspace(0.0, 1.0, n + 1)[1:]:
+        rows.append([x0 + t * (x1 - x0), y0 + t * (y1 - y0), yaw, direction])
+
+
 def _add_pivot(rows: list[list[float]], x: float, y: float, yaw: float, turn: float) -> None:
     n = max(1, math.ceil(abs(turn) / math.radians(10.0)))
     for k in range(1, n + 1):

@@ -41,6 +41,13 @@ LOCALIZED_MAX_STD_M = 0.5
 LOCALIZED_MIN_CLUSTER_WEIGHT = 0.5
 
 
+MARKING_MAX_STD_M = 0.03
+MARKING_MAX_STD_YAW_RAD = math.radians(1.5)
+"""Scans go into the costmap only while the pose is this certain: a scan placed by a pose that is
+off paints ghost obstacles that far in front of every wall, and the wall halo that hides scan
+returns on mapped walls from the planners is one 5 cm cell wide."""
+
+
 def is_localized(est: AmclEstimate) -> bool:
     """Localized while the heaviest particle cluster is tight and carries most of the weight.
 
@@ -254,7 +261,7 @@ class RobotStack:
         if self.navigator is not None and self._navigating:
             mv, mw = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad, self.params)
             out = self.navigator.update(now, self.pose, mv, mw, fb.steering_angle_rad, scan,
-                                        localized=self._localized)
+                                        localized=self._localized, mark_obstacles=self.pose_settled)
             self._nav_state, self._nav_reason = out.state, out.reason
             return WheelCommand(out.wheel_speed, out.steering_rad)
         return WheelCommand(0.0, fb.steering_angle_rad)
@@ -401,6 +408,13 @@ class RobotStack:
     @property
     def localized(self) -> bool:
         return self._localized
+
+    @property
+    def pose_settled(self) -> bool:
+        """Is the pose certain enough to put scans into the costmap (see MARKING_MAX_STD_M)?"""
+        c = self._covariance
+        return bool(self._localized and math.sqrt(max(c[0, 0] + c[1, 1], 0.0)) <= MARKING_MAX_STD_M
+                    and math.sqrt(max(c[2, 2], 0.0)) <= MARKING_MAX_STD_YAW_RAD)
 
     @property
     def measured_twist(self) -> tuple[float, float]:

@@ -8,10 +8,14 @@ and the goal heading is just set at the end (an in-place turn, direction 0, as n
 the controller).
 
 Why keep a planner that cannot work for this robot: it is the baseline of the thesis (5.2.3,
-6.2.1). The safe radius is the distance from base_link to the farthest footprint point (0.91 m),
-which closes a 90 cm door; shrunk enough to pass the door, the circle no longer covers the
-forklift and the plan drives the real footprint into the door frame. Both failures are real and
-the tests show them.
+6.2.1). The radius is Nav2's for a polygon footprint: cells nearer an obstacle than the
+footprint's inscribed radius are lethal (Nav2's INSCRIBED_INFLATED_OBSTACLE, which navfn treats
+as an obstacle), and the inflation cost decays from there. For the forklift's outline rectangle
+that is half the chassis width, 0.31 m: the plan fits the circle through a 90 cm door, and the
+real footprint, 0.85 m behind and 0.70 m ahead of base_link, swings into the door frame. The
+safe radius, the farthest footprint point (0.91 m, ``robot_radius_m=circumscribed_radius()``),
+closes the door and the corridor lanes instead: the thesis had to shrink its inflation "so a path
+could even be found" (6.2.1). Both failures are real and the tests show them.
 """
 
 from __future__ import annotations
@@ -24,7 +28,6 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from robot.footprint import circumscribed_radius
 from robot.geometry import Pose2D, wrap_angle
 from robot.nav.path import FORWARD, PIVOT, Path
 from robot.nav.planners.base import (
@@ -45,7 +48,7 @@ from robot.params import DEFAULT_PARAMS, RobotParams
 
 @dataclass(frozen=True)
 class NavfnConfig:
-    robot_radius_m: float | None = None  # None: the circumscribed radius (0.91 m), the safe value
+    robot_radius_m: float | None = None  # None: Nav2's inscribed radius of the outline (0.31 m)
     inflation_radius_m: float = 0.55  # extra band beyond the robot radius with decaying cost
     cost_scaling_factor: float = 3.0  # Nav2 inflation: 252 * exp(-k * (d - r))
     neutral_cost: float = 50.0  # Nav2 navfn: cost of a free cell
@@ -56,6 +59,15 @@ class NavfnConfig:
 
 
 _compiled = False
+
+
+def outline_inscribed_radius(params: RobotParams = DEFAULT_PARAMS) -> float:
+    """The largest circle about base_link inside the footprint's outline rectangle (chassis and
+    tines together, as an operator gives Nav2 the forklift's footprint)."""
+    x0 = min(params.chassis_x_m[0], params.tine_x_m[0])
+    x1 = max(params.chassis_x_m[1], params.tine_x_m[1])
+    y0, y1 = params.chassis_y_m
+    return float(min(-x0, x1, -y0, y1))
 
 
 def _compile_search() -> None:
@@ -78,7 +90,7 @@ class NavfnPlanner:
         self.params = params
         self.config = replace(NavfnConfig(), **config)
         r = self.config.robot_radius_m
-        self.robot_radius_m = circumscribed_radius(params) if r is None else float(r)
+        self.robot_radius_m = outline_inscribed_radius(params) if r is None else float(r)
         if self.robot_radius_m < 0 or self.config.inflation_radius_m < 0:
             raise ValueError("robot_radius_m and inflation_radius_m must be >= 0")
         self._cache_key: tuple | None = None
