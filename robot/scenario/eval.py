@@ -260,6 +260,15 @@ def render_markdown(results: list[dict[str, Any]], rows: list[dict[str, Any]], s
         "ours. The thesis' SBPL-Lattice and Navfn correspond to `lattice` and `navfn`; its "
         "TrajectoryPlannerROS has no counterpart here, its DWA corresponds to `dwa`.",
         "",
+        "How the configurations differ, and what they share: `navfn` plans for a circle of Nav2's "
+        "radius for a polygon footprint (inscribed in the forklift's outline, half the chassis width, "
+        "0.31 m; the safe 0.91 m circle closes the corridor lanes, as the thesis found) and leaves "
+        "the turns to the controller; `lattice` plans with the forklift's footprint and kinematics. "
+        "The controller named in a row follows the global plans; the navigator's own short "
+        "manoeuvres (the escape move off an obstacle, fine positioning to the goal tolerance) are "
+        "driven by the path tracker (`rpp`) in every row, and the same collision monitor guards "
+        "every configuration.",
+        "",
         "Planners: " + ", ".join(f"`{p}` ({PLANNER_NAMES.get(p, p)})" for p in meta["planners"])
         + ". Controllers: " + ", ".join(f"`{c}` ({CONTROLLER_NAMES.get(c, c)})" for c in meta["controllers"])
         + ". Sensors: " + ", ".join(meta["sensors"]) + ".",
