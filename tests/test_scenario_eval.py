@@ -95,16 +95,18 @@ def test_merge_combines_runs_without_double_counting(tmp_path):
     meta = {"command": "forklift eval --seed {}", "date": "d", "machine": "m", "trials_total": 2,
             "wall_time_s": 30.0, "jobs": 2, "planners": ["lattice"], "controllers": ["dwa"],
             "sensors": ["laser"]}
-    for name, seeds in (("a", [0, 1]), ("b", [1, 2])):
+    for name, seeds, sensor in (("a", [0, 1], "laser"), ("b", [1, 2], "depth")):
         d = tmp_path / name
         d.mkdir()
         trials = [_trial("succeeded" if s != 2 else "collision", s) for s in seeds]
-        (d / "results.json").write_text(json.dumps({"meta": meta, "trials": trials}))
+        run_meta = {**meta, "sensors": [sensor]}  # the trials say laser: only the listing differs
+        (d / "results.json").write_text(json.dumps({"meta": run_meta, "trials": trials}))
     data = merge_runs([tmp_path / "a", tmp_path / "b"], out_dir=tmp_path / "out",
                       doc_path=tmp_path / "doc.md")
     (row,) = data["rows"]
     assert (row["trials"], row["positive"], row["collision"]) == (3, 2, 1)  # seed 1 counted once
     assert data["meta"]["wall_time_s"] == 60.0
+    assert data["meta"]["sensors"] == ["laser", "depth"]  # every run's configurations are listed
     assert "Merged from" in (tmp_path / "doc.md").read_text()
     with pytest.raises(ValueError, match=r"results\.json"):
         merge_runs([tmp_path], out_dir=tmp_path / "x", doc_path=None)

@@ -405,7 +405,11 @@ def merge_runs(run_dirs: Sequence[Path | str], *, out_dir: Path, doc_path: Path 
     for r in results:
         k = (r["scenario"], r["sensor"], r["planner"], r["controller"])
         counts[k] = counts.get(k, 0) + 1
+    def union(key: str) -> list[str]:  # in the order the runs name them
+        return list(dict.fromkeys(name for m in metas for name in m.get(key, [])))
+
     meta = {**first, "command": command, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "planners": union("planners"), "controllers": union("controllers"), "sensors": union("sensors"),
             "trials_total": len(results), "trials_per_configuration": min(counts.values(), default=0),
             "wall_time_s": sum(m["wall_time_s"] for m in metas),
             "merged_from": [f"`{m['command']}` ({m['trials_total']} trials, {m['wall_time_s'] / 60:.1f} min "
