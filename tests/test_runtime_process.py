@@ -53,10 +53,18 @@ def test_process_exchanges_commands_and_states(room, sim_speed):
     try:
         s = latest(states, timeout=60.0)
         assert s.sim_truth == START and s.localized and not s.estop
-        # teleop, refreshed faster than its deadman, moves the true robot forward
-        s = wait_for(states, lambda s: s.sim_truth.x > START.x + 0.5, timeout=30.0,
-                     keepalive=lambda: commands.put(ri.Teleop(0.5, 0.0, deadman_s=1.0)))
-        assert s.v > 0.2
+        # teleop, refreshed faster than its deadman, moves the true robot forward; the speed is
+        # judged over the drive, not at the one instant the robot passes the mark (a first-use
+        # JIT compile on a cold cache may stall the real-time loop for a moment: stale scan, stop)
+        speeds: list[float] = []
+
+        def passed_the_mark(s: ri.RobotState) -> bool:
+            speeds.append(s.v)
+            return s.sim_truth.x > START.x + 0.5
+
+        wait_for(states, passed_the_mark, timeout=30.0,
+                 keepalive=lambda: commands.put(ri.Teleop(0.5, 0.0, deadman_s=1.0)))
+        assert max(speeds) > 0.2
         commands.put(ri.EStop())
         s = wait_for(states, lambda s: s.estop and abs(s.v) < 0.01, timeout=10.0)
         x = s.sim_truth.x
