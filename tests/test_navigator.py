@@ -399,3 +399,23 @@ def test_wall_halo_filter_drops_marks_on_walls_only() -> None:
     fc, fr = grid.world_to_cell(wx, wy)
     inside = grid.in_bounds(fc, fr)
     np.testing.assert_array_equal(win.lethal[inside], full[fr[inside], fc[inside]])
+
+
+def test_scans_go_to_the_costmap_only_when_marking_is_allowed() -> None:
+    """With an uncertain pose the stack passes mark_obstacles=False: the scan reaches the
+    collision monitor (it still stops the robot) but paints nothing into the costmap."""
+    from robot.nav.collision_monitor import CollisionMonitor
+
+    grid = make_hall_grid(0.05)
+    box = Box(1.3, 0.0, 0.0, 0.4, 1.2)  # 0.4 m ahead of the fork tips
+    run = Run(grid, Pose2D(0.0, 0.0, 0.0), obstacles=[box], monitor=CollisionMonitor())
+    run.nav.set_goal(Pose2D(6.0, 0.0, 0.0))
+    run.sim.step(0.0, 0.05)
+    scan = run.sim.latest_scan("laser")
+    assert scan is not None
+    out = run.nav.update(0.1, run.sim.ground_truth(), 0.0, 0.0, 0.0, scan, mark_obstacles=False)
+    assert not np.asarray(run.nav.costmap.obstacles).any()
+    assert run.nav.monitor.limit(0.5, 0.0, scan, scan.stamp).action != "none"  # it sees the box
+    assert out.state == "planning"
+    run.nav.update(0.15, run.sim.ground_truth(), 0.0, 0.0, 0.0, scan, mark_obstacles=True)
+    assert np.asarray(run.nav.costmap.obstacles).any()

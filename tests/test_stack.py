@@ -241,3 +241,19 @@ def test_localized_judged_by_the_heaviest_cluster_not_the_whole_cloud():
     lost = estimate(np.column_stack([rng.uniform(0, 10, 1000), rng.uniform(0, 10, 1000),
                                      rng.uniform(-3, 3, 1000)]))
     assert not is_localized(lost)
+
+
+def test_scans_reach_the_costmap_only_once_the_pose_is_certain(room):
+    """A pose 5 cm uncertain would paint ghost walls in front of the real ones (beyond the one
+    cell the planners ignore next to mapped walls); a few filter updates on the move settle it."""
+    stack = make_stack(room)
+    stack.handle(ri.SetInitialPose(START, np.diag([0.05**2, 0.05**2, 0.03**2])))
+    assert stack.localized and not stack.pose_settled
+    stack.handle(ri.SetInitialPose(START, np.diag([0.01**2, 0.01**2, 0.01**2])))
+    assert stack.pose_settled
+    stack.handle(ri.SetInitialPose(START, np.diag([0.05**2, 0.05**2, 0.03**2])))
+    run(stack, 0.5)  # standing: one filter update
+    assert not stack.pose_settled
+    run(stack, 3.0, teleop=(0.2, 0.0))  # 0.6 m: an update every 0.1 m
+    assert stack.pose_settled and stack.pose.distance_to(stack.sim_truth()) < 0.03
+    stack.close()
