@@ -264,7 +264,10 @@ def write_yaml(cal: Calibration, path: str) -> None:
 def load_calibration(path: str) -> dict:
     """Read a calibration file written by ``write_yaml`` (ValueError when it is not one)."""
     with open(path, encoding="utf-8") as f:
-        doc = yaml.safe_load(f)
+        try:
+            doc = yaml.safe_load(f)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{path} is not valid YAML: {exc}") from exc
     if not isinstance(doc, dict) or "wheel_radius_m" not in doc or "steering_zero_offset_rad" not in doc:
         raise ValueError(f"{path} is not a forklift calibration file")
     r = float(doc["wheel_radius_m"])

@@ -31,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--planner")
     p.add_argument("--controller")
     p.add_argument("--viser-port", dest="viser_port", type=int, help="3-D view port (0: off)")
+    p.add_argument("--calibration", help="calibration YAML from `forklift calibrate` "
+                                         "(default: <data-dir>/robot_calibration.yaml if it exists)")
     p.add_argument("--log-level", dest="log_level")
     return p
 

@@ -57,6 +57,9 @@ class Settings(BaseSettings):
     trajectory_period_s: float = Field(0.2, gt=0)
     # teleop deadman (seconds without a new command before the robot stops)
     teleop_deadman_s: float = Field(0.5, gt=0, le=5.0)
+    # the file `forklift calibrate` writes (wheel radius); empty: <data_dir>/robot_calibration.yaml
+    # when that exists, else the nominal figures
+    calibration: Path | None = None
     # static console directory
     web_dir: Path = REPO_ROOT / "web"
     log_level: str = "info"
@@ -88,6 +91,16 @@ class Settings(BaseSettings):
     @property
     def db_path(self) -> Path:
         return self.data_dir / "forklift.sqlite"
+
+    @property
+    def calibration_path(self) -> Path | None:
+        """The calibration to apply: the one named (it must exist), else the data dir's, if any."""
+        if self.calibration is not None:
+            if not self.calibration.is_file():
+                raise ValueError(f"calibration file {self.calibration} does not exist")
+            return self.calibration
+        default = self.data_dir / "robot_calibration.yaml"
+        return default if default.is_file() else None
 
     def public_dict(self) -> dict[str, Any]:
         """The settings without the secret (for logs and ``/api/health``)."""

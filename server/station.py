@@ -16,7 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from robot.calibration import apply_calibration
 from robot.geometry import Pose2D
+from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.runtime.config import CanBusConfig, RuntimeConfig
 from robot.runtime.interface import RobotState
 from server.auth import TokenStore
@@ -46,6 +48,21 @@ def stack_choices(settings: Settings) -> dict[str, str]:
     return {k: getattr(settings, k) for k in keys if getattr(settings, k)}
 
 
+def robot_figures(settings: Settings) -> dict[str, RobotParams]:
+    """The robot's figures: nominal, with the calibrated wheel radius when a calibration exists.
+
+    In simulation the simulated forklift keeps the nominal (true) figures: the calibration
+    changes what the robot believes, not the world it drives in. A calibration file that is not
+    one refuses the start (a wrong wheel radius is a wrong odometry everywhere).
+    """
+    path = settings.calibration_path
+    params = DEFAULT_PARAMS
+    if path is not None:
+        params = apply_calibration(DEFAULT_PARAMS, str(path))
+        log.info("calibration %s applied: wheel radius %.5f m", path, params.wheel_radius_m)
+    return {"params": params, "sim_params": DEFAULT_PARAMS} if settings.sim else {"params": params}
+
+
 class Station:
     def __init__(
         self,
@@ -67,6 +84,7 @@ class Station:
         config = RuntimeConfig(
             map_yaml=str(yaml_path),
             sim=settings.sim,
+            **robot_figures(settings),
             can=CanBusConfig(settings.can_interface, settings.can_channel, settings.can_bitrate),
             sim_speed=settings.sim_speed,
             **{**stack_choices(settings), **(runtime_overrides or {})},

@@ -94,3 +94,24 @@ def test_bad_calibration_input(capsys, tmp_path):
     bad.write_text("hello: 1\n")
     with pytest.raises(ValueError, match="not a forklift calibration"):
         load_calibration(str(bad))
+
+
+def test_the_server_applies_the_calibration_to_the_robot_not_to_the_simulated_world(tmp_path):
+    """`forklift calibrate` writes <data_dir>/robot_calibration.yaml; the server's robot believes
+    its wheel radius, while the simulated forklift keeps the true figures."""
+    from server.settings import Settings
+    from server.station import robot_figures
+
+    settings = Settings(data_dir=tmp_path)
+    assert robot_figures(settings)["params"] == DEFAULT_PARAMS  # no calibration: nominal
+    cal = tmp_path / "robot_calibration.yaml"
+    cal.write_text("wheel_radius_m: 0.06228\nsteering_zero_offset_rad: 0.0343\n")
+    figures = robot_figures(settings)
+    assert figures["params"].wheel_radius_m == pytest.approx(0.06228)
+    assert figures["sim_params"] == DEFAULT_PARAMS
+    assert "sim_params" not in robot_figures(Settings(data_dir=tmp_path, sim=False))
+    cal.write_text("wheel_radius_m: [0.06\n")  # broken: refused, not half-applied
+    with pytest.raises(ValueError, match="not valid YAML"):
+        robot_figures(settings)
+    with pytest.raises(ValueError, match="does not exist"):
+        robot_figures(Settings(data_dir=tmp_path, calibration=tmp_path / "missing.yaml"))

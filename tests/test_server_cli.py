@@ -81,8 +81,10 @@ def stop(proc) -> int:
 
 
 def test_parser_knows_the_settings():
-    a = build_parser().parse_args(["--sim-speed", "4", "--no-sim", "--can-interface", "pcan"])
+    a = build_parser().parse_args(["--sim-speed", "4", "--no-sim", "--can-interface", "pcan",
+                                   "--calibration", "cal.yaml"])
     assert (a.sim_speed, a.sim, a.can_interface, a.port) == (4.0, False, "pcan", None)
+    assert a.calibration == "cal.yaml"
 
 
 def test_serve_prints_token_once_serves_and_stops_cleanly(tmp_path):

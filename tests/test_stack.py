@@ -257,3 +257,24 @@ def test_scans_reach_the_costmap_only_once_the_pose_is_certain(room):
     run(stack, 3.0, teleop=(0.2, 0.0))  # 0.6 m: an update every 0.1 m
     assert stack.pose_settled and stack.pose.distance_to(stack.sim_truth()) < 0.03
     stack.close()
+
+
+@pytest.mark.parametrize("believed_radius, max_error", [(0.0625, 0.01), (0.060, 0.06)])
+def test_the_robot_believes_its_params_while_the_simulated_world_keeps_the_true_ones(
+        room, believed_radius, max_error):
+    """A robot configured with the thesis' 0.060 m wheel (true: 0.0625 m) counts 4 % short in
+    its odometry; configured right, it does not (and AMCL, fed that odometry, tracks closely)."""
+    from robot.params import DEFAULT_PARAMS
+
+    stack = make_stack(room, params=DEFAULT_PARAMS.with_(wheel_radius_m=believed_radius),
+                       sim_params=DEFAULT_PARAMS)
+    odom0 = stack._odom.pose
+    run(stack, 5.0, teleop=(0.5, 0.0))
+    truth = stack.sim_truth().distance_to(START)
+    counted = stack._odom.pose.distance_to(odom0)
+    assert truth > 1.5
+    short = 1.0 - counted / truth
+    assert short < max_error and (believed_radius == 0.0625 or short > 0.03)
+    if believed_radius == 0.0625:
+        assert stack.pose.distance_to(stack.sim_truth()) < 0.05
+    stack.close()

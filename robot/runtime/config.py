@@ -75,7 +75,8 @@ class RuntimeConfig:
     initial_sigma_xy: float = 0.05
     initial_sigma_yaw: float = 0.05
     sim_noise: bool = True  # sensor noise and wheel slip in the simulator
-    params: RobotParams = DEFAULT_PARAMS
+    params: RobotParams = DEFAULT_PARAMS  # what the robot side believes (calibrated figures)
+    sim_params: RobotParams | None = None  # the simulated forklift's true figures; None: params
     publish_particles: int = 200  # particles subsampled into each RobotState (0: none)
     publish_scan_points: int = 270  # scan points subsampled into each RobotState (0: none)
 

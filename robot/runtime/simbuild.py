@@ -90,7 +90,7 @@ def build_simulation(config: RuntimeConfig, bundle: MapBundle) -> SimHandles:
     start = config.start_pose or bundle.station("start")
     world = World(bundle.grid, world_obstacles(config))
     sim = ForkliftSimulator(
-        world, config.params, seed=config.seed, start_pose=start,
+        world, config.sim_params or config.params, seed=config.seed, start_pose=start,
         slip=DEFAULT_SLIP if config.sim_noise else IDEAL,
         laser=config.sensor == "laser", depth=config.sensor == "depth",
         laser_noise_std=0.012 if config.sim_noise else 0.0,
@@ -107,7 +107,7 @@ def build_simulation(config: RuntimeConfig, bundle: MapBundle) -> SimHandles:
     extra = None
     warnings: list[str] = []
     if config.resolved_backend == "direct":
-        drivetrain: DriveTrain = sim.make_direct_drivetrain()
+        drivetrain: DriveTrain = sim.make_direct_drivetrain(params=config.params)
     else:
         try:
             drivetrain, extra = _can_drivetrain(config, sim, clock)
@@ -119,7 +119,7 @@ def build_simulation(config: RuntimeConfig, bundle: MapBundle) -> SimHandles:
             # on an overloaded machine) the robot still comes up, on the same drive models, and
             # says so in its state instead of leaving the station without a robot.
             warnings.append(f"CANopen backend failed to start ({exc}); running on the direct backend")
-            drivetrain = sim.make_direct_drivetrain()
+            drivetrain = sim.make_direct_drivetrain(params=config.params)
     scans = NewScans(sim.scan_source(config.sensor))
     return SimHandles(sim, drivetrain, scans, clock, start, extra, warnings)
 
@@ -166,5 +166,6 @@ def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock)
     master_cfg = MasterConfig(bus=BusConfig("virtual", channel, config.can.bitrate),
                               heartbeat_period_s=base.heartbeat_period_s * speed,
                               heartbeat_timeout_s=base.heartbeat_timeout_s * speed * SIM_HEARTBEAT_TOLERANCE)
-    drivetrain, drives = attach_can_drivetrain(sim, clock, channel=channel, home=True, config=master_cfg)
+    drivetrain, drives = attach_can_drivetrain(sim, clock, channel=channel, home=True, config=master_cfg,
+                                               host_params=config.params)
     return drivetrain, _Closer(drives.stop)
