@@ -318,11 +318,15 @@ class Navigator:
         budget ("planning took longer than 2 s"), and, in real time, holding the interpreter while
         the drives wait for the host heartbeat. Call it before the drives are started.
         """
+        snap = self._snapshot()
+        # the path check's checker, built here and only updated in the control loop (a first
+        # build on a 1.7 M cell map takes 0.2 s)
+        self._ahead_checker = FootprintChecker(snap.lethal, snap.resolution, snap.origin, self.params)
         prepare = getattr(self.planner, "prepare", None)
         if callable(prepare):
-            prepare(self._snapshot())
+            prepare(snap)
         else:
-            self.planner.plan(pose, pose, self._snapshot(), time_budget_s=30.0)
+            self.planner.plan(pose, pose, snap, time_budget_s=30.0)
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         self.controller.set_path(np.array([[pose.x, pose.y, pose.yaw, FORWARD],
                                            [pose.x + 0.3 * c, pose.y + 0.3 * s, pose.yaw, FORWARD]]))
@@ -562,13 +566,20 @@ class Navigator:
             return None
         from scipy.ndimage import distance_transform_edt
 
+        # only around the marks (the path check calls this twice a second on maps of 1.7 M cells)
         res = self.grid.resolution
-        grown = distance_transform_edt(~unmapped) * res <= r
+        rows, cols = np.nonzero(unmapped)
+        pad = math.ceil(r / res) + 1
+        r0, r1 = max(int(rows.min()) - pad, 0), min(int(rows.max()) + pad + 1, lethal.shape[0])
+        c0, c1 = max(int(cols.min()) - pad, 0), min(int(cols.max()) + pad + 1, lethal.shape[1])
+        crop = distance_transform_edt(~unmapped[r0:r1, c0:c1]) * res <= r
         if self._last_pose is not None:
             near = circumscribed_radius(self.params) + r
             col, row = self.grid.world_to_cell(self._last_pose.x, self._last_pose.y)
-            rr, cc = np.ogrid[: lethal.shape[0], : lethal.shape[1]]
-            grown &= (rr - row) ** 2 + (cc - col) ** 2 > (near / res) ** 2
+            rr, cc = np.ogrid[r0:r1, c0:c1]
+            crop &= (rr - row) ** 2 + (cc - col) ** 2 > (near / res) ** 2
+        grown = np.zeros_like(lethal)
+        grown[r0:r1, c0:c1] = crop
         return grown
 
     def _start_plan(self, now: float, pose: Pose2D, steering_rad: float) -> None:
