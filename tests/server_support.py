@@ -36,6 +36,12 @@ def make_map(folder: Path, name: str = "test_station") -> Path:
     return save_map(bundle, folder / f"{name}.yaml")
 
 
+def fake_station_settings(folder: Path) -> dict:
+    """Settings for a station on the fake robot (fast restarts, no 3-D view) in ``folder``."""
+    return {"data_dir": folder / "data", "map": make_map(folder), "viser_port": 0, "admin_token": ADMIN,
+            "sim_speed": 20.0, "restart_delay_s": 0.2}
+
+
 def wait_until(predicate, timeout: float = 30.0, period: float = 0.05, what: str = "condition"):
     deadline = time.monotonic() + timeout
     last = None
@@ -51,8 +57,8 @@ def auth(token: str = ADMIN) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
 
 
-__all__ = ["ADMIN", "FAKE_TARGET", "SyncASGIClient", "auth", "free_port", "make_map", "np", "station_server",
-           "wait_until"]
+__all__ = ["ADMIN", "FAKE_TARGET", "SyncASGIClient", "auth", "fake_station_settings", "free_port", "make_map",
+           "np", "station_server", "wait_until"]
 
 
 class SyncASGIClient:

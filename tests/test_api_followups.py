@@ -11,7 +11,7 @@ import time
 
 import httpx
 import pytest
-from server_support import ADMIN, FAKE_TARGET, auth, make_map, station_server, wait_until
+from server_support import ADMIN, FAKE_TARGET, auth, fake_station_settings, station_server, wait_until
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
@@ -20,9 +20,7 @@ from server.errors import ErrorBook
 
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory):
-    d = tmp_path_factory.mktemp("followups")
-    settings = {"data_dir": d / "data", "map": make_map(d), "viser_port": 0, "admin_token": ADMIN,
-                "sim_speed": 20.0, "restart_delay_s": 0.2}
+    settings = fake_station_settings(tmp_path_factory.mktemp("followups"))
     with station_server(settings, FAKE_TARGET) as (station, port):
         station.supervisor.wait_for_state(timeout=60)
         client = httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=auth(), timeout=30)
@@ -32,6 +30,16 @@ def srv(tmp_path_factory):
 
 def state(client, full: bool = False) -> dict:
     return client.get(f"/api/robot/state?full={'true' if full else 'false'}").json()
+
+
+def press_estop(client, what: str) -> dict:
+    """E-stop, then the robot state once it shows the e-stop and its error."""
+    assert client.post("/api/robot/estop").status_code == 200
+    return wait_until(
+        lambda: (x := state(client))["estop"] and "estop_active" in [e["code"] for e in x["errors"]] and x,
+        timeout=10,
+        what=what,
+    )
 
 
 def token(client, role: str, name: str) -> tuple[int, str]:
@@ -108,12 +116,7 @@ def test_errors_have_timestamps_and_are_acknowledged_apart_from_the_estop(srv):
     _, viewer = token(client, "viewer", "viewer-errors")
     opc = {"Authorization": f"Bearer {op}"}
     t_before = dt.datetime.now(dt.UTC)
-    assert client.post("/api/robot/estop").status_code == 200
-    s = wait_until(
-        lambda: (x := state(client))["estop"] and "estop_active" in [e["code"] for e in x["errors"]] and x,
-        timeout=10,
-        what="estop error",
-    )
+    s = press_estop(client, "estop error")
     e = next(e for e in s["errors"] if e["code"] == "estop_active")
     since = dt.datetime.fromisoformat(e["since"])
     assert since >= t_before - dt.timedelta(seconds=1)
@@ -139,12 +142,7 @@ def test_errors_have_timestamps_and_are_acknowledged_apart_from_the_estop(srv):
     wait_until(lambda: not state(client)["estop"], timeout=10, what="estop released")
     wait_until(lambda: not state(client)["acknowledged_errors"], timeout=10, what="occurrence ended")
     time.sleep(0.05)
-    assert client.post("/api/robot/estop").status_code == 200
-    s = wait_until(
-        lambda: (x := state(client))["estop"] and "estop_active" in [e["code"] for e in x["errors"]] and x,
-        timeout=10,
-        what="the estop error again, unacknowledged",
-    )
+    s = press_estop(client, "the estop error again, unacknowledged")
     again = next(e for e in s["errors"] if e["code"] == "estop_active")
     assert again["acknowledged"] is False and again["since"] > e["since"]
     # no codes: everything listed

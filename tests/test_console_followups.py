@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 from console_support import CHROMIUM, CHROMIUM_ARGS, shot
-from server_support import ADMIN, FAKE_TARGET, auth, make_map, station_server, wait_until
+from server_support import ADMIN, FAKE_TARGET, auth, fake_station_settings, station_server, wait_until
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
@@ -18,9 +18,7 @@ pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's ch
 
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory):
-    d = tmp_path_factory.mktemp("console_followups")
-    settings = {"data_dir": d / "data", "map": make_map(d), "viser_port": 0, "admin_token": ADMIN,
-                "sim_speed": 20.0, "restart_delay_s": 0.2}
+    settings = fake_station_settings(tmp_path_factory.mktemp("console_followups"))
     with station_server(settings, FAKE_TARGET) as (station, port):
         station.supervisor.wait_for_state(timeout=60)
         url = f"http://127.0.0.1:{port}"
