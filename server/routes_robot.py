@@ -9,9 +9,11 @@ from fastapi import APIRouter, HTTPException, Request
 
 from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS
-from robot.runtime.interface import EStop, GlobalLocalization, Reset, SetInitialPose, Teleop
+from robot.runtime.interface import EStop, GlobalLocalization, Reset, Teleop
+from server import robot_service
 from server.deps import Anyone, Operator, StationDep, Viewer
 from server.models import ErrorsClearIn, GoalIn, InitialPoseIn, TeleopIn
+from server.robot_service import OutsideMap, RobotCommandRefused, require_in_map
 from server.station import Station
 
 router = APIRouter(prefix="/api")
@@ -19,19 +21,17 @@ TELEOP_AUDIT_GAP_S = 10.0  # teleop arrives at 10+ Hz: audit the start of a driv
 _teleop_audited: dict[int, float] = {}
 
 
+def refused(exc: RobotCommandRefused) -> HTTPException:
+    """The HTTP answer to a refused robot command: 422 for a pose off the map, else 409."""
+    return HTTPException(422 if isinstance(exc, OutsideMap) else 409, str(exc))
+
+
 def check_in_map(station: Station, x: float, y: float, what: str) -> None:
-    active = station.maps.active()
-    if active is None:
-        raise HTTPException(409, "no active map")
-    grid = active[1].grid
-    col, row = grid.world_to_cell(x, y)
-    if not grid.in_bounds(col, row):
-        w, h = grid.size_m
-        raise HTTPException(
-            422,
-            f"{what} ({x:.2f}, {y:.2f}) lies outside the active map "
-            f"({w:.1f} m x {h:.1f} m from origin ({grid.origin.x:.2f}, {grid.origin.y:.2f}))",
-        )
+    """``robot_service.require_in_map`` for the routes: 422 off the map, 409 without an active map."""
+    try:
+        require_in_map(station, x, y, what)
+    except RobotCommandRefused as exc:
+        raise refused(exc) from exc
 
 
 @router.get("/health", tags=["station"])
@@ -59,12 +59,10 @@ async def robot_state(*, full: bool = False, station: StationDep, _: Viewer) -> 
 
 @router.post("/robot/initial-pose", tags=["robot"])
 def initial_pose(*, body: InitialPoseIn, station: StationDep, who: Operator) -> dict:
-    check_in_map(station, body.x, body.y, "initial pose")
-    if station.missions.active_id is not None:
-        raise HTTPException(409, f"mission {station.missions.active_id} is running: pause or cancel it first")
-    cov = None if body.covariance is None else np.asarray(body.covariance, dtype=float)
-    station.supervisor.send(SetInitialPose(Pose2D(body.x, body.y, body.yaw), cov))
-    station.store.audit(who.name, who.role, "initial_pose", "robot", body.model_dump())
+    try:
+        robot_service.set_initial_pose(station, who, Pose2D(body.x, body.y, body.yaw), body.covariance)
+    except RobotCommandRefused as exc:
+        raise refused(exc) from exc
     return {"ok": True}
 
 
@@ -178,4 +176,22 @@ def info(*, request: Request, station: StationDep, _: Viewer) -> dict:
         "sim": station.settings.sim,
         "sim_speed": station.settings.sim_speed,
         "map": {"name": active[0]["name"], "version": active[0]["version"]} if active else None,
+    }
+
+
+@router.post("/view3d/link", tags=["robot"])
+def view3d_link(*, request: Request, station: StationDep, who: Viewer) -> dict:
+    """A link that opens the live 3-D view signed in as the caller: valid once, for
+    ``expires_in_s`` seconds. Operators can set poses and goals there (audited under their name),
+    viewers watch; the bearer token itself never reaches the 3-D view."""
+    from server.view3d_auth import link_url
+
+    view = station.view3d
+    if view is None or view.server is None:
+        raise HTTPException(409, "the 3-D view is off on this server (viser_port 0)")
+    ticket = view.tickets.issue(who)
+    host = request.url.hostname or station.settings.host
+    return {
+        "url": link_url(request.url.scheme, host, view.server.get_port(), ticket),
+        "expires_in_s": view.tickets.ttl_s,
     }

@@ -6,7 +6,11 @@ rear wheel turns with the steering angle; scan and particles are point clouds in
 
 Clicking the ground sets the initial pose or sends a goal (mode switch in the panel): the first
 click gives the position, the second the heading (from the first point toward the second). The
-view has no login of its own, so these actions need an operator token typed into the panel.
+view has no login of its own: a browser signs in by opening the one-time link the console gets
+from ``POST /api/view3d/link`` (``server.view3d_auth``). Each browser gets its own panel (viser's
+per-client GUI) bound to the principal its ticket named; a browser without a valid ticket sees
+the scene but cannot set poses or goals. Poses go through ``server.robot_service`` (the REST
+rules), goals through ``server.routes_missions.submit_steps``; both are audited under the principal.
 """
 
 from __future__ import annotations
@@ -15,15 +19,20 @@ import logging
 import math
 import threading
 import time
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS
-from robot.runtime.interface import RobotState, SetInitialPose
+from robot.runtime.interface import RobotState
+from server import robot_service
+from server.auth import Principal
+from server.view3d_auth import TicketBook, client_request_path, ticket_from_path
 
 if TYPE_CHECKING:
+    from robot.grid import OccupancyGrid
     from server.station import Station
 
 log = logging.getLogger("forklift.view3d")
@@ -71,10 +80,43 @@ class TwoClickPose:
 
 
 def map_image(data: np.ndarray) -> np.ndarray:
-    """RGB image (top row = highest y) of an occupancy grid: white free, dark occupied, grey unknown."""
+    """RGB image of an occupancy grid, rows as in the grid (row 0 = lowest y): white free, dark
+    occupied, grey unknown.
+
+    No vertical flip: viser draws an image node like a camera image (its mesh is turned by pi
+    about x, client/src/ThreeAssets.tsx ``ViserImage``), so image row 0 lies at the node's local
+    -y edge, columns growing along +x; the grid's row 0 at the origin's side is exactly that.
+    """
     d = data.astype(np.int16)
-    grey = np.where(d < 0, 160, 255 - d * 215 // 100).astype(np.uint8)[::-1]
+    grey = np.where(d < 0, 160, 255 - d * 215 // 100).astype(np.uint8)
     return np.repeat(grey[:, :, None], 3, axis=2)
+
+
+def map_node(grid: OccupancyGrid) -> dict[str, Any]:
+    """The keyword arguments of ``scene.add_image`` that lay ``grid`` on the floor: centred on the
+    map's rectangle, turned by the origin's yaw, one metre per metre."""
+    w, h = grid.size_m
+    c, s = math.cos(grid.origin.yaw), math.sin(grid.origin.yaw)
+    cx = grid.origin.x + c * w / 2 - s * h / 2
+    cy = grid.origin.y + s * w / 2 + c * h / 2
+    return {
+        "image": map_image(grid.data),
+        "render_width": w,
+        "render_height": h,
+        "position": (cx, cy, 0.0),
+        "wxyz": yaw_wxyz(grid.origin.yaw),
+    }
+
+
+@dataclass
+class ClientSession:
+    """One connected browser: who its ticket named (None: view only) and its own panel handles."""
+
+    who: Principal | None
+    status: Any
+    mode: Any | None = None  # the click-mode dropdown, only for operators
+    clicker: TwoClickPose = field(default_factory=TwoClickPose)
+    last_action: str = ""
 
 
 class View3D:
@@ -88,9 +130,11 @@ class View3D:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._map_version: int | None = None
-        self._clicker = TwoClickPose()
+        self.tickets = TicketBook()
+        self.sessions: dict[int, ClientSession] = {}  # by viser client id
+        self._sessions_lock = threading.Lock()
         self.frames_drawn = 0
-        self.last_action: str = ""
+        self.last_action: str = ""  # the last click action of any client (diagnostics, tests)
 
     # --- lifecycle ------------------------------------------------------------------------
     def start(self) -> None:
@@ -166,55 +210,102 @@ class View3D:
         self.goal = sc.add_frame("/goal", axes_length=0.4, axes_radius=0.02, visible=False)
 
     def _build_gui(self) -> None:
+        """The shared panel (title, robot status: nothing secret); each client's own part is
+        added when it connects."""
         gui = self.server.gui
         gui.add_markdown("**forklift-station** live view")
-        self.mode = gui.add_dropdown("Click mode", MODES, initial_value=MODES[0])
-        self.token = gui.add_text("Operator token", initial_value="")
-        self.status = gui.add_markdown("click: position, second click: heading")
         self.info = gui.add_markdown("")
-
-        @self.mode.on_update
-        def _(_event: Any) -> None:
-            self._clicker.reset()
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
 
         @self.server.scene.on_click()
         def _(event: Any) -> None:
-            self._on_click(event.ray_origin, event.ray_direction)
+            self._on_click(event.client_id, event.ray_origin, event.ray_direction)
 
-    def _on_click(self, origin: tuple[float, float, float], direction: tuple[float, float, float]) -> None:
-        mode = self.mode.value
+    def _on_connect(self, client: Any) -> None:
+        """Redeem the ticket in the client's WebSocket path and build its own panel."""
+        who = self.tickets.redeem(ticket_from_path(client_request_path(self.server, client.client_id)))
+        gui = client.gui
+        if who is None:
+            gui.add_markdown(
+                "view only: open the 3-D view with the console's **3-D view** button "
+                "to set poses or goals"
+            )
+        else:
+            gui.add_markdown(f"signed in as {who.name} ({who.role})")
+            detail = {"client": client.client_id}
+            self.station.store.audit(who.name, who.role, "view3d_signin", "view3d", detail)
+        session = ClientSession(who, status=None)
+        if who is not None and who.has("operator"):
+            session.mode = gui.add_dropdown("Click mode", MODES, initial_value=MODES[0])
+
+            @session.mode.on_update
+            def _(_event: Any) -> None:
+                session.clicker.reset()
+
+            session.status = gui.add_markdown("click: position, second click: heading")
+        else:
+            session.status = gui.add_markdown("")
+        with self._sessions_lock:
+            self.sessions[client.client_id] = session
+
+    def _on_disconnect(self, client: Any) -> None:
+        with self._sessions_lock:
+            self.sessions.pop(client.client_id, None)
+
+    def _current_principal(self, who: Principal) -> Principal | None:
+        """``who`` as the token table says now (None once revoked): a session outlives no revocation
+        and follows a role change."""
+        rows = self.station.store.query(
+            "select id, name, role from tokens where id = ? and revoked_at is null", [who.token_id]
+        )
+        return Principal(int(rows[0]["id"]), rows[0]["name"], rows[0]["role"]) if rows else None
+
+    def _refuse(self, session: ClientSession, why: str) -> None:
+        session.status.content = f"refused: {why}"
+        session.last_action = self.last_action = "refused"
+
+    def _on_click(
+        self, client_id: int, origin: tuple[float, float, float], direction: tuple[float, float, float]
+    ) -> None:
+        with self._sessions_lock:
+            session = self.sessions.get(client_id)
+        if session is None:
+            return
+        if session.mode is None:
+            self._refuse(session, "this view is view only: open it from the console as an operator")
+            return
+        mode = session.mode.value
         if mode == MODES[0]:
             return
         pt = ground_point(origin, direction)
         if pt is None:
             return
-        pose = self._clicker.click(*pt)
+        pose = session.clicker.click(*pt)
         if pose is None:
-            self.status.content = f"{mode}: position ({pt[0]:.2f}, {pt[1]:.2f}); click again for the heading"
+            session.status.content = (
+                f"{mode}: position ({pt[0]:.2f}, {pt[1]:.2f}); click again for the heading"
+            )
             return
-        who = self.station.tokens.authenticate(self.token.value.strip())
+        who = self._current_principal(session.who) if session.who is not None else None
         if who is None or not who.has("operator"):
-            self.status.content = "refused: enter an operator token in the panel"
-            self.last_action = "refused"
+            self._refuse(session, "the operator token of this view was revoked or lost its role")
             return
         try:
             if mode == MODES[1]:
-                self.station.supervisor.send(SetInitialPose(pose))
-                self.station.store.audit(
-                    who.name, who.role, "initial_pose", "robot", {"via": "3d-view", **pose.as_dict()}
-                )
-                self.last_action = f"initial pose {pose.x:.2f} {pose.y:.2f} {pose.yaw:.2f}"
+                robot_service.set_initial_pose(self.station, who, pose, via="3d-view")
+                action = f"initial pose {pose.x:.2f} {pose.y:.2f} {pose.yaw:.2f}"
             else:
                 from server.routes_missions import submit_steps
 
                 m = submit_steps(
                     self.station, who, [{"type": "navigate", "pose": pose.as_dict()}], name="3d goal"
                 )
-                self.last_action = f"goal mission {m['id']}"
-            self.status.content = f"sent: {self.last_action}"
-        except Exception as exc:  # HTTPException, RobotUnavailable: show, don't crash the view
-            self.status.content = f"refused: {getattr(exc, 'detail', exc)}"
-            self.last_action = "refused"
+                action = f"goal mission {m['id']}"
+            session.last_action = self.last_action = action
+            session.status.content = f"sent: {action}"
+        except Exception as exc:  # refusals, HTTPException, RobotUnavailable: show, don't crash the view
+            self._refuse(session, str(getattr(exc, "detail", exc)))
 
     def _draw_map(self) -> None:
         active = self.station.maps.active()
@@ -224,24 +315,14 @@ class View3D:
         if row["id"] == self._map_version:
             return
         self._map_version = row["id"]
-        g = bundle.grid
-        w, h = g.size_m
-        c, s = math.cos(g.origin.yaw), math.sin(g.origin.yaw)
-        cx = g.origin.x + c * w / 2 - s * h / 2
-        cy = g.origin.y + s * w / 2 + c * h / 2
+        node = map_node(bundle.grid)
+        w, h = node["render_width"], node["render_height"]
+        cx, cy, _ = node["position"]
         sc = self.server.scene
         cam = self.server.initial_camera
         cam.look_at = (cx, cy, 0.0)
         cam.position = (cx, cy - 0.6 * max(w, h), 0.5 * max(w, h))
-        sc.add_image(
-            "/map",
-            map_image(g.data),
-            render_width=w,
-            render_height=h,
-            format="png",
-            position=(cx, cy, 0.0),
-            wxyz=yaw_wxyz(g.origin.yaw),
-        )
+        sc.add_image("/map", format="png", **node)
         for name, p in bundle.stations.items():
             sc.add_frame(
                 f"/stations/{name}",

@@ -143,6 +143,22 @@ $("signin-form").addEventListener("submit", async (ev) => {
   }
 });
 
+// The 3-D view signs in with a one-time link (POST /api/view3d/link), never with the token itself:
+// open the tab at once (a popup opened after the await would be blocked), then send it there.
+$("link-3d").addEventListener("click", async (ev) => {
+  if (!ctx.me || !$("link-3d").hasAttribute("href")) return;
+  ev.preventDefault();
+  const tab = window.open("about:blank", "_blank");
+  if (tab) tab.opener = null;
+  try {
+    const { url } = await post("/api/view3d/link");
+    if (tab) tab.location.href = url;
+    else window.location.href = url;
+  } catch (e) {
+    if (tab) tab.close();
+    toast(`3-D view: ${e.message}`, "bad");
+  }
+});
 $("btn-signout").addEventListener("click", () => { setToken(""); ctx.me = null; showSignIn(); });
 $("btn-estop").addEventListener("click", (ev) => act(ev.currentTarget, () => post("/api/robot/estop"), "E-stop sent"));
 $("btn-estop-reset").addEventListener("click", (ev) => act(ev.currentTarget, () => post("/api/robot/reset"), "E-stop released"));
