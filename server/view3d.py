@@ -15,6 +15,7 @@ rules), goals through ``server.routes_missions.submit_steps``; both are audited 
 
 from __future__ import annotations
 
+import html
 import logging
 import math
 import threading
@@ -232,7 +233,7 @@ class View3D:
                 "to set poses or goals"
             )
         else:
-            gui.add_markdown(f"signed in as {who.name} ({who.role})")
+            gui.add_markdown(f"signed in as {html.escape(who.name)} ({who.role})")  # viser renders HTML
             detail = {"client": client.client_id}
             self.station.store.audit(who.name, who.role, "view3d_signin", "view3d", detail)
         session = ClientSession(who, status=None)
@@ -248,6 +249,8 @@ class View3D:
             session.status = gui.add_markdown("")
         with self._sessions_lock:
             self.sessions[client.client_id] = session
+        if client.client_id not in self.server.get_clients():  # left while this ran: no stale session
+            self._on_disconnect(client)
 
     def _on_disconnect(self, client: Any) -> None:
         with self._sessions_lock:
