@@ -22,6 +22,7 @@ from swagger_ui_bundle import swagger_ui_path
 from robot.mapfile import MapFileError
 from server import routes_admin, routes_maps, routes_missions, routes_robot
 from server.maps import MapNotFound
+from server.mission_service import InvalidMission, describe_location
 from server.missions import MissionError, MissionNotFound
 from server.station import Station
 from server.supervisor import RobotUnavailable
@@ -33,7 +34,7 @@ WS_PERIOD_S = 0.1
 def _validation_message(exc: RequestValidationError) -> str:
     parts = []
     for e in exc.errors():
-        loc = ".".join(str(x) for x in e.get("loc", ()) if x != "body")
+        loc = describe_location(e.get("loc", ()))  # mission steps named 1-based, as the console
         parts.append(f"{loc or 'body'}: {e.get('msg')}")
     return "; ".join(parts) or "invalid request"
 
@@ -76,6 +77,7 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
     app.add_exception_handler(MissionNotFound, handler(404))
     app.add_exception_handler(MapNotFound, handler(404))
     app.add_exception_handler(MissionError, handler(409))
+    app.add_exception_handler(InvalidMission, handler(422))
     app.add_exception_handler(MapFileError, handler(422))
     app.add_exception_handler(RobotUnavailable, handler(503))
     app.add_exception_handler(ValueError, handler(422))

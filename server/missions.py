@@ -7,6 +7,11 @@ the robot's clock (so a fast simulation waits fast too). Pause, resume and cance
 actions. Time comes only from the robot states' stamps; the executor has no clock of its own.
 
 Statuses: queued, running, paused, succeeded, failed, canceled (terminal: the last three).
+
+E-stop (EN ISO 13850, ISO 3691-4: a reset must not start motion): pressing it fails the running
+mission; queued missions, and missions submitted meanwhile, stay queued, and after the e-stop is
+released the queue stays held until an operator resumes it (``resume_queue``). The flag is kept
+across robot process restarts (a restarted robot reports no e-stop), not across server restarts.
 Everything is persisted at each transition; the run recorder appends the trajectory as it goes.
 """
 
@@ -43,6 +48,9 @@ LIFT_TOLERANCE_M = 0.005
 # this many snapshots: the snapshots queued before the robot took the command still show the
 # previous outcome, which matters when two steps share a goal.
 STALE_STATES = 10
+HOLD_ESTOP = "e-stop is active (after its release an operator must resume the queue)"
+HOLD_RESUME = "the e-stop was released: an operator must resume the queue"
+HOLD_NOT_LOCALIZED = "robot is not localized"
 
 
 class MissionError(ValueError):
@@ -107,6 +115,7 @@ class MissionExecutor:
         self.listeners: list[Callable[[int], None]] = []  # called with a mission id on every change
         self._maybe_queued = True  # False once the queue was seen empty (saves a query per state)
         self.hold_reason = ""  # why queued missions do not start ("" = they would)
+        self.resume_required = False  # an e-stop was seen: nothing starts until resume_queue()
         self._recover_after_restart()
 
     # --- queries -----------------------------------------------------------------------
@@ -266,14 +275,42 @@ class MissionExecutor:
 
     def estop(self) -> None:
         with self._lock:
+            self.resume_required = True
+            self.hold_reason = HOLD_ESTOP
             if self._active is not None:
                 self._finish("failed", "e-stop pressed")
+
+    def hold_for(self, state: RobotState | None) -> str:
+        """Why a queued mission would not start on ``state`` ("" = it would)."""
+        if state is not None and state.estop:
+            return HOLD_ESTOP
+        if self.resume_required:
+            return HOLD_RESUME
+        if state is not None and not state.localized:
+            return HOLD_NOT_LOCALIZED
+        return ""
+
+    def resume_queue(self) -> bool:
+        """An operator's explicit start after an e-stop: queued missions may start again.
+        Returns whether the queue was held for that; refused while the e-stop is still active."""
+        with self._lock:
+            s = self._last_state
+            if s is not None and s.estop:
+                raise MissionError("the e-stop is still active: release it first, then resume the queue")
+            was = self.resume_required
+            self.resume_required = False
+            self._maybe_queued = True
+            self.hold_reason = self.hold_for(s) if s is not None else ""
+            return was
 
     # --- the loop ------------------------------------------------------------------------
     def on_state(self, state: RobotState) -> None:
         with self._lock:
             self._last_state = state
+            if state.estop:
+                self.resume_required = True
             if self._active is None:
+                self.hold_reason = self.hold_for(state)
                 self._maybe_start(state)
                 if self._active is None:
                     return
@@ -293,14 +330,10 @@ class MissionExecutor:
     def _maybe_start(self, state: RobotState) -> None:
         if not self._maybe_queued:
             return
-        # the queue holds (missions stay queued) while the robot cannot start one
-        if state.estop:
-            self.hold_reason = "e-stop is active"
+        # the queue holds (missions stay queued) while the robot cannot start one, and after an
+        # e-stop until an operator resumes it (hold_reason is set by on_state)
+        if self.hold_reason:
             return
-        if not state.localized:
-            self.hold_reason = "robot is not localized"
-            return
-        self.hold_reason = ""
         rows = self.store.query("select id from missions where status = 'queued' order by id limit 1")
         if not rows:
             self._maybe_queued = False
@@ -332,7 +365,7 @@ class MissionExecutor:
         step = a.steps[index]
         self.store.update("mission_steps", a.step_ids[index], {"status": "running", "started_at": utcnow()})
         self.store.update("missions", a.mission_id, {"current_step": index})
-        self.recorder.event("step", f"step {index}: {step['type']}", state.stamp, step)
+        self.recorder.event("step", f"step {index + 1}: {step['type']}", state.stamp, step)
         if step["type"] in ("navigate", "dock"):
             g = step["goal"]
             a.goal = Pose2D(float(g["x"]), float(g["y"]), float(g["yaw"]))
@@ -368,7 +401,7 @@ class MissionExecutor:
         elif step["type"] == "wait":
             done = elapsed >= float(step["seconds"])
         if not done and not failure and elapsed > step_timeout_s(step):
-            failure = f"step {a.index} ({step['type']}) timed out after {elapsed:.0f} s"
+            failure = f"step {a.index + 1} ({step['type']}) timed out after {elapsed:.0f} s"
         if failure:
             self._finish("failed", failure)
         elif done:

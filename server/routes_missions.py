@@ -2,68 +2,34 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter, HTTPException
-from pydantic import TypeAdapter, ValidationError
 
-from server.auth import Principal
 from server.deps import Operator, StationDep, Viewer
+from server.mission_service import hold_note, queue_mission, resolve_steps, submit_steps
 from server.missions import ACTIVE, TERMINAL
-from server.models import MissionIn, Step
-from server.routes_robot import check_in_map
+from server.models import MissionIn
 from server.runs import get_run, list_runs
-from server.station import Station
 
 router = APIRouter(prefix="/api")
 STATUSES = ("queued", *ACTIVE, *TERMINAL)
-_steps = TypeAdapter(list[Step])
-
-
-def resolve_steps(station: Station, steps: list[Any]) -> list[dict[str, Any]]:
-    """Validated steps with stations turned into goal poses of the active map (422 if unknown)."""
-    known = station.stations()
-    out: list[dict[str, Any]] = []
-    for i, s in enumerate(steps):
-        d = s.model_dump(exclude_none=True)
-        if s.type in ("navigate", "dock"):
-            if getattr(s, "station", None) is not None:
-                if s.station not in known:
-                    raise HTTPException(
-                        422, f"step {i}: the active map has no station {s.station!r}; it has {sorted(known)}"
-                    )
-                p = known[s.station]
-                d["goal"] = {"x": p.x, "y": p.y, "yaw": p.yaw}
-            else:
-                d["goal"] = dict(d.pop("pose"))
-                check_in_map(station, d["goal"]["x"], d["goal"]["y"], f"step {i}: goal")
-        out.append(d)
-    return out
-
-
-def queue_mission(station: Station, who: Principal, steps: list[Any], name: str, detail: Any) -> dict:
-    resolved = resolve_steps(station, steps)
-    s = station.supervisor.latest()
-    if s is not None and not s.localized:
-        raise HTTPException(409, "the robot is not localized: set the initial pose first")
-    mid = station.missions.submit(resolved, who=who.name, name=name)
-    station.store.audit(who.name, who.role, "mission_create", f"mission/{mid}", detail)
-    return station.missions.get(mid)
-
-
-def submit_steps(station: Station, who: Principal, raw_steps: list[dict[str, Any]], name: str = "") -> dict:
-    """Queue steps given as plain dicts (the goal shortcut, the 3-D view)."""
-    try:
-        steps = _steps.validate_python(raw_steps)
-    except ValidationError as exc:
-        raise HTTPException(422, str(exc)) from exc
-    return queue_mission(station, who, steps, name, {"steps": raw_steps})
+__all__ = ["resolve_steps", "router", "submit_steps"]  # submit_steps: the 3-D view imports it from here
 
 
 @router.post("/missions", tags=["missions"], status_code=201)
 def create_mission(*, body: MissionIn, station: StationDep, who: Operator) -> dict:
     """Queue a mission of ordered steps (navigate, dock, lift, wait); it runs after those before it."""
     return queue_mission(station, who, body.steps, body.name, body.model_dump())
+
+
+@router.post("/missions/resume-queue", tags=["missions"])
+def resume_queue(*, station: StationDep, who: Operator) -> dict:
+    """Let queued missions start again after an e-stop (409 while the e-stop is still pressed).
+
+    Releasing the e-stop never starts motion by itself: the queue stays held until an operator
+    resumes it here. Answers whether the queue was held and its state now."""
+    was_held = station.missions.resume_queue()
+    station.store.audit(who.name, who.role, "queue_resume", "missions", {"was_held": was_held})
+    return {"resumed": was_held, **hold_note(station)}
 
 
 @router.get("/missions", tags=["missions"])

@@ -199,6 +199,8 @@ class Station:
                 "available": False,
                 "process": process,
                 "mission": mission,
+                "queue_held": self.missions.hold_for(None) or None,
+                "queue_resume_required": self.missions.resume_required,
                 "localized": False,
                 "errors": errors,
                 "acknowledged_errors": acked,
@@ -223,6 +225,7 @@ class Station:
             "navigation": {"state": s.nav_state, "reason": s.nav_reason, "goal": _pose(s.goal)},
             "mission": mission,
             "queue_held": self.missions.hold_reason or None,
+            "queue_resume_required": self.missions.resume_required,
             "errors": errors,
             "acknowledged_errors": acked,
             "battery_state": {

@@ -4,7 +4,9 @@ It speaks the real command/state interface over the real multiprocessing queues,
 is trivial: the pose moves straight toward a NavigateTo goal at a fixed speed (times the sim
 speed), then turns to the goal heading and reports ``succeeded``. The supervisor, the mission
 queue and the kill/restart paths are tested against it where the real stack adds nothing but
-run time. A goal with x or y below 0.3 m (the test map's walls) is refused (``aborted``).
+run time. A goal with x or y below 0.3 m (the test map's walls) is refused (``aborted``), and so
+is a goal within 0.1 m of UNMAPPED_OBSTACLE (an obstacle its sensors see that the map lacks, which
+only the robot can judge: the server's submission check passes it).
 Its battery starts at 80 % and loses BATTERY_DRAIN_PCT_S per robot second while driving; while the
 e-stop is pressed it reports an ``estop_active`` warning.
 """
@@ -25,6 +27,7 @@ TURN_RAD_S = 1.0
 LIFT_MPS = 0.05
 RATE_HZ = 50.0
 BATTERY_DRAIN_PCT_S = 0.05
+UNMAPPED_OBSTACLE = (7.0, 4.0)
 
 
 def run_fake_robot(config, commands, states) -> None:
@@ -57,7 +60,9 @@ def run_fake_robot(config, commands, states) -> None:
                 if estop:
                     nav_state, nav_reason = "aborted", "e-stop is active"
                     goal = cmd.goal
-                elif cmd.goal.x < 0.3 or cmd.goal.y < 0.3:
+                elif cmd.goal.x < 0.3 or cmd.goal.y < 0.3 or math.hypot(
+                    cmd.goal.x - UNMAPPED_OBSTACLE[0], cmd.goal.y - UNMAPPED_OBSTACLE[1]
+                ) < 0.1:
                     goal, nav_state, nav_reason = cmd.goal, "aborted", "goal lies in an obstacle"
                 else:
                     goal, tol = cmd.goal, (cmd.xy_tolerance, cmd.yaw_tolerance)

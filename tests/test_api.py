@@ -145,20 +145,41 @@ def test_estop_is_available_to_every_role_and_audited(station, viewer, operator)
     rows = station.store.query("select who, action from audit where action in ('estop', 'reset') order by id")
     assert ("viewer-user", "estop") in {(r["who"], r["action"]) for r in rows}
     assert ("operator-user", "reset") in {(r["who"], r["action"]) for r in rows}
+    assert operator.post("/api/missions/resume-queue").status_code == 200  # leave the queue running
 
 
-def test_queue_holds_while_e_stopped_and_runs_after_reset(station, operator):
+def test_reset_leaves_the_queue_held_until_an_operator_resumes_it(station, viewer, operator):
+    """EN ISO 13850: releasing the e-stop never starts motion; an operator resumes the queue."""
     wait_idle(station)
     assert operator.post("/api/robot/estop").status_code == 200
     wait_until(lambda: station.supervisor.latest().estop, what="e-stop")
-    r = operator.post("/api/missions", json={"steps": [{"type": "wait", "seconds": 0.5}]})
-    mid = r.json()["id"]
-    wait_until(
-        lambda: operator.get("/api/robot/state").json()["queue_held"] == "e-stop is active", what="queue held"
-    )
-    assert operator.get(f"/api/missions/{mid}").json()["status"] == "queued"
+    r = operator.post("/api/missions", json={"steps": [{"type": "navigate", "station": "bay_2"}]})
+    assert r.status_code == 201, r.text  # held, not refused: the answer says so
+    m = r.json()
+    mid = m["id"]
+    assert m["status"] == "queued" and "e-stop is active" in m["queue_held"] and m["queue_resume_required"]
+    s = operator.get("/api/robot/state").json()
+    assert "e-stop is active" in s["queue_held"] and s["queue_resume_required"] is True
+    assert operator.post("/api/missions/resume-queue").status_code == 409  # not while pressed
     assert operator.post("/api/robot/reset").status_code == 200
+    wait_until(lambda: not station.supervisor.latest().estop, what="e-stop released")
+    released = station.supervisor.latest()
+    # several seconds of robot time after the release: the mission has not started, nothing moved
+    wait_until(lambda: station.supervisor.latest().stamp > released.stamp + 5.0, what="5 s of robot time")
+    later = station.supervisor.latest()
+    assert operator.get(f"/api/missions/{mid}").json()["status"] == "queued"
+    assert later.nav_state == released.nav_state and later.goal == released.goal
+    assert later.pose.distance_to(released.pose) < 1e-9 and later.v == 0.0
+    s = operator.get("/api/robot/state").json()
+    assert s["queue_resume_required"] is True and "operator must resume the queue" in s["queue_held"]
+    # the explicit start: operators only, audited
+    assert viewer.post("/api/missions/resume-queue").status_code == 403
+    r = operator.post("/api/missions/resume-queue")
+    assert r.status_code == 200 and r.json()["resumed"] is True and r.json()["queue_resume_required"] is False
     assert wait_status(operator, mid, ("succeeded", "failed"))["status"] == "succeeded"
+    rows = station.store.query("select who, action from audit where action = 'queue_resume'")
+    assert ("operator-user", "queue_resume") in {(x["who"], x["action"]) for x in rows}
+    assert operator.get("/api/robot/state").json()["queue_resume_required"] is False
 
 
 def test_tokens_are_stored_hashed(station, admin):
@@ -309,7 +330,8 @@ def test_navigation_failure_fails_the_mission_with_the_reason(station, operator)
         "/api/missions",
         json={
             "steps": [
-                {"type": "navigate", "pose": {"x": 0.05, "y": 3.0}},
+                # free on the map (so accepted), but the fake robot's sensors see an obstacle there
+                {"type": "navigate", "pose": {"x": 7.0, "y": 4.0}},
                 {"type": "navigate", "station": "bay_1"},
             ]
         },
