@@ -67,8 +67,9 @@ class GoalChecker:
                     continue
                 ch = self._zone_checkers.get(i)
                 if ch is None:
-                    ch = FootprintChecker(self._zone_masks[i], g.resolution, g.origin, self.params,
-                                          outside_is_lethal=False)
+                    ch = FootprintChecker(
+                        self._zone_masks[i], g.resolution, g.origin, self.params, outside_is_lethal=False
+                    )
                     self._zone_checkers[i] = ch
                 if ch.collides(x, y, yaw):
                     return f"the robot's footprint at this pose reaches into keep-out zone {zone.name!r}"
@@ -95,4 +96,3 @@ def checker_for(bundle: MapBundle, params: RobotParams = DEFAULT_PARAMS) -> Goal
         while len(_cache) > CACHE_SIZE:
             _cache.popitem(last=False)
     return c
-

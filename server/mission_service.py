@@ -50,7 +50,7 @@ def describe_location(loc: Sequence[Any]) -> str:
         if parts[i] == "steps" and parts[i + 1].isdigit():
             head = parts[:i]
             n = int(parts[i + 1]) + 1
-            rest = parts[i + 2:]
+            rest = parts[i + 2 :]
             kind = rest.pop(0) if rest and rest[0] in ("navigate", "dock", "lift", "wait") else None
             label = f"step {n}" + (f" ({kind})" if kind else "")
             return ".".join([*head, label]) + (f": {'.'.join(rest)}" if rest else "")
