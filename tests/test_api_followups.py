@@ -154,6 +154,7 @@ def test_errors_have_timestamps_and_are_acknowledged_apart_from_the_estop(srv):
     audit = client.get("/api/audit").json()
     rows = audit if isinstance(audit, list) else audit["rows"]
     assert any(r["action"] == "errors_clear" and r["who"] == "op-errors" for r in rows)
+    assert client.post("/api/missions/resume-queue", headers=opc).status_code == 200  # held since the e-stop
 
 
 def test_fatal_errors_stay_listed_when_acknowledged():

@@ -555,6 +555,11 @@ def test_estop_stops_a_moving_robot(page, server):
     page.click("#btn-estop-reset")
     wait_for(lambda: server.state().get("estop") is False, 10, "the e-stop released")
     page.wait_for_selector("#estop-banner", state="hidden")
+    page.wait_for_selector("#queue-banner:not([hidden])")  # released, but nothing starts by itself
+    assert server.state()["queue_resume_required"] is True
+    page.click("#btn-resume-queue")
+    page.wait_for_selector("#queue-banner", state="hidden")
+    assert server.state()["queue_resume_required"] is False
     assert not page.errors, page.errors
     assert not error_toasts(page), error_toasts(page)
 

@@ -89,6 +89,41 @@ def test_acknowledge_errors_keeps_the_estop(page, srv):
     assert not page.errors, page.errors
 
 
+def test_console_shows_the_queue_held_after_an_estop_and_resumes_it(page, srv):
+    """A mission sent during an e-stop is held; the release does not start it; the operator's
+    "Resume queue" does (EN ISO 13850: a reset never starts motion)."""
+    url, client = srv
+    goto(page, url, "dashboard")
+    assert client.post("/api/robot/estop").status_code == 200
+    page.wait_for_selector("#estop-banner:not([hidden])", timeout=10000)
+    note = page.text_content("#estop-banner")
+    assert "held" in note and "resumes the queue" in note and "refused" not in note  # what really happens
+    r = client.post("/api/missions", json={"steps": [{"type": "navigate", "station": "bay_2"}]})
+    assert r.status_code == 201 and r.json()["queue_resume_required"] is True, r.text
+    mid = r.json()["id"]
+    page.click("#btn-estop-reset")
+    wait_until(lambda: not state(client)["estop"], timeout=10, what="e-stop released")
+    page.wait_for_selector("#estop-banner", state="hidden", timeout=10000)
+    page.wait_for_selector("#queue-banner:not([hidden]) #btn-resume-queue", timeout=10000)
+    assert "no mission starts until an operator" in page.text_content("#queue-banner")
+    t0 = state(client)["stamp"]
+    wait_until(lambda: state(client)["stamp"] > t0 + 5.0, timeout=10, what="5 s of robot time")
+    assert client.get(f"/api/missions/{mid}").json()["status"] == "queued"  # the release started nothing
+    shot(page, "21_queue_held_after_estop")
+    page.click("#btn-resume-queue")
+    page.wait_for_selector("#queue-banner", state="hidden", timeout=10000)
+    done = wait_until(
+        lambda: (m := client.get(f"/api/missions/{mid}").json())["status"] in ("succeeded", "failed") and m,
+        timeout=30,
+        what="the held mission to run",
+    )
+    assert done["status"] == "succeeded", done
+    audit = client.get("/api/audit").json()
+    rows = audit if isinstance(audit, list) else audit["rows"]
+    assert any(x["action"] == "queue_resume" for x in rows)
+    assert not page.errors, page.errors
+
+
 def test_missions_view_follows_pushes_without_polling(page, srv):
     url, client = srv
     goto(page, url, "missions")

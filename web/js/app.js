@@ -124,6 +124,9 @@ function updateTop(s, live) {
   $("estop-banner").hidden = !s.estop;
   $("btn-estop").classList.toggle("engaged", !!s.estop);
   $("btn-estop-reset").hidden = !ctx.can("operator");
+  // after a release nothing starts by itself: the queue waits for an operator (EN ISO 13850)
+  $("queue-banner").hidden = !!s.estop || !s.queue_resume_required;
+  $("btn-resume-queue").hidden = !ctx.can("operator");
 }
 
 $("signin-form").addEventListener("submit", async (ev) => {
@@ -146,6 +149,7 @@ $("signin-form").addEventListener("submit", async (ev) => {
 $("btn-signout").addEventListener("click", () => { setToken(""); ctx.me = null; showSignIn(); });
 $("btn-estop").addEventListener("click", (ev) => act(ev.currentTarget, () => post("/api/robot/estop"), "E-stop sent"));
 $("btn-estop-reset").addEventListener("click", (ev) => act(ev.currentTarget, () => post("/api/robot/reset"), "E-stop released"));
+$("btn-resume-queue").addEventListener("click", (ev) => act(ev.currentTarget, () => post("/api/missions/resume-queue"), "Queue resumed"));
 window.addEventListener("hashchange", route);
 hooks.unauthorized = (detail) => {
   if (!ctx.me) return;
