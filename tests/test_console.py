@@ -426,7 +426,7 @@ def test_run_in_history(page, server):
     page.wait_for_selector(row)
     assert page.get_attribute(row, "data-outcome") == "succeeded"
     page.click(row)
-    page.wait_for_selector("#run-events td:has-text('step 1: lift')")
+    page.wait_for_selector("#run-events td:has-text('step 2: lift')")  # 1-based, as the mission card
     run = server.http.get(f"/api/runs/{run_id}").json()
     assert run["trajectory"]["truth"], "the run has no ground-truth trajectory"
     # the ground-truth trajectory is drawn: the canvas is green where the truth passes

@@ -110,7 +110,7 @@ class RobotState:
     local_path: np.ndarray | None = None  # (M, 3)
     scan_points: np.ndarray | None = None  # (K, 2) map frame
     particles: np.ndarray | None = None  # (P, 3) subsample
-    sim_truth: Pose2D | None = None  # simulator ground truth; None on hardware
+    sim_truth: Pose2D | None = None  # simulator ground truth at the estimate's instant; None on hardware
     collision: bool = False  # simulator only: the true footprint touched the world
     battery_charge: float | None = None  # state of charge, percent 0..100 (VDA 5050); None: not measured
     charging: bool = False  # the battery is being charged (VDA 5050 batteryState.charging)

@@ -61,6 +61,9 @@ class SimHandles:
     def truth(self) -> Pose2D:
         return self.simulator.ground_truth()
 
+    def truth_at(self, t: float) -> Pose2D:
+        return self.simulator.ground_truth_at(t)
+
     def in_collision(self) -> bool:
         return self.simulator.in_collision
 

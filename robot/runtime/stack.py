@@ -474,9 +474,16 @@ class RobotStack:
             global_path=None if nav is None or nav.global_path is None else np.asarray(nav.global_path.poses),
             local_path=None if nav is None or nav.local_path is None else np.asarray(nav.local_path),
             scan_points=scan_pts, particles=parts,
-            sim_truth=self._sim.truth() if self._sim is not None else None,
+            # the truth of the instant the estimate is of (its feedback's stamp), not of now: under
+            # load the simulated world runs ahead of the control loop, which is no estimate error
+            sim_truth=self._truth_of_estimate(),
             collision=bool(self._sim.in_collision()) if self._sim is not None else False,
         )
+
+    def _truth_of_estimate(self) -> Pose2D | None:
+        if self._sim is None or self._odom is None:
+            return None
+        return self._sim.truth_at(self._odom.stamp)
 
     def close(self) -> None:
         """Stop simulation threads and release the bus."""

@@ -12,8 +12,10 @@ machine allows) or in its own thread following a real-time clock (``run_realtime
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -30,6 +32,7 @@ from robot.sim.world import World
 
 ScanListener = Callable[[LaserScan], None]
 SCAN_KINDS = ("laser", "depth")
+TRUTH_HISTORY_S = 3.0  # ground truth kept this long, to pair it with an estimate made from older feedback
 
 
 class ForkliftSimulator:
@@ -71,6 +74,8 @@ class ForkliftSimulator:
         self.ever_collided = self._in_collision
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._truth_t: deque[float] = deque([0.0])
+        self._truth: deque[Pose2D] = deque([self.start_pose])
 
     # --- time ------------------------------------------------------------------------------
     def now(self) -> float:
@@ -94,6 +99,11 @@ class ForkliftSimulator:
             moved = s0 != 0.0 or s1 != 0.0
             self.body.step(dt, 0.5 * (s0 + s1), 0.5 * (a0 + a1))
             self._time = t + dt
+            self._truth_t.append(self._time)
+            self._truth.append(self.body.pose)
+            while self._truth_t[0] < self._time - TRUTH_HISTORY_S and len(self._truth_t) > 2:
+                self._truth_t.popleft()
+                self._truth.popleft()
             if self.check_collisions and moved:
                 self._in_collision = self.world.in_collision(self.body.pose, self.params)
             if self._in_collision:
@@ -140,6 +150,22 @@ class ForkliftSimulator:
     def ground_truth(self) -> Pose2D:
         """TRUE pose of base_link in the map frame: for tests and evaluation only."""
         return self.body.pose
+
+    def ground_truth_at(self, t: float) -> Pose2D:
+        """TRUE pose at simulated time ``t`` (linear between steps; clamped to the last
+        ``TRUTH_HISTORY_S`` and to now). The robot's estimate of an instant is judged against this:
+        it is made from drive feedback stamped earlier than the newest simulated step."""
+        with self.lock:
+            ts, poses = self._truth_t, self._truth
+            if t >= ts[-1]:
+                return poses[-1]
+            if t <= ts[0]:
+                return poses[0]
+            i = bisect.bisect_right(ts, t)  # ts[i - 1] <= t < ts[i]
+            t0, t1, a, b = ts[i - 1], ts[i], poses[i - 1], poses[i]
+        f = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+        dyaw = math.remainder(b.yaw - a.yaw, 2 * math.pi)
+        return Pose2D(a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), a.yaw + f * dyaw)
 
     @property
     def in_collision(self) -> bool:
