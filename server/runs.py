@@ -2,7 +2,8 @@
 
 Every event and every trajectory sample is its own committed insert, so a crash of the server
 loses at most the sample being written. Trajectories are downsampled in robot time (one sample
-every ``period_s`` of the robot's clock), holding the estimate and, in simulation, the ground truth.
+every ``period_s`` of the robot's clock), holding the estimate and, in simulation, the ground truth
+of the same instant (``RobotState.sim_truth``), so the errors are estimate errors, not loop lag.
 """
 
 from __future__ import annotations

@@ -2,9 +2,9 @@
 
 ``build_simulation`` turns a ``RuntimeConfig`` into the simulated world and hands the stack only
 what real hardware would offer, a ``DriveTrain``, a scan source and a clock, plus a small
-ground-truth probe (``truth``, ``in_collision``) that the stack copies into ``RobotState.sim_truth``
-and ``RobotState.collision`` and that the scenario runner judges trials by. The control path
-never touches the simulator object.
+ground-truth probe (``truth``, ``truth_at``, ``in_collision``) that the stack copies into
+``RobotState.sim_truth`` and ``RobotState.collision`` and that the scenario runner judges trials
+by. The control path never touches the simulator object.
 
 Clocks: ``sim_speed=None`` -> a ``SteppedClock`` with the simulator as listener (deterministic, as
 fast as the machine allows; whoever runs the loop advances it); otherwise a ``RealTimeClock``
