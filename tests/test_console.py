@@ -426,7 +426,7 @@ def test_run_in_history(page, server):
     page.wait_for_selector(row)
     assert page.get_attribute(row, "data-outcome") == "succeeded"
     page.click(row)
-    page.wait_for_selector("#run-events td:has-text('step 1: lift')")
+    page.wait_for_selector("#run-events td:has-text('step 2: lift')")  # 1-based, as the mission card
     run = server.http.get(f"/api/runs/{run_id}").json()
     assert run["trajectory"]["truth"], "the run has no ground-truth trajectory"
     # the ground-truth trajectory is drawn: the canvas is green where the truth passes
@@ -555,6 +555,11 @@ def test_estop_stops_a_moving_robot(page, server):
     page.click("#btn-estop-reset")
     wait_for(lambda: server.state().get("estop") is False, 10, "the e-stop released")
     page.wait_for_selector("#estop-banner", state="hidden")
+    page.wait_for_selector("#queue-banner:not([hidden])")  # released, but nothing starts by itself
+    assert server.state()["queue_resume_required"] is True
+    page.click("#btn-resume-queue")
+    page.wait_for_selector("#queue-banner", state="hidden")
+    assert server.state()["queue_resume_required"] is False
     assert not page.errors, page.errors
     assert not error_toasts(page), error_toasts(page)
 
