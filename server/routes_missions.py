@@ -5,14 +5,13 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException
 
 from server.deps import Operator, StationDep, Viewer
-from server.mission_service import hold_note, queue_mission, resolve_steps, submit_steps
+from server.mission_service import hold_note, queue_mission
 from server.missions import ACTIVE, TERMINAL
 from server.models import MissionIn
 from server.runs import get_run, list_runs
 
 router = APIRouter(prefix="/api")
 STATUSES = ("queued", *ACTIVE, *TERMINAL)
-__all__ = ["resolve_steps", "router", "submit_steps"]  # submit_steps: the 3-D view imports it from here
 
 
 @router.post("/missions", tags=["missions"], status_code=201)

@@ -123,7 +123,7 @@ def teleop(*, body: TeleopIn, station: StationDep, who: Operator) -> dict:
 @router.post("/robot/goal", tags=["robot"], status_code=201)
 def goal(*, body: GoalIn, station: StationDep, who: Operator) -> dict:
     """Send the robot to a station or pose: queued as a one-step navigate mission (so it is recorded)."""
-    from server.routes_missions import submit_steps
+    from server.mission_service import submit_steps
 
     step = {"type": "navigate"}
     if body.station is not None:

@@ -10,7 +10,7 @@ view has no login of its own: a browser signs in by opening the one-time link th
 from ``POST /api/view3d/link`` (``server.view3d_auth``). Each browser gets its own panel (viser's
 per-client GUI) bound to the principal its ticket named; a browser without a valid ticket sees
 the scene but cannot set poses or goals. Poses go through ``server.robot_service`` (the REST
-rules), goals through ``server.routes_missions.submit_steps``; both are audited under the principal.
+rules), goals through ``server.mission_service.submit_steps``; both are audited under the principal.
 """
 
 from __future__ import annotations
@@ -299,7 +299,7 @@ class View3D:
                 robot_service.set_initial_pose(self.station, who, pose, via="3d-view")
                 action = f"initial pose {pose.x:.2f} {pose.y:.2f} {pose.yaw:.2f}"
             else:
-                from server.routes_missions import submit_steps
+                from server.mission_service import submit_steps
 
                 m = submit_steps(
                     self.station, who, [{"type": "navigate", "pose": pose.as_dict()}], name="3d goal"

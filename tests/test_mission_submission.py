@@ -18,7 +18,7 @@ from server_support import ADMIN, FAKE_TARGET, SyncASGIClient, wait_until
 from robot.geometry import Pose2D
 from robot.grid import OCCUPIED, UNKNOWN, OccupancyGrid
 from robot.mapfile import MapBundle, Zone, save_map
-from server import mission_service, routes_missions
+from server import mission_service
 from server.app import create_app
 from server.auth import Principal
 from server.settings import Settings
@@ -147,17 +147,16 @@ def test_unknown_station_and_bad_fields_name_the_step_from_1(station, operator):
 
 
 def test_3d_view_path_judges_like_rest(station):
-    """The 3-D view calls ``submit_steps`` (re-exported by routes_missions): same checks, same words."""
-    assert routes_missions.submit_steps is mission_service.submit_steps
+    """The 3-D view calls ``mission_service.submit_steps``, as REST does: same checks, same words."""
     who = Principal(0, "viewer-3d", "operator")
     before = rows(station)
     with pytest.raises(mission_service.InvalidMission) as exc:
-        routes_missions.submit_steps(
+        mission_service.submit_steps(
             station, who, [{"type": "navigate", "pose": {"x": 8.0, "y": 6.0, "yaw": 0.0}}]
         )
     assert str(exc.value) == "step 1 (navigate to pose (8.00, 6.00)): pose is inside keep-out zone 'charger'"
     with pytest.raises(mission_service.InvalidMission) as exc:
-        routes_missions.submit_steps(station, who, [FIRST, {"type": "lift"}])
+        mission_service.submit_steps(station, who, [FIRST, {"type": "lift"}])
     assert str(exc.value).startswith("step 2 (lift): height: ")
     assert rows(station) == before
 

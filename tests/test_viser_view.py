@@ -30,7 +30,7 @@ from robot.geometry import Pose2D
 from robot.mapfile import load_map
 from robot.runtime.interface import SetInitialPose
 from server.app import create_app
-from server.routes_missions import submit_steps
+from server.mission_service import submit_steps
 from server.settings import Settings
 from server.station import Station
 from server.view3d import TwoClickPose, ground_point, map_image, map_node
