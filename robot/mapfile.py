@@ -32,12 +32,18 @@ Every map has a ``start`` station. A ROS map without a side file gets ``start`` 
 nearest the map frame's origin (where a SLAM run began; the thesis recorded the Vicon room's map
 from its origin), so an imported map is usable at once. Any malformed or inconsistent input is
 refused whole with a ``MapFileError`` naming the problem.
+
+Limits (a map comes from uploads too, and a hostile file must not take the host down): the image
+header is read first and an image with more than ``max_pixels`` pixels is refused before a pixel
+is decoded (``MapTooLarge``); only plain raster formats are read (no format that runs helper
+programs); resolution, origin and yaw must be numbers a floor plan can have.
 """
 
 from __future__ import annotations
 
 import io
 import math
+import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -49,6 +55,7 @@ from robot.geometry import Pose2D
 from robot.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 
 MODES = ("trinary", "scale", "raw")
+IMAGE_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_. -]*$")
 ZONE_KINDS = ("keepout", "speed")
 REQUIRED_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh")
 SIDE_SUFFIX = ".stations.yaml"
@@ -56,10 +63,45 @@ SIDE_SUFFIX = ".stations.yaml"
 PIXEL_FREE, PIXEL_UNKNOWN, PIXEL_OCCUPIED = 254, 205, 0
 # map_saver writes cells 0..25 as free and 65..100 as occupied in trinary maps.
 SAVER_FREE, SAVER_OCCUPIED = 25, 65
+# Sane physical ranges: a 1e-9 m or 1e300 m cell, or an origin at 1e308 m, is an error, not a map.
+MIN_RESOLUTION_M, MAX_RESOLUTION_M = 0.005, 1.0
+MAX_ORIGIN_M = 1e5
+MAX_YAW_RAD = 2 * math.pi + 1e-6
+MAX_COORD_M = 1e6  # zone vertices (a zone may reach beyond the map, not to infinity)
+DEFAULT_MAX_PIXELS = 16_000_000  # 200 m x 200 m at 5 cm; decoding one costs about 3 bytes a pixel
+# Raster formats Pillow may read a map image as (by content, whatever the file is called).
+IMAGE_FORMATS = ("PPM", "PNG", "BMP", "TIFF", "GIF", "JPEG")
 
 
 class MapFileError(ValueError):
     """A map file (YAML, image or side file) that cannot be loaded or saved; the message says why."""
+
+
+class MapTooLarge(MapFileError):
+    """A map beyond a size limit (pixels, bytes); the message names the limit."""
+
+
+def check_image_name(name: object, where: str = "map YAML") -> str:
+    """The YAML's ``image`` as given in an upload: a plain file name, never a path.
+
+    Uploaded files are stored and written under names the server chooses; a name with a
+    separator, ``..``, an absolute path, a NUL or control characters is refused outright so
+    that no stored name can ever point anywhere (not even inside a downloaded zip).
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise MapFileError(f"{where}: 'image' must be a non-empty file name, got {name!r}")
+    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+        raise MapFileError(f"{where}: 'image' {name!r} contains a NUL or control character")
+    if name.startswith(("/", "\\")) or re.match(r"^[A-Za-z]:", name):
+        raise MapFileError(f"{where}: 'image' {name!r} is an absolute path; give the file name only")
+    if "/" in name or "\\" in name:
+        raise MapFileError(f"{where}: 'image' {name!r} contains a path separator; give the file name only")
+    if name in (".", "..") or name.startswith("."):
+        raise MapFileError(f"{where}: 'image' {name!r} is not a file name (no '..' or hidden names)")
+    if len(name) > 128 or not IMAGE_NAME_RE.match(name):
+        raise MapFileError(f"{where}: 'image' {name!r} is not allowed: use letters, digits, ' ', '_', "
+                           "'-', '.' (max 128)")
+    return name
 
 
 @dataclass(frozen=True)
@@ -79,6 +121,8 @@ class Zone:
             raise MapFileError(f"zone {self.name!r}: polygon must be a list of at least 3 [x, y] points")
         if not np.all(np.isfinite(poly)):
             raise MapFileError(f"zone {self.name!r}: polygon has non-finite coordinates")
+        if np.any(np.abs(poly) > MAX_COORD_M):
+            raise MapFileError(f"zone {self.name!r}: polygon coordinates must lie within +-{MAX_COORD_M:g} m")
         object.__setattr__(self, "polygon", poly)
         if self.kind == "speed":
             v = self.max_speed_mps
@@ -154,10 +198,18 @@ def parse_map_yaml(text: str, where: str = "map YAML") -> tuple[MapMeta, float, 
     resolution = _number(doc, "resolution", where)
     if resolution <= 0:
         raise MapFileError(f"{where}: 'resolution' must be positive, got {resolution}")
+    if not MIN_RESOLUTION_M <= resolution <= MAX_RESOLUTION_M:
+        raise MapFileError(f"{where}: 'resolution' must lie in [{MIN_RESOLUTION_M}, {MAX_RESOLUTION_M}] "
+                           f"m per pixel, got {resolution}")
     origin = doc["origin"]
     if not isinstance(origin, list | tuple) or len(origin) != 3:
         raise MapFileError(f"{where}: 'origin' must be a list [x, y, yaw] of 3 numbers, got {origin!r}")
     ox, oy, oyaw = (_number({"origin": o}, "origin", where) for o in origin)
+    if max(abs(ox), abs(oy)) > MAX_ORIGIN_M:
+        raise MapFileError(f"{where}: 'origin' x and y must lie within +-{MAX_ORIGIN_M:g} m, got "
+                           f"[{ox}, {oy}]")
+    if abs(oyaw) > MAX_YAW_RAD:
+        raise MapFileError(f"{where}: 'origin' yaw must lie within +-2 pi rad, got {oyaw}")
     negate = doc["negate"]
     if isinstance(negate, bool):
         negate = int(negate)
@@ -178,12 +230,59 @@ def parse_map_yaml(text: str, where: str = "map YAML") -> tuple[MapMeta, float, 
     return meta, resolution, Pose2D(ox, oy, oyaw)
 
 
-def decode_image(image_bytes: bytes, meta: MapMeta, where: str = "map image") -> np.ndarray:
-    """Image bytes (PGM P5/P2, PNG, anything Pillow reads at 8 bits) to int8 data, row 0 at the bottom."""
+def image_size(image_bytes: bytes, where: str = "map image") -> tuple[int, int]:
+    """(width, height) from the image header alone (nothing is decoded)."""
+    try:
+        with Image.open(io.BytesIO(image_bytes), formats=IMAGE_FORMATS) as im:
+            return im.size
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise MapFileError(f"{where}: cannot read image ({exc})") from exc
+
+
+def _check_pixels(width: int, height: int, max_pixels: int | None, where: str) -> None:
+    if max_pixels is not None and width * height > max_pixels:
+        raise MapTooLarge(f"{where}: image of {width} x {height} = {width * height} pixels exceeds the "
+                          f"limit of {max_pixels} pixels")
+
+
+def _averages(meta: MapMeta, channels: int) -> np.ndarray:
+    """map_server's pixel value (channel mean, inverted with negate) for every channel sum."""
+    avg = np.arange(255 * channels + 1, dtype=np.float64) / channels
+    return 255.0 - avg if meta.negate else avg
+
+
+def _value_table(meta: MapMeta, channels: int, transparent: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Cell value for every possible channel sum (0 .. 255 * channels) of a pixel, and which sums
+    are invalid (raw mode only). The same arithmetic as map_server, on the sums instead of the
+    pixels: a map costs a lookup per pixel, not a float64 array per step."""
+    avg = _averages(meta, channels)
+    bad = np.zeros(avg.shape, dtype=bool)
+    if meta.mode == "raw":
+        raw = np.trunc(avg).astype(np.int64)
+        bad = (raw > OCCUPIED) & (raw != 255)
+        return np.where(raw == 255, UNKNOWN, np.clip(raw, UNKNOWN, OCCUPIED)).astype(np.int8), bad
+    occ = (255.0 - avg) / 255.0
+    data = np.full(avg.shape, UNKNOWN, dtype=np.int8)
+    if meta.mode == "scale" and not transparent:
+        ratio = (occ - meta.free_thresh) / (meta.occupied_thresh - meta.free_thresh)
+        data = np.clip(np.trunc(1.0 + 98.0 * ratio), 1, 99).astype(np.int8)
+    data[occ > meta.occupied_thresh] = OCCUPIED
+    data[occ < meta.free_thresh] = FREE
+    return data, bad
+
+
+def decode_image(image_bytes: bytes, meta: MapMeta, where: str = "map image",
+                 max_pixels: int | None = DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """Image bytes (PGM P5/P2, PNG, other plain rasters at 8 bits) to int8 data, row 0 at the bottom.
+
+    The header's size is checked against ``max_pixels`` (None: Pillow's own bomb limit) before
+    any pixel is decoded.
+    """
     if not image_bytes:
         raise MapFileError(f"{where}: image is empty")
     try:
-        with Image.open(io.BytesIO(image_bytes)) as im:
+        with Image.open(io.BytesIO(image_bytes), formats=IMAGE_FORMATS) as im:
+            _check_pixels(im.size[0], im.size[1], max_pixels, where)
             im.load()
             if im.mode == "P":
                 im = im.convert("RGBA" if "transparency" in im.info else "RGB")
@@ -195,6 +294,8 @@ def decode_image(image_bytes: bytes, meta: MapMeta, where: str = "map image") ->
             mode = im.mode
     except MapFileError:
         raise
+    except Image.DecompressionBombError as exc:
+        raise MapTooLarge(f"{where}: {exc}") from exc
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
         raise MapFileError(f"{where}: cannot read image ({exc})") from exc
     if px.ndim == 2:
@@ -202,27 +303,21 @@ def decode_image(image_bytes: bytes, meta: MapMeta, where: str = "map image") ->
     if px.shape[0] == 0 or px.shape[1] == 0:
         raise MapFileError(f"{where}: image has no pixels")
     has_alpha = mode in ("LA", "RGBA")
-    colour = px[:, :, :-1] if has_alpha else px
-    avg = colour.astype(np.float64).mean(axis=2)
-    alpha = px[:, :, -1] if has_alpha else np.full(avg.shape, 255, dtype=np.uint8)
-    if meta.negate:
-        avg = 255.0 - avg
-    if meta.mode == "raw":
-        raw = np.trunc(avg).astype(np.int64)
-        bad = (raw > OCCUPIED) & (raw != 255)
-        if np.any(bad):
-            raise MapFileError(f"{where}: raw mode needs values 0..100 or 255 (unknown); "
-                               f"found {int(raw[bad][0])}")
-        data = np.where(raw == 255, UNKNOWN, raw).astype(np.int8)
-    else:
-        occ = (255.0 - avg) / 255.0
-        data = np.full(avg.shape, UNKNOWN, dtype=np.int8)
-        if meta.mode == "scale":
-            ratio = (occ - meta.free_thresh) / (meta.occupied_thresh - meta.free_thresh)
-            scaled = np.trunc(1.0 + 98.0 * ratio)
-            data = np.where(alpha == 0, UNKNOWN, np.clip(scaled, 1, 99)).astype(np.int8)
-        data[occ > meta.occupied_thresh] = OCCUPIED
-        data[occ < meta.free_thresh] = FREE
+    channels = px.shape[2] - int(has_alpha)
+    total = px[:, :, 0].astype(np.uint16)
+    for k in range(1, channels):
+        total += px[:, :, k]
+    table, bad = _value_table(meta, channels, transparent=False)
+    if np.any(bad):
+        hit = bad[total]
+        if np.any(hit):
+            first = int(np.trunc(_averages(meta, channels)[total[hit][0]]))
+            raise MapFileError(f"{where}: raw mode needs values 0..100 or 255 (unknown); found {first}")
+    data = table[total]
+    if meta.mode == "scale" and has_alpha:  # fully transparent pixels in the middle band are unknown
+        clear = px[:, :, -1] == 0
+        if np.any(clear):
+            data[clear] = _value_table(meta, channels, transparent=True)[0][total[clear]]
     return np.ascontiguousarray(data[::-1])
 
 
@@ -236,6 +331,8 @@ def _pose_from(doc: object, where: str) -> Pose2D:
         raise MapFileError(f"{where}: unknown pose key(s) {sorted(extra)}")
     vals = {k: _number(doc, k, where) for k in ("x", "y")}
     yaw = _number(doc, "yaw", where) if "yaw" in doc else 0.0
+    if abs(yaw) > MAX_YAW_RAD:
+        raise MapFileError(f"{where}: 'yaw' must lie within +-2 pi rad, got {yaw}")
     return Pose2D(vals["x"], vals["y"], yaw)
 
 
@@ -307,16 +404,17 @@ def _check_inside(grid: OccupancyGrid, stations: dict[str, Pose2D], zones: list[
 
 # --- public API -------------------------------------------------------------------------------
 def load_map_bytes(yaml_text: str | bytes, image_bytes: bytes, stations_text: str | bytes | None = None,
-                   name: str | None = None, default_name: str | None = None) -> MapBundle:
+                   name: str | None = None, default_name: str | None = None,
+                   max_pixels: int | None = DEFAULT_MAX_PIXELS) -> MapBundle:
     """Load a map from its file contents (e.g. an upload): YAML text, image bytes, optional side file.
 
     The bundle's name is ``name`` if given, else the side file's ``name``, else ``default_name``,
-    else the image file's stem.
+    else the image file's stem. An image of more than ``max_pixels`` pixels raises ``MapTooLarge``.
     """
     if isinstance(yaml_text, bytes):
         yaml_text = _text(yaml_text, "map YAML")
     meta, resolution, origin = parse_map_yaml(yaml_text)
-    data = decode_image(image_bytes, meta, where=f"map image {meta.image!r}")
+    data = decode_image(image_bytes, meta, where=f"map image {meta.image!r}", max_pixels=max_pixels)
     grid = OccupancyGrid(data, resolution, origin)
     if stations_text is None:
         side_name, stations, zones = None, {"start": default_start(grid)}, []
@@ -336,8 +434,12 @@ def side_file_path(yaml_path: str | Path) -> Path:
     return p.with_name(p.stem + SIDE_SUFFIX)
 
 
-def load_map(yaml_path: str | Path) -> MapBundle:
-    """Load ``yaml_path`` (ROS map_server YAML), its image, and its side file if present."""
+def load_map(yaml_path: str | Path, max_pixels: int | None = None) -> MapBundle:
+    """Load ``yaml_path`` (ROS map_server YAML), its image, and its side file if present.
+
+    A file on disk is the owner's own (the server writes only maps it validated), so by default
+    only Pillow's decompression-bomb limit applies; ``max_pixels`` sets a tighter one.
+    """
     yaml_path = Path(yaml_path)
     try:
         yaml_text = yaml_path.read_text(encoding="utf-8")
@@ -358,7 +460,8 @@ def load_map(yaml_path: str | Path) -> MapBundle:
     except (OSError, UnicodeDecodeError) as exc:
         raise MapFileError(f"cannot read stations file {str(side)!r}: {exc}") from exc
     try:
-        return load_map_bytes(yaml_text, image_bytes, stations_text, default_name=yaml_path.stem)
+        return load_map_bytes(yaml_text, image_bytes, stations_text, default_name=yaml_path.stem,
+                              max_pixels=max_pixels)
     except MapFileError as exc:
         raise MapFileError(f"{yaml_path}: {exc}") from exc
 
@@ -370,13 +473,13 @@ def encode_image(grid: OccupancyGrid, meta: MapMeta) -> np.ndarray:
     inverted with negate.
     Scale: for each cell value the pixel that the decoder maps back to it. Raw: the values.
     """
-    d = grid.data.astype(np.int64)
+    d = grid.data.astype(np.int16)  # int16, not int64: a large map's copies cost 2 bytes a cell
     if meta.mode == "raw":
         img = np.where(d < 0, 255, d)
     else:
         table = decode_image_table(meta)  # decoded value for each pixel 0..255
         inv = 255 if meta.negate else 0  # the fixed pixels are inverted with negate; the table already is
-        img = np.full(d.shape, abs(inv - PIXEL_UNKNOWN), dtype=np.int64)
+        img = np.full(d.shape, abs(inv - PIXEL_UNKNOWN), dtype=np.int16)
         if meta.mode == "scale":
             mid = (d > FREE) & (d < OCCUPIED)
             img[mid] = _inverse_table(table)[d[mid]]

@@ -19,7 +19,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from swagger_ui_bundle import swagger_ui_path
 
-from robot.mapfile import MapFileError
+from robot.mapfile import MapFileError, MapTooLarge
 from server import routes_admin, routes_maps, routes_missions, routes_robot
 from server.maps import MapNotFound
 from server.missions import MissionError, MissionNotFound
@@ -77,6 +77,7 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
     app.add_exception_handler(MapNotFound, handler(404))
     app.add_exception_handler(MissionError, handler(409))
     app.add_exception_handler(MapFileError, handler(422))
+    app.add_exception_handler(MapTooLarge, handler(413))
     app.add_exception_handler(RobotUnavailable, handler(503))
     app.add_exception_handler(ValueError, handler(422))
 

@@ -6,30 +6,48 @@ bytes of an upload are kept exactly as uploaded, so a download gives back the sa
 Validation is ``robot.mapfile``'s: an upload or edit that does not make a valid map is refused
 whole (``MapFileError``) and nothing is stored. Activating a version writes its files under the
 data directory and returns the YAML path the robot is told to load.
+
+Uploads are hostile until proven otherwise: the YAML's ``image`` must be a plain file name (never
+a path), the files written for the robot get names the server chooses, a zip is read in memory
+(never extracted) with its inflated size counted while it streams, and images beyond the pixel
+limit are refused from their header before a pixel is decoded (``MapTooLarge``).
 """
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import copy
 import io
 import json
+import os
 import re
+import stat
+import struct
+import tempfile
 import threading
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
+from zlib import error as zlib_error
 
 import numpy as np
 
 from robot.geometry import Pose2D
 from robot.grid import FREE, OCCUPIED, UNKNOWN
 from robot.mapfile import (
+    DEFAULT_MAX_PIXELS,
     MapBundle,
     MapFileError,
+    MapTooLarge,
     Zone,
+    check_image_name,
     encode_map,
     load_map,
     load_map_bytes,
+    map_yaml_text,
+    parse_map_yaml,
     side_file_text,
 )
 from server.db import Store, utcnow
@@ -38,6 +56,10 @@ CELL_VALUES = {"occupied": OCCUPIED, "free": FREE, "unknown": UNKNOWN}
 NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
 ACTIVE_KEY = "active_map_version_id"
 MAX_EDIT_CELLS = 2_000_000
+DEFAULT_MAX_UPLOAD_BYTES = 32 * 1024 * 1024
+BUNDLE_CACHE_SIZE = 8  # parsed versions kept in memory (each holds its grid: up to max_pixels bytes)
+MAX_ZIP_DIRECTORY_BYTES = 64 * 1024  # a map zip lists 3 files; this bounds the entries zipfile parses
+IMAGE_SUFFIXES = (".pgm", ".png", ".ppm", ".bmp", ".tif", ".tiff", ".gif", ".jpg", ".jpeg")
 
 
 class MapNotFound(KeyError):
@@ -69,11 +91,88 @@ def _zones_json(zones: list[Zone]) -> str:
     )
 
 
+def _safe_image_name(name: str) -> bool:
+    try:
+        check_image_name(name)
+    except MapFileError:
+        return False
+    return True
+
+
+def _disk_image_name(name: str, image_name: str) -> str:
+    """The name the server writes a version's image under: the map's name, the image's suffix."""
+    suffix = Path(image_name).suffix.lower() if _safe_image_name(image_name) else ""
+    return f"{name}{suffix if suffix in IMAGE_SUFFIXES else '.img'}"
+
+
+def _zip_member_checked(info: zipfile.ZipInfo) -> None:
+    """Refuse members that are links or whose names are paths out of the archive."""
+    name = info.filename
+    if "\0" in name or "\\" in name or name.startswith("/") or re.match(r"^[A-Za-z]:", name):
+        raise MapFileError(f"zip member {name!r} has an absolute or unsafe name")
+    if ".." in name.split("/"):
+        raise MapFileError(f"zip member {name!r} points outside the archive ('..')")
+    if stat.S_ISLNK(info.external_attr >> 16):
+        raise MapFileError(f"zip member {name!r} is a symbolic link; a map zip holds plain files only")
+
+
+def _zip_directory_size(data: bytes) -> int:
+    """The central directory's size from the end record, found the way ``zipfile`` finds it."""
+    sig, tail = b"PK\x05\x06", 22
+    at = len(data) - tail if data[-tail:-tail + 4] == sig and data[-2:] == b"\0\0" else -1
+    if at < 0:
+        at = data.rfind(sig, max(0, len(data) - tail - 65535))
+    if at < 0 or len(data) < at + tail:
+        raise MapFileError("upload is not a zip file (no end of central directory)")
+    entries, size = struct.unpack_from("<HI", data, at + 10)
+    if entries == 0xFFFF or size == 0xFFFFFFFF:
+        raise MapFileError("zip64 archives are not accepted for maps")
+    return size
+
+
+def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, budget: int) -> bytes:
+    """The member's bytes, inflated in chunks and stopped as soon as they exceed ``budget``."""
+    if info.file_size > budget:
+        raise MapTooLarge(f"zip member {info.filename!r} declares {info.file_size} bytes inflated, "
+                          f"over the map upload limit (map_max_upload_bytes)")
+    out = bytearray()
+    with zf.open(info) as f:
+        while chunk := f.read(min(1 << 20, budget - len(out) + 1)):
+            out += chunk
+            if len(out) > budget:
+                raise MapTooLarge(f"zip member {info.filename!r} inflates beyond the map upload limit "
+                                  f"(map_max_upload_bytes)")
+    return bytes(out)
+
+
+def _write_file(folder: Path, fname: str, data: bytes) -> None:
+    """Write ``folder/fname`` through a temporary file and a rename: the rename replaces whatever
+    is there (a symbolic link included) instead of writing through it, and readers see either
+    the old or the new file, never half of one."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, folder / fname)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
 class MapStore:
-    def __init__(self, store: Store, files_dir: Path) -> None:
+    def __init__(
+        self,
+        store: Store,
+        files_dir: Path,
+        max_pixels: int = DEFAULT_MAX_PIXELS,
+        max_upload_bytes: int = DEFAULT_MAX_UPLOAD_BYTES,
+    ) -> None:
         self.store = store
         self.files_dir = Path(files_dir)
-        self._cache: dict[int, MapBundle] = {}
+        self.max_pixels = max_pixels
+        self.max_upload_bytes = max_upload_bytes
+        self._cache: collections.OrderedDict[int, MapBundle] = collections.OrderedDict()
         self._lock = threading.RLock()
 
     # --- reading -----------------------------------------------------------------------
@@ -119,6 +218,7 @@ class MapStore:
         """The parsed map of a version (cached: versions never change)."""
         with self._lock:
             if version_id in self._cache:
+                self._cache.move_to_end(version_id)
                 return self._cache[version_id]
         rows = self.store.query(
             "select v.*, m.name from map_versions v join maps m on m.id = v.map_id where v.id = ?",
@@ -127,7 +227,7 @@ class MapStore:
         if not rows:
             raise MapNotFound(f"map version id {version_id} does not exist")
         r = rows[0]
-        bundle = load_map_bytes(r["yaml_text"], r["image"], None, name=r["name"])
+        bundle = load_map_bytes(r["yaml_text"], r["image"], None, name=r["name"], max_pixels=self.max_pixels)
         bundle.stations = {
             k: Pose2D(v["x"], v["y"], v["yaw"]) for k, v in json.loads(r["stations_json"]).items()
         }
@@ -142,6 +242,8 @@ class MapStore:
         ]
         with self._lock:
             self._cache[version_id] = bundle
+            while len(self._cache) > BUNDLE_CACHE_SIZE:
+                self._cache.popitem(last=False)
         return bundle
 
     def bundle(self, name: str, version: int | None = None) -> tuple[dict[str, Any], MapBundle]:
@@ -208,45 +310,93 @@ class MapStore:
         stations_text: str | bytes | None,
         who: str,
         note: str = "uploaded",
+        image_file: str | None = None,
     ) -> dict[str, Any]:
-        """Store uploaded ROS map files (validated whole first) as a new map or a new version."""
+        """Store uploaded ROS map files (validated whole first) as a new map or a new version.
+
+        The YAML's ``image`` must be a plain file name (and, when the upload named the image file,
+        ``image_file``, that very name); images beyond ``max_pixels`` or ``max_upload_bytes`` are
+        refused with ``MapTooLarge``."""
         check_name(name)
-        bundle = load_map_bytes(yaml_text, image, stations_text, name=name)
+        if isinstance(yaml_text, bytes):
+            try:
+                yaml_text = yaml_text.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise MapFileError(f"map YAML: not UTF-8 text ({exc})") from exc
+        meta, _, _ = parse_map_yaml(yaml_text)
+        check_image_name(meta.image)
+        if image_file is not None and image_file != meta.image:
+            raise MapFileError(f"map YAML: 'image' {meta.image!r} does not name the uploaded image "
+                               f"{image_file!r}")
+        if len(image) > self.max_upload_bytes:
+            raise MapTooLarge(f"map image of {len(image)} bytes exceeds the limit of "
+                              f"{self.max_upload_bytes} bytes (map_max_upload_bytes)")
+        bundle = load_map_bytes(yaml_text, image, stations_text, name=name, max_pixels=self.max_pixels)
         encode_map(bundle, f"{name}.pgm")  # must also be savable (stations inside, values in range)
-        text = yaml_text.decode() if isinstance(yaml_text, bytes) else yaml_text
-        return self._add_version(name, text, bundle.meta.image, image, bundle, who, note, create=True)
+        return self._add_version(name, yaml_text, meta.image, image, bundle, who, note, create=True)
 
     def upload_zip(self, name: str, data: bytes, who: str) -> dict[str, Any]:
-        """A zip holding one ``*.yaml`` map file, its image and optionally ``*.stations.yaml``."""
+        """A zip holding one ``*.yaml`` map file, its image and optionally ``*.stations.yaml``.
+
+        Read in memory, never extracted: links and members named out of the archive refuse the
+        whole zip, and the members used may inflate to ``max_upload_bytes`` in total, counted
+        while they stream (a declared size is not trusted)."""
+        if len(data) > self.max_upload_bytes:
+            raise MapTooLarge(f"upload of {len(data)} bytes exceeds the limit of {self.max_upload_bytes} "
+                              "bytes (map_max_upload_bytes)")
+        if _zip_directory_size(data) > MAX_ZIP_DIRECTORY_BYTES:
+            raise MapFileError(f"the zip lists more files than a map has (central directory over "
+                               f"{MAX_ZIP_DIRECTORY_BYTES} bytes)")
         try:
             zf = zipfile.ZipFile(io.BytesIO(data))
-        except zipfile.BadZipFile as exc:
+        except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, struct.error) as exc:
             raise MapFileError(f"upload is not a zip file ({exc})") from exc
         with zf:
-            names = [n for n in zf.namelist() if not n.endswith("/")]
-            sides = [n for n in names if n.endswith(".stations.yaml")]
-            yamls = [n for n in names if n.endswith((".yaml", ".yml")) and n not in sides]
+            infos = [i for i in zf.infolist() if not i.is_dir()]
+            for info in zf.infolist():
+                _zip_member_checked(info)
+            by_name = {i.filename: i for i in infos}
+            sides = [n for n in by_name if n.endswith(".stations.yaml")]
+            yamls = [n for n in by_name if n.endswith((".yaml", ".yml")) and n not in sides]
             if len(yamls) != 1:
                 raise MapFileError(f"the zip must hold exactly one map YAML file, found {yamls}")
-            yaml_text = zf.read(yamls[0])
-            from robot.mapfile import parse_map_yaml  # the image name comes from the YAML
-
-            meta, _, _ = parse_map_yaml(yaml_text.decode("utf-8", "replace"), where=yamls[0])
-            base = str(Path(yamls[0]).parent)
-            image_path = str(Path(base) / meta.image) if base not in ("", ".") else meta.image
-            if image_path not in names:
-                raise MapFileError(f"the zip has no image {meta.image!r} named by {yamls[0]}")
-            side = zf.read(sides[0]) if sides else None
-            return self.upload(name, yaml_text, zf.read(image_path), side, who)
+            if len(sides) > 1:
+                raise MapFileError(f"the zip must hold at most one stations file, found {sides}")
+            budget = self.max_upload_bytes
+            try:
+                yaml_text = _read_member(zf, by_name[yamls[0]], budget)
+                budget -= len(yaml_text)
+                try:
+                    meta, _, _ = parse_map_yaml(yaml_text.decode("utf-8"), where=yamls[0])
+                except UnicodeDecodeError as exc:
+                    raise MapFileError(f"{yamls[0]}: not UTF-8 text ({exc})") from exc
+                check_image_name(meta.image, where=yamls[0])
+                folder = yamls[0].rpartition("/")[0]
+                image_path = f"{folder}/{meta.image}" if folder else meta.image
+                if image_path not in by_name:
+                    raise MapFileError(f"the zip has no image {meta.image!r} named by {yamls[0]}")
+                side = _read_member(zf, by_name[sides[0]], budget) if sides else None
+                budget -= len(side or b"")
+                image = _read_member(zf, by_name[image_path], budget)
+            except (zipfile.BadZipFile, zlib_error, EOFError, NotImplementedError) as exc:
+                raise MapFileError(f"the zip cannot be read ({exc})") from exc
+        return self.upload(name, yaml_text, image, side, who, image_file=meta.image)
 
     def import_file(self, name: str, yaml_path: Path, who: str) -> dict[str, Any]:
-        """Import a map from disk (the default map at first start)."""
-        bundle = load_map(yaml_path)
+        """Import a map from disk (the default map at first start).
+
+        A file on disk may name its image by a path (ROS allows it); the stored copy names it by
+        its file name alone."""
+        yaml_path = Path(yaml_path)
+        bundle = load_map(yaml_path, max_pixels=self.max_pixels)
         side = side_file_text(bundle)
-        meta_img = Path(yaml_path).parent / bundle.meta.image
-        return self.upload(
-            name, Path(yaml_path).read_text(), meta_img.read_bytes(), side, who, note="imported"
-        )
+        img_path = Path(bundle.meta.image)
+        image = (img_path if img_path.is_absolute() else yaml_path.parent / img_path).read_bytes()
+        yaml_text = yaml_path.read_text(encoding="utf-8")
+        if img_path.name != bundle.meta.image:
+            meta = replace(bundle.meta, image=img_path.name)
+            yaml_text = map_yaml_text(meta, bundle.grid.resolution, bundle.grid.origin)
+        return self.upload(name, yaml_text, image, side, who, note="imported")
 
     def edit(self, name: str, ops: list[dict[str, Any]], who: str, note: str = "") -> dict[str, Any]:
         """Apply edit operations to the head version; the result is stored as a new version."""
@@ -264,7 +414,9 @@ class MapStore:
             except MapFileError as exc:
                 raise MapFileError(f"edit {i} ({op.get('op')}): {exc}") from exc
         image_name = (
-            row["image_name"] if row["image_name"].lower().endswith((".pgm", ".png")) else f"{name}.pgm"
+            row["image_name"]
+            if row["image_name"].lower().endswith((".pgm", ".png")) and _safe_image_name(row["image_name"])
+            else f"{name}.pgm"
         )
         yaml_text, image, _ = encode_map(bundle, image_name)
         return self._add_version(
@@ -288,13 +440,26 @@ class MapStore:
 
     # --- files and activation -------------------------------------------------------------
     def files(self, name: str, version: int | None = None) -> dict[str, bytes]:
-        """The version's files by name: ``<name>.yaml``, its image, ``<name>.stations.yaml``."""
+        """The version's files by name: ``<name>.yaml``, its image, ``<name>.stations.yaml``.
+
+        The YAML and image are the uploaded ones; a version stored before image names were
+        checked, whose name is a path, is given under the server's own name with a YAML naming it.
+        """
         row, bundle = self.bundle(name, version)
+        image_name, yaml_text = row["image_name"], row["yaml_text"]
+        if not _safe_image_name(image_name):
+            image_name = _disk_image_name(name, image_name)
+            yaml_text = self._yaml_naming(bundle, image_name)
         return {
-            f"{name}.yaml": row["yaml_text"].encode(),
-            row["image_name"]: row["image"],
+            f"{name}.yaml": yaml_text.encode(),
+            image_name: row["image"],
             f"{name}.stations.yaml": side_file_text(bundle).encode(),
         }
+
+    @staticmethod
+    def _yaml_naming(bundle: MapBundle, image_name: str) -> str:
+        meta = replace(bundle.meta, image=image_name)
+        return map_yaml_text(meta, bundle.grid.resolution, bundle.grid.origin)
 
     def zip_bytes(self, name: str, version: int | None = None) -> bytes:
         buf = io.BytesIO()
@@ -304,12 +469,26 @@ class MapStore:
         return buf.getvalue()
 
     def write_files(self, name: str, version: int | None = None) -> Path:
-        """Write the version's files into ``files_dir/<name>-v<N>/`` and return the YAML path."""
-        row = self.version_row(name, version)
-        folder = self.files_dir / f"{name}-v{row['version']}"
-        folder.mkdir(parents=True, exist_ok=True)
-        for fname, data in self.files(name, row["version"]).items():
-            (folder / fname).write_bytes(data)
+        """Write the version's files into ``files_dir/<name>-v<N>/`` and return the YAML path.
+
+        Every name written is the server's (``<name>.yaml``, ``<name>.<suffix>``,
+        ``<name>.stations.yaml``), never one from the upload; the YAML is written anew to name
+        that image. A link in place of the folder or a file is replaced, never written through.
+        """
+        row, bundle = self.bundle(name, version)
+        check_name(name)
+        base = self.files_dir
+        base.mkdir(parents=True, exist_ok=True)
+        folder = base / f"{name}-v{row['version']}"
+        if folder.is_symlink() or (folder.exists() and not folder.is_dir()):
+            folder.unlink()
+        folder.mkdir(exist_ok=True)
+        if folder.resolve().parent != base.resolve():
+            raise MapFileError(f"map folder {folder} does not lie in {base}")
+        image_name = _disk_image_name(name, row["image_name"])
+        _write_file(folder, image_name, row["image"])
+        _write_file(folder, f"{name}.stations.yaml", side_file_text(bundle).encode())
+        _write_file(folder, f"{name}.yaml", self._yaml_naming(bundle, image_name).encode())
         return folder / f"{name}.yaml"
 
     def set_active(self, version_id: int) -> None:

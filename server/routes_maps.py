@@ -8,6 +8,7 @@ import io
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 from PIL import Image
 
@@ -16,7 +17,6 @@ from server.deps import Admin, StationDep, Viewer
 from server.models import ActivateIn, MapEditIn, MapUploadIn
 
 router = APIRouter(prefix="/api/maps", tags=["maps"])
-MAX_UPLOAD = 64 * 1024 * 1024
 
 
 def _bundle_json(row: dict, bundle) -> dict:
@@ -64,6 +64,8 @@ def upload_map(*, body: MapUploadIn, station: StationDep, who: Admin) -> dict:
         image = base64.b64decode(body.image_base64, validate=True)
     except (binascii.Error, ValueError) as exc:
         raise HTTPException(422, f"image_base64 is not valid base64 ({exc})") from exc
+    if not image:
+        raise HTTPException(422, "image_base64 holds no image")
     info = station.maps.upload(body.name, body.yaml, image, body.stations, who.name)
     station.store.audit(who.name, who.role, "map_upload", f"map/{body.name}", info)
     return info
@@ -73,12 +75,19 @@ def upload_map(*, body: MapUploadIn, station: StationDep, who: Admin) -> dict:
 async def upload_zip(*, name: str, request: Request, station: StationDep, who: Admin) -> dict:
     """Upload a zip (body: application/zip) of a map YAML, its image and optionally the stations file,
     as produced by the download endpoint."""
-    data = await request.body()
-    if not data:
+    limit = station.maps.max_upload_bytes
+    declared = request.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > limit:
+        raise HTTPException(413, f"upload of {declared} bytes exceeds the limit of {limit} bytes "
+                                 "(map_max_upload_bytes)")
+    body = bytearray()
+    async for chunk in request.stream():  # counted while it arrives: never more than the limit in memory
+        body += chunk
+        if len(body) > limit:
+            raise HTTPException(413, f"upload exceeds the limit of {limit} bytes (map_max_upload_bytes)")
+    if not body:
         raise HTTPException(422, "the request body must be a zip file")
-    if len(data) > MAX_UPLOAD:
-        raise HTTPException(413, f"upload larger than {MAX_UPLOAD} bytes")
-    info = station.maps.upload_zip(name, data, who.name)
+    info = await run_in_threadpool(station.maps.upload_zip, name, bytes(body), who.name)
     station.store.audit(who.name, who.role, "map_upload", f"map/{name}", info)
     return info
 

@@ -51,6 +51,10 @@ class Settings(BaseSettings):
     viser_rate_hz: float = Field(12.0, gt=0, le=60)
     # the first admin token; empty: generate one once and print it
     admin_token: str = ""
+    # map uploads: largest image (pixels, checked from its header before decoding) and largest
+    # upload (bytes: the image, and a zip's members inflated, counted while they stream)
+    map_max_pixels: int = Field(16_000_000, gt=0)
+    map_max_upload_bytes: int = Field(32 * 1024 * 1024, gt=0)
     # robot process supervision
     restart_delay_s: float = Field(1.0, ge=0)
     # runs: trajectory downsampling (robot-clock seconds between samples)

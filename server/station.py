@@ -75,7 +75,8 @@ class Station:
         self.store = Store(settings.db_path)
         self.tokens = TokenStore(self.store)
         self.generated_admin_token = self.tokens.bootstrap_admin(settings.admin_token)
-        self.maps = MapStore(self.store, settings.data_dir / "maps")
+        self.maps = MapStore(self.store, settings.data_dir / "maps", max_pixels=settings.map_max_pixels,
+                             max_upload_bytes=settings.map_max_upload_bytes)
         self._ensure_map()
         active = self.maps.active()
         assert active is not None
