@@ -12,11 +12,12 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 from PIL import Image
 
-from robot.runtime.interface import SetMap
 from server.deps import Admin, StationDep, Viewer
 from server.models import ActivateIn, MapEditIn, MapUploadIn
+from server.supervisor import MapRefused
 
 router = APIRouter(prefix="/api/maps", tags=["maps"])
+ACTIVATE_TIMEOUT_S = 10.0  # how long activation waits for the robot to accept or refuse the map
 
 
 def _bundle_json(row: dict, bundle) -> dict:
@@ -173,7 +174,9 @@ def restore(*, name: str, version: int, station: StationDep, who: Admin) -> dict
 
 @router.post("/{name}/activate")
 def activate(*, name: str, body: ActivateIn | None = None, station: StationDep, who: Admin) -> dict:
-    """Give the robot this map version (default: newest) and make its stations the station list."""
+    """Give the robot this map version (default: newest) and, once the robot has accepted it, make it
+    the active map and its stations the station list. A map the robot refuses gives 422 with the
+    robot's reason (504 when it does not answer in time); the active map then stays as it was."""
     if station.missions.busy():
         raise HTTPException(
             409, "a mission is queued or running: finish or cancel it before changing the map"
@@ -181,7 +184,14 @@ def activate(*, name: str, body: ActivateIn | None = None, station: StationDep, 
     version = body.version if body else None
     row = station.maps.version_row(name, version)
     path = station.maps.write_files(name, row["version"])
-    station.supervisor.send(SetMap(str(path)))
+    try:
+        station.supervisor.set_map(str(path), timeout=ACTIVATE_TIMEOUT_S)
+    except MapRefused as exc:
+        raise HTTPException(422, f"the robot refused map {name!r} version {row['version']}: {exc}; "
+                                 "the active map is unchanged") from exc
+    except TimeoutError as exc:
+        raise HTTPException(504, f"the robot did not answer within {ACTIVATE_TIMEOUT_S:g} s; the active "
+                                 "map is unchanged (see /api/robot/state for the map it runs on)") from exc
     station.maps.set_active(row["id"])
     info = {"map": name, "version": row["version"], "version_id": row["id"], "path": str(path)}
     station.store.audit(who.name, who.role, "map_activate", f"map/{name}", info)

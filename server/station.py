@@ -32,6 +32,7 @@ from server.supervisor import DEFAULT_TARGET, RobotSupervisor
 
 log = logging.getLogger("forklift.station")
 NAV_ACTIVE = ("planning", "following", "recovering", "paused")  # a global path is shown only in these
+ROBOT_MAP_KEY = "robot_map_yaml"  # the map file the robot last said it runs on (its start fallback)
 
 
 def _pose(p: Pose2D | None) -> dict[str, float] | None:
@@ -82,8 +83,11 @@ class Station:
         assert active is not None
         row, _ = active
         yaml_path = self.maps.write_files(row["name"], row["version"])
+        last = self.store.kv_get(ROBOT_MAP_KEY) or ""
+        self._robot_map = last
         config = RuntimeConfig(
             map_yaml=str(yaml_path),
+            fallback_map_yaml=last if last != str(yaml_path) and Path(last).is_file() else "",
             sim=settings.sim,
             **robot_figures(settings),
             can=CanBusConfig(settings.can_interface, settings.can_channel, settings.can_bitrate),
@@ -147,6 +151,9 @@ class Station:
 
     def _observe_errors(self, s: RobotState) -> None:
         self.errors.observe("robot", [e.code for e in s.errors], s.stamp)
+        if s.map_yaml and s.map_yaml != self._robot_map:  # remembered for the next start's fallback
+            self._robot_map = s.map_yaml
+            self.store.kv_set(ROBOT_MAP_KEY, s.map_yaml)
 
     def _on_mission_change(self, mission_id: int) -> None:
         with self._lock:

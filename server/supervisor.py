@@ -6,7 +6,8 @@ queue, ``RobotState`` snapshots come up another; a monitor thread drains the sta
 the latest snapshot and hands every snapshot to the listeners (mission executor, run recorder).
 
 When the process dies the supervisor tells the listeners why (exit code or signal, plus the last
-fatal error the robot reported), starts a fresh process with the last map it was given, and
+fatal error the robot reported), starts a fresh process with the last map it accepted (a SetMap
+counts once the robot's state says it runs on it; a refused map is never restarted with), and
 reports the robot as not localized until someone sets a pose: the new process's localization
 starts from a guess, and a guess must not be shown as knowledge.
 """
@@ -55,6 +56,10 @@ def _robot_entry(target: Callable[..., Any], config: Any, commands: Any, states:
 
 class RobotUnavailable(RuntimeError):
     """The robot process is not running (starting, restarting or stopped)."""
+
+
+class MapRefused(ValueError):
+    """The robot refused a SetMap; the message is the robot's reason."""
 
 
 def resolve_target(target: str | Callable[..., Any]) -> Callable[..., Any]:
@@ -109,6 +114,8 @@ class RobotSupervisor:
         self.restarts = 0
         self.deaths: list[dict[str, Any]] = []
         self.states_received = 0
+        self._map_seq = 0  # SetMap command ids
+        self._robot_map = ""  # the map the robot last said it runs on
         self.arrivals: collections.deque[tuple[float, float]] = collections.deque(maxlen=4000)
 
     # --- lifecycle ----------------------------------------------------------------------
@@ -183,11 +190,32 @@ class RobotSupervisor:
         with self._lock:
             if not self.alive:
                 raise RobotUnavailable("the robot process is not running (it is being restarted)")
-            if isinstance(command, SetMap):
-                self.config = self.config.with_(map_yaml=command.grid_yaml_path)
             if isinstance(command, SetInitialPose | GlobalLocalization):
                 self._needs_pose = False  # from now on the robot's own localized flag counts
             self._cmd_q.put(command)
+
+    def set_map(self, yaml_path: str, timeout: float = 10.0) -> RobotState:
+        """Send SetMap and wait (at most ``timeout``) for the robot's answer: its first state
+        answering this command. Raises ``MapRefused`` with the robot's reason, ``TimeoutError``
+        when it does not answer (the map it runs on is then unknown until it does)."""
+        with self._lock:
+            self._map_seq += 1
+            command_id = self._map_seq
+            self.send(SetMap(yaml_path, command_id))
+        state = self.wait_for_state(lambda s: s.map_command_id == command_id, timeout)
+        if state.map_refused:
+            raise MapRefused(state.map_refused)
+        return state
+
+    def _follow_map(self, state: RobotState) -> None:
+        """Restart with the map the robot runs on (once it says so), the one before as fallback."""
+        if state.map_yaml and state.map_yaml != self._robot_map:
+            previous = self._robot_map or getattr(self.config, "fallback_map_yaml", "")
+            self._robot_map = state.map_yaml
+            if getattr(self.config, "map_yaml", None) != state.map_yaml:
+                self.config = self.config.with_(map_yaml=state.map_yaml, fallback_map_yaml=previous)
+            elif previous and previous != state.map_yaml:
+                self.config = self.config.with_(fallback_map_yaml=previous)
 
     # --- state --------------------------------------------------------------------------
     def latest(self) -> RobotState | None:
@@ -275,6 +303,7 @@ class RobotSupervisor:
             now = time.monotonic()
             adjusted = self._adjust(state)
             with self._lock:
+                self._follow_map(state)
                 self._latest = adjusted
                 self._latest_wall = now
                 self.states_received += 1

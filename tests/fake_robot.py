@@ -6,7 +6,9 @@ speed), then turns to the goal heading and reports ``succeeded``. The supervisor
 queue and the kill/restart paths are tested against it where the real stack adds nothing but
 run time. A goal with x or y below 0.3 m (the test map's walls) is refused (``aborted``).
 Its battery starts at 80 % and loses BATTERY_DRAIN_PCT_S per robot second while driving; while the
-e-stop is pressed it reports an ``estop_active`` warning.
+e-stop is pressed it reports an ``estop_active`` warning. A SetMap is loaded with the real map
+loader and answered like the real robot does (``map_command_id``, ``map_refused``, ``map_yaml``);
+a map whose ``start`` station lies in the test map's walls (x or y below 0.3 m) is refused.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import time
 import numpy as np
 
 from robot.geometry import Pose2D, wrap_angle
+from robot.mapfile import load_map
 from robot.runtime import interface as I
 
 SPEED_MPS = 0.5
@@ -42,6 +45,7 @@ def run_fake_robot(config, commands, states) -> None:
     dt = 1.0 / RATE_HZ
     battery = 80.0
     map_yaml = config.map_yaml  # reported back as a warning so tests see which map it runs with
+    map_answer = (0, "")
     while True:
         t0 = time.monotonic()
         while True:
@@ -82,7 +86,14 @@ def run_fake_robot(config, commands, states) -> None:
             elif isinstance(cmd, I.Reset):
                 estop = False
             elif isinstance(cmd, I.SetMap):
-                map_yaml = cmd.grid_yaml_path
+                try:
+                    start = load_map(cmd.grid_yaml_path).station("start")
+                    if start.x < 0.3 or start.y < 0.3:
+                        raise ValueError(f"start station ({start.x}, {start.y}) lies in a wall")
+                except (ValueError, KeyError) as exc:
+                    map_answer = (cmd.command_id, str(exc))
+                else:
+                    map_yaml, map_answer = cmd.grid_yaml_path, (cmd.command_id, "")
         step = dt * speed
         v = w = 0.0
         if not estop:
@@ -145,6 +156,9 @@ def run_fake_robot(config, commands, states) -> None:
                 sim_truth=truth,
                 battery_charge=battery,
                 charging=False,
+                map_yaml=map_yaml,
+                map_command_id=map_answer[0],
+                map_refused=map_answer[1],
             )
         )
         time.sleep(max(0.0, dt - (time.monotonic() - t0)))

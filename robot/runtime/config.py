@@ -60,6 +60,7 @@ class CanBusConfig:
 @dataclass(frozen=True)
 class RuntimeConfig:
     map_yaml: str  # the ROS map YAML the robot is given (and, in simulation, the true world's base)
+    fallback_map_yaml: str = ""  # a map the robot ran on before: loaded when map_yaml cannot be
     sim: bool = True
     backend: str = "auto"  # "direct" | "can" | "auto": can in real time, direct when as fast as possible
     can: CanBusConfig = field(default_factory=CanBusConfig)

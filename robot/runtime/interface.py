@@ -73,7 +73,11 @@ class Reset:
 
 @dataclass
 class SetMap:
+    """Load another map. The robot answers in every following state: ``map_command_id`` is this
+    command's id, ``map_refused`` empty (and ``map_yaml`` this path) or the reason it kept its map."""
+
     grid_yaml_path: str  # a ROS map YAML file on disk; the robot reloads its map from it
+    command_id: int = 0
 
 
 Command = (SetInitialPose | GlobalLocalization | NavigateTo | CancelNavigation | PauseNavigation
@@ -114,3 +118,6 @@ class RobotState:
     collision: bool = False  # simulator only: the true footprint touched the world
     battery_charge: float | None = None  # state of charge, percent 0..100 (VDA 5050); None: not measured
     charging: bool = False  # the battery is being charged (VDA 5050 batteryState.charging)
+    map_yaml: str = ""  # the map YAML the robot runs on ("" : not reported)
+    map_command_id: int = 0  # the last SetMap the robot answered (0: none yet)
+    map_refused: str = ""  # why that SetMap was refused; "" : accepted

@@ -24,7 +24,7 @@ import numpy as np
 from robot.drivetrain import DriveTrain
 from robot.geometry import Pose2D
 from robot.kinematics import WheelCommand, limit_wheel_command, twist_to_limited_wheel, wheel_to_twist
-from robot.mapfile import MapBundle, load_map
+from robot.mapfile import MapBundle, MapFileError, load_map
 from robot.messages import DriveFeedback, LaserScan, Odometry
 from robot.runtime import interface as ri
 from robot.runtime.config import RuntimeConfig
@@ -115,9 +115,11 @@ class RobotStack:
                  scan_source: ScanSource | None = None, clock: Clock | None = None) -> None:
         self.config = config
         self.params = config.params
-        self.bundle: MapBundle = load_map(config.map_yaml)
-        self._sim: Any = None  # simulation handle (truth probe, collision flag); None on hardware
         self.errors: list[ri.RobotError] = []
+        self.map_yaml = config.map_yaml
+        self._map_answer = (0, "")  # (id of the last SetMap answered, why it was refused or "")
+        self.bundle: MapBundle = self._load_start_map(config)
+        self._sim: Any = None  # simulation handle (truth probe, collision flag); None on hardware
         # Navigation first: its JIT warm-up must not run while the drives watch the heartbeat.
         self._synchronous_planning = config.fast if clock is None else isinstance(clock, SteppedClock)
         self._build_algorithms()
@@ -164,6 +166,21 @@ class RobotStack:
             self.handle(ri.SetInitialPose(est, cov))
 
     # --- construction ------------------------------------------------------------------
+    def _load_start_map(self, config: RuntimeConfig) -> MapBundle:
+        """The configured map; if it cannot be loaded, the map the robot ran on before (when the
+        config names one) with an error for the operator, so a bad map cannot crash-loop the robot."""
+        try:
+            return load_map(config.map_yaml)
+        except MapFileError as exc:
+            fallback = config.fallback_map_yaml
+            if not fallback or fallback == config.map_yaml:
+                raise
+            bundle = load_map(fallback)
+            self.map_yaml = fallback
+            self.record_error("map_fallback", f"cannot load the map {config.map_yaml} ({exc}); running on "
+                              f"the last map loaded, {fallback}: activate a valid map")
+            return bundle
+
     def _build_algorithms(self) -> None:
         from robot.odometry import WheelOdometry
 
@@ -344,7 +361,13 @@ class RobotStack:
             self._lift_target = command.height_m
             self.drivetrain.command_lift(command.height_m)
         elif isinstance(command, ri.SetMap):
-            self._set_map(command.grid_yaml_path)
+            try:
+                self._set_map(command.grid_yaml_path)
+            except Exception as exc:  # any failure keeps the old map; the server is told why
+                reason = str(exc) or type(exc).__name__
+                self._map_answer = (command.command_id, reason)
+                raise ValueError(f"map refused: {reason}") from exc
+            self._map_answer = (command.command_id, "")
         else:
             raise ValueError(f"unknown command {type(command).__name__}")
 
@@ -382,14 +405,22 @@ class RobotStack:
         self._nav_state, self._nav_reason = "planning", ""
 
     def _set_map(self, yaml_path: str) -> None:
+        """Switch to the map at ``yaml_path``, all or nothing: on any failure the old map, AMCL and
+        navigator stay as they were."""
         bundle = load_map(yaml_path)  # raises MapFileError (a ValueError) when invalid
         keep = self.pose
-        self.bundle = bundle
-        if self._navigating and self.navigator is not None:
-            self.navigator.cancel()
+        old = (self.bundle, self.amcl, self.navigator)
+        try:
+            self.bundle = bundle
+            self.amcl = self._make_amcl()
+            self.navigator = self._make_navigator()
+        except Exception:
+            self.bundle, self.amcl, self.navigator = old
+            raise
+        if self._nav_state in ("planning", "following", "recovering", "paused") and old[2] is not None:
+            old[2].cancel()
             self._nav_state, self._nav_reason = "canceled", "map changed"
-        self.amcl = self._make_amcl()
-        self.navigator = self._make_navigator()
+        self.map_yaml = yaml_path
         self._set_initial_pose(keep, self._covariance)
 
     # --- cheap read-outs (runner, tests) ----------------------------------------------------
@@ -476,6 +507,7 @@ class RobotStack:
             scan_points=scan_pts, particles=parts,
             sim_truth=self._sim.truth() if self._sim is not None else None,
             collision=bool(self._sim.in_collision()) if self._sim is not None else False,
+            map_yaml=self.map_yaml, map_command_id=self._map_answer[0], map_refused=self._map_answer[1],
         )
 
     def close(self) -> None:
