@@ -294,8 +294,9 @@ def decode_image(image_bytes: bytes, meta: MapMeta, where: str = "map image",
             mode = im.mode
     except MapFileError:
         raise
-    except Image.DecompressionBombError as exc:
-        raise MapTooLarge(f"{where}: {exc}") from exc
+    except Image.DecompressionBombError as exc:  # Pillow's own guard, at open for the largest headers
+        limit = f"exceeds the limit of {max_pixels} pixels: " if max_pixels is not None else ""
+        raise MapTooLarge(f"{where}: image {limit}{exc}") from exc
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
         raise MapFileError(f"{where}: cannot read image ({exc})") from exc
     if px.ndim == 2:

@@ -101,7 +101,7 @@ def _safe_image_name(name: str) -> bool:
 
 def _disk_image_name(name: str, image_name: str) -> str:
     """The name the server writes a version's image under: the map's name, the image's suffix."""
-    suffix = Path(image_name).suffix.lower() if _safe_image_name(image_name) else ""
+    suffix = Path(image_name).suffix.lower()
     return f"{name}{suffix if suffix in IMAGE_SUFFIXES else '.img'}"
 
 

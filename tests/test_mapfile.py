@@ -258,3 +258,51 @@ def test_side_file_next_to_the_yaml_is_read_and_checked(tmp_path):
     side.write_text("stations: {goal: [0, 2.5, 0]}\n")
     with pytest.raises(MapFileError, match=r"hand\.yaml.*'start'"):
         load_map(tmp_path / "hand.yaml")
+
+
+ABSURD = [
+    (YAML.replace("resolution: 0.5", "resolution: 1.0e+300"), None, r"'resolution' must lie in \[0.005, 1"),
+    (YAML.replace("resolution: 0.5", "resolution: 1.0e-9"), None, r"'resolution' must lie in \[0.005, 1"),
+    (YAML.replace("[-1.0, 2.0, 0.0]", "[1.0e+308, 2.0, 0.0]"), None, "'origin' x and y must lie within"),
+    (YAML.replace("[-1.0, 2.0, 0.0]", "[-1.0, -2.0e+5, 0.0]"), None, "'origin' x and y must lie within"),
+    (YAML.replace("[-1.0, 2.0, 0.0]", "[-1.0, 2.0, 1.0e+308]"), None, "'origin' yaw must lie within"),
+    (YAML, "stations: {start: [-0.5, 2.5, 1.0e+308]}\n", "'yaw' must lie within"),
+    (YAML, "stations: {start: [-0.5, 2.5, 0]}\nzones: [{kind: keepout, polygon: [[0, 2], [1, 2], "
+     "[1.0e+300, 3]]}]\n", "polygon coordinates must lie within"),
+]
+
+
+@pytest.mark.parametrize(("text", "side", "message"), ABSURD)
+def test_absurd_map_values_are_refused_naming_the_key(text, side, message):
+    with pytest.raises(MapFileError, match=message):
+        load_map_bytes(text, P5, side)
+
+
+def test_image_header_beyond_the_pixel_limit_is_refused_before_decoding():
+    from robot.mapfile import MapTooLarge
+
+    bomb = b"P5\n20000 20000\n255\n" + b"\0" * 8  # 27 bytes claiming 400 M pixels
+    with pytest.raises(MapTooLarge, match="exceeds the limit of 16000000 pixels"):
+        load_map_bytes(YAML, bomb)
+    with pytest.raises(MapTooLarge, match="exceeds the limit of 11 pixels"):
+        load_map_bytes(YAML, P5, max_pixels=11)  # 4 x 3
+    assert load_map_bytes(YAML, P5, max_pixels=12).grid.data.shape == (3, 4)
+    with pytest.raises(MapTooLarge):  # no limit given: Pillow's own bomb guard, still a MapFileError
+        load_map_bytes(YAML, bomb, max_pixels=None)
+
+
+def test_image_formats_that_run_helper_programs_are_not_read():
+    buf = io.BytesIO()
+    Image.new("L", (4, 3), 254).save(buf, format="EPS")  # Pillow would hand this to Ghostscript
+    with pytest.raises(MapFileError, match="cannot read image"):
+        load_map_bytes(YAML, buf.getvalue())
+
+
+@pytest.mark.parametrize("name", ["../x.pgm", "/etc/x.pgm", "a/b.pgm", "..", ".hidden.pgm", "a\0b.pgm",
+                                  "a\\b.pgm", "C:x.pgm", "", "x" * 200])
+def test_upload_image_name_must_be_a_plain_file_name(name):
+    from robot.mapfile import check_image_name
+
+    with pytest.raises(MapFileError, match="'image'"):
+        check_image_name(name)
+    assert check_image_name("my map_v2.pgm") == "my map_v2.pgm"

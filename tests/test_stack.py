@@ -278,3 +278,36 @@ def test_the_robot_believes_its_params_while_the_simulated_world_keeps_the_true_
     if believed_radius == 0.0625:
         assert stack.pose.distance_to(stack.sim_truth()) < 0.05
     stack.close()
+
+
+def test_refused_set_map_keeps_the_old_map_and_answers_with_the_reason(room, tmp_path):
+    stack = make_stack(room)
+    bundle, navigator = stack.bundle, stack.navigator
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("image: none.pgm\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n"
+                   "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    with pytest.raises(ValueError, match="map refused"):
+        stack.handle(ri.SetMap(str(bad), command_id=7))
+    s = stack.state()
+    assert s.map_command_id == 7 and "cannot be read" in s.map_refused and s.map_yaml == str(room)
+    assert stack.bundle is bundle and stack.navigator is navigator
+    other = make_room(tmp_path, width=8.0)
+    stack.handle(ri.SetMap(str(other), command_id=8))
+    s = stack.state()
+    assert (s.map_command_id, s.map_refused, s.map_yaml) == (8, "", str(other))
+    assert stack.bundle.grid.width == 160
+    stack.close()
+
+
+def test_robot_that_cannot_load_its_map_at_start_runs_on_the_last_one_with_an_error(room, tmp_path):
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("image: gone.pgm\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n"
+                      "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    stack = make_stack(broken, fallback_map_yaml=str(room))
+    s = stack.state()
+    assert s.map_yaml == str(room)
+    errors = {e.code: e.message for e in s.errors}
+    assert "map_fallback" in errors and str(broken) in errors["map_fallback"]
+    stack.close()
+    with pytest.raises(ValueError, match="cannot be read"):  # no fallback named: the start fails as before
+        make_stack(broken)
