@@ -70,6 +70,7 @@ MAX_YAW_RAD = 2 * math.pi + 1e-6
 MAX_COORD_M = 1e6  # zone vertices (a zone may reach beyond the map, not to infinity)
 DEFAULT_MAX_PIXELS = 16_000_000  # 200 m x 200 m at 5 cm; decoding one costs about 3 bytes a pixel
 # Raster formats Pillow may read a map image as (by content, whatever the file is called).
+DEFAULT_START_BLOCK_CELLS = 1 << 18  # default_start scans the grid in blocks of about this many cells
 IMAGE_FORMATS = ("PPM", "PNG", "BMP", "TIFF", "GIF", "JPEG")
 
 
@@ -383,13 +384,21 @@ def parse_side_file(text: str, where: str = "stations file") -> tuple[str | None
 
 def default_start(grid: OccupancyGrid) -> Pose2D:
     """The free cell centre nearest the map frame's origin (yaw 0); the grid's centre if none is free."""
-    rows, cols = np.nonzero(grid.data == FREE)
-    if rows.size == 0:
+    best: tuple[float, float, float] | None = None  # (squared distance, x, y)
+    step = max(1, DEFAULT_START_BLOCK_CELLS // max(grid.width, 1))  # rows per block: bounded memory
+    for r0 in range(0, grid.height, step):
+        rows, cols = np.nonzero(grid.data[r0:r0 + step] == FREE)
+        if rows.size == 0:
+            continue
+        wx, wy = grid.cell_to_world(cols, rows + r0)
+        d2 = wx * wx + wy * wy
+        i = int(np.argmin(d2))
+        if best is None or d2[i] < best[0]:  # strict: the first such cell in row order, as argmin
+            best = (float(d2[i]), float(wx[i]), float(wy[i]))
+    if best is None:
         x, y = grid.cell_to_world(grid.width / 2 - 0.5, grid.height / 2 - 0.5)
         return Pose2D(float(x), float(y), 0.0)
-    wx, wy = grid.cell_to_world(cols, rows)
-    i = int(np.argmin(wx * wx + wy * wy))
-    return Pose2D(float(wx[i]), float(wy[i]), 0.0)
+    return Pose2D(best[1], best[2], 0.0)
 
 
 def _check_inside(grid: OccupancyGrid, stations: dict[str, Pose2D], zones: list[Zone], where: str) -> None:
