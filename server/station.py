@@ -238,6 +238,7 @@ class Station:
                 "charging": bool(s.charging),
             },
             "collision": bool(s.collision),
+            "map_yaml": s.map_yaml or None,  # the map file the robot says it runs on
             "process": process,
         }
         down = [] if sup.alive else [
