@@ -255,14 +255,32 @@ def test_upload_body_over_the_limit_is_413(station, admin):
     r = zip_upload(admin, "too_big", b"PK" + bytes(limit))
     assert r.status_code == 413 and "map_max_upload_bytes" in r.json()["detail"]
 
+    async def chunks():  # no Content-Length: counted while it streams
+        for _ in range(limit // (1 << 20) + 2):
+            yield bytes(1 << 20)
 
-def test_pixel_limit_is_a_setting(tmp_path, files):
+    r = admin.post("/api/maps/too_big/zip", content=chunks(), headers={"Content-Type": "application/zip"})
+    assert r.status_code == 413 and "map_max_upload_bytes" in r.json()["detail"]
+
+
+def test_zip_listing_thousands_of_members_is_refused(station, admin, files):
+    members = {"m.yaml": files["yaml"], "src_map.pgm": files["image"]}
+    members.update({f"pad/{i:05d}-{'x' * 20}": b"" for i in range(3000)})
+    r = zip_upload(admin, "many", zip_of(members))
+    assert r.status_code == 422 and "central directory" in r.json()["detail"]
+
+
+def test_size_limits_are_settings(tmp_path, files):
     from server.db import Store
 
     small = MapStore(Store(tmp_path / "db.sqlite"), tmp_path / "maps", max_pixels=1000)
     with pytest.raises(Exception, match=r"exceeds the limit of 1000 pixels") as err:
         small.upload("m", files["yaml"], files["image"], files["stations"], "test")
     assert type(err.value).__name__ == "MapTooLarge"
+    tight = MapStore(Store(tmp_path / "db2.sqlite"), tmp_path / "maps2", max_upload_bytes=1000)
+    with pytest.raises(Exception, match=r"exceeds the limit of 1000 bytes \(map_max_upload_bytes\)"):
+        tight.upload("m", files["yaml"], files["image"], files["stations"], "test")
+    assert Settings(map_max_pixels=5, map_max_upload_bytes=7).map_max_pixels == 5
 
 
 def test_every_committed_map_passes_the_default_limits(tmp_path):
