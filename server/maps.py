@@ -38,6 +38,7 @@ from robot.geometry import Pose2D
 from robot.grid import FREE, OCCUPIED, UNKNOWN
 from robot.mapfile import (
     DEFAULT_MAX_PIXELS,
+    MAX_YAW_RAD,
     MapBundle,
     MapFileError,
     MapTooLarge,
@@ -547,6 +548,8 @@ def apply_edit(bundle: MapBundle, op: dict[str, Any]) -> None:
             raise MapFileError("a station needs a name")
         p = op.get("pose") or {}
         pose = Pose2D(float(p["x"]), float(p["y"]), float(p.get("yaw", 0.0)))
+        if not abs(pose.yaw) <= MAX_YAW_RAD:
+            raise MapFileError(f"station {name!r}: 'yaw' must lie within +-2 pi rad, got {pose.yaw}")
         col, row = grid.world_to_cell(pose.x, pose.y)
         if not grid.in_bounds(col, row):
             raise MapFileError(f"station {name!r} at ({pose.x:.2f}, {pose.y:.2f}) lies outside the map")

@@ -341,3 +341,11 @@ def test_map_the_robot_accepts_is_active_once_the_robot_runs_on_it(station, admi
     state = station.supervisor.latest()
     assert state.map_yaml == r.json()["path"] and not state.map_refused
     assert station.supervisor.config.map_yaml == r.json()["path"]
+
+
+def test_absurd_station_yaw_in_an_edit_is_refused(station, admin):
+    versions = map_count(station)
+    op = {"op": "set_station", "name": "spin", "pose": {"x": 5.0, "y": 5.0, "yaw": 1e308}}
+    r = admin.post("/api/maps/test_station/edits", json={"ops": [op]})
+    assert r.status_code == 422 and "'yaw' must lie within" in r.json()["detail"]
+    assert map_count(station) == versions
