@@ -335,12 +335,41 @@ def test_map_the_robot_refuses_is_422_stays_inactive_and_is_never_restarted_with
     assert s.map_yaml == map_before
 
 
-def test_map_the_robot_accepts_is_active_once_the_robot_runs_on_it(station, admin):
+def test_map_the_robot_accepts_is_active_once_the_robot_runs_on_it(station, admin, files):
     r = admin.post("/api/maps/test_station/activate", json={})
     assert r.status_code == 200, r.text
+    first = r.json()["path"]
     state = station.supervisor.latest()
-    assert state.map_yaml == r.json()["path"] and not state.map_refused
+    assert state.map_yaml == first and not state.map_refused
+    assert station.supervisor.config.map_yaml == first
+    assert admin.get("/api/robot/state").json()["map_yaml"] == first
+    # the map it ran on before is the restart's fallback
+    assert json_upload(admin, "second", files["yaml"], files["image"], files["stations"]).status_code == 201
+    r = admin.post("/api/maps/second/activate", json={})
+    assert r.status_code == 200, r.text
     assert station.supervisor.config.map_yaml == r.json()["path"]
+    assert station.supervisor.config.fallback_map_yaml == first
+    assert admin.post("/api/maps/test_station/activate", json={}).status_code == 200
+
+
+def test_next_start_names_the_map_the_robot_last_ran_on_as_fallback(tmp_path):
+    """A database whose active map the robot never ran on (as the old code left it after a refused
+    activation): the next start gives the robot the map it last ran on as its fallback."""
+    kw = {"data_dir": tmp_path / "data", "map": make_map(tmp_path), "viser_port": 0, "admin_token": ADMIN,
+          "sim_speed": 20.0, "restart_delay_s": 0.2}
+    st = Station(Settings(**kw), robot_target=FAKE_TARGET)
+    st.start()
+    try:
+        ran_on = st.supervisor.wait_for_state(lambda s: bool(s.map_yaml), timeout=60).map_yaml
+        wait_until(lambda: st.store.kv_get("robot_map_yaml") == ran_on, timeout=10, what="map remembered")
+        row, _ = st.maps.active()
+        info = st.maps.restore(row["name"], row["version"], "test")  # a version the robot never loaded
+        st.maps.set_active(info["version_id"])
+    finally:
+        st.stop()
+    st2 = Station(Settings(**kw), robot_target=FAKE_TARGET)
+    assert st2.supervisor.config.map_yaml != ran_on
+    assert st2.supervisor.config.fallback_map_yaml == ran_on
 
 
 def test_absurd_station_yaw_in_an_edit_is_refused(station, admin):
