@@ -8,15 +8,16 @@ import io
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 from PIL import Image
 
-from robot.runtime.interface import SetMap
 from server.deps import Admin, StationDep, Viewer
 from server.models import ActivateIn, MapEditIn, MapUploadIn
+from server.supervisor import MapRefused
 
 router = APIRouter(prefix="/api/maps", tags=["maps"])
-MAX_UPLOAD = 64 * 1024 * 1024
+ACTIVATE_TIMEOUT_S = 10.0  # how long activation waits for the robot to accept or refuse the map
 
 
 def _bundle_json(row: dict, bundle) -> dict:
@@ -64,6 +65,8 @@ def upload_map(*, body: MapUploadIn, station: StationDep, who: Admin) -> dict:
         image = base64.b64decode(body.image_base64, validate=True)
     except (binascii.Error, ValueError) as exc:
         raise HTTPException(422, f"image_base64 is not valid base64 ({exc})") from exc
+    if not image:
+        raise HTTPException(422, "image_base64 holds no image")
     info = station.maps.upload(body.name, body.yaml, image, body.stations, who.name)
     station.store.audit(who.name, who.role, "map_upload", f"map/{body.name}", info)
     return info
@@ -73,12 +76,19 @@ def upload_map(*, body: MapUploadIn, station: StationDep, who: Admin) -> dict:
 async def upload_zip(*, name: str, request: Request, station: StationDep, who: Admin) -> dict:
     """Upload a zip (body: application/zip) of a map YAML, its image and optionally the stations file,
     as produced by the download endpoint."""
-    data = await request.body()
-    if not data:
+    limit = station.maps.max_upload_bytes
+    declared = request.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > limit:
+        raise HTTPException(413, f"upload of {declared} bytes exceeds the limit of {limit} bytes "
+                                 "(map_max_upload_bytes)")
+    body = bytearray()
+    async for chunk in request.stream():  # counted while it arrives: never more than the limit in memory
+        body += chunk
+        if len(body) > limit:
+            raise HTTPException(413, f"upload exceeds the limit of {limit} bytes (map_max_upload_bytes)")
+    if not body:
         raise HTTPException(422, "the request body must be a zip file")
-    if len(data) > MAX_UPLOAD:
-        raise HTTPException(413, f"upload larger than {MAX_UPLOAD} bytes")
-    info = station.maps.upload_zip(name, data, who.name)
+    info = await run_in_threadpool(station.maps.upload_zip, name, bytes(body), who.name)
     station.store.audit(who.name, who.role, "map_upload", f"map/{name}", info)
     return info
 
@@ -164,7 +174,9 @@ def restore(*, name: str, version: int, station: StationDep, who: Admin) -> dict
 
 @router.post("/{name}/activate")
 def activate(*, name: str, body: ActivateIn | None = None, station: StationDep, who: Admin) -> dict:
-    """Give the robot this map version (default: newest) and make its stations the station list."""
+    """Give the robot this map version (default: newest) and, once the robot has accepted it, make it
+    the active map and its stations the station list. A map the robot refuses gives 422 with the
+    robot's reason (504 when it does not answer in time); the active map then stays as it was."""
     if station.missions.busy():
         raise HTTPException(
             409, "a mission is queued or running: finish or cancel it before changing the map"
@@ -172,7 +184,14 @@ def activate(*, name: str, body: ActivateIn | None = None, station: StationDep, 
     version = body.version if body else None
     row = station.maps.version_row(name, version)
     path = station.maps.write_files(name, row["version"])
-    station.supervisor.send(SetMap(str(path)))
+    try:
+        station.supervisor.set_map(str(path), timeout=ACTIVATE_TIMEOUT_S)
+    except MapRefused as exc:
+        raise HTTPException(422, f"the robot refused map {name!r} version {row['version']}: {exc}; "
+                                 "the active map is unchanged") from exc
+    except TimeoutError as exc:
+        raise HTTPException(504, f"the robot did not answer within {ACTIVATE_TIMEOUT_S:g} s; the active "
+                                 "map is unchanged (see /api/robot/state for the map it runs on)") from exc
     station.maps.set_active(row["id"])
     info = {"map": name, "version": row["version"], "version_id": row["id"], "path": str(path)}
     station.store.audit(who.name, who.role, "map_activate", f"map/{name}", info)
