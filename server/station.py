@@ -200,6 +200,8 @@ class Station:
                 "process": process,
                 "mission": mission,
                 "localized": False,
+                "localization_level": "lost",
+                "localization_reason": "no state from the robot yet",
                 "errors": errors,
                 "acknowledged_errors": acked,
                 "battery_state": {"battery_charge": None, "charging": False},
@@ -214,6 +216,10 @@ class Station:
             "covariance": _arr(s.covariance, 6),
             "localized": bool(s.localized),
             "localization_score": float(s.localization_score),
+            # the navigator's own judgement (robot.nav.localization); a robot that does not report
+            # a level is judged by its flag alone
+            "localization_level": s.localization_level or ("localized" if s.localized else "lost"),
+            "localization_reason": s.localization_reason,
             "velocity": {"v": float(s.v), "w": float(s.w)},
             "steering_rad": float(s.steering_rad),
             "lift_height_m": float(s.lift_height_m),

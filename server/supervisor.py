@@ -248,7 +248,9 @@ class RobotSupervisor:
             *state.errors,
             RobotError("not_localized", "robot process restarted: set the initial pose", "warning"),
         ]
-        return dataclasses.replace(state, localized=False, localization_score=0.0, errors=errors)
+        return dataclasses.replace(state, localized=False, localization_score=0.0, localization_level="lost",
+                                   localization_reason="robot process restarted: set the initial pose",
+                                   errors=errors)
 
     # --- monitor thread -------------------------------------------------------------------
     def _monitor(self) -> None:

@@ -223,24 +223,24 @@ def test_localized_judged_by_the_heaviest_cluster_not_the_whole_cloud():
     import numpy as np
 
     from robot.nav.amcl_sampling import best_cluster_estimate, weighted_mean_and_cov
-    from robot.runtime.stack import is_localized
+    from robot.nav.localization import judge_localization
 
     rng = np.random.default_rng(3)
     w = np.full(1000, 1e-3)
 
-    def estimate(cloud):  # the fields is_localized reads, computed as Amcl computes them
+    def estimate(cloud):  # the fields the judgement reads, computed as Amcl computes them
         _, cluster_cov, share = best_cluster_estimate(cloud, w, 0.5, np.radians(10))
         return SimpleNamespace(covariance=weighted_mean_and_cov(cloud, w)[1],
-                               cluster_covariance=cluster_cov, cluster_weight=share)
+                               cluster_covariance=cluster_cov, cluster_weight=share, score=0.95, scored=True)
 
     tight = np.column_stack([rng.normal(5, 0.02, 950), rng.normal(5, 0.02, 950), rng.normal(0, 0.01, 950)])
     stray = np.column_stack([rng.uniform(0, 10, 50), rng.uniform(0, 10, 50), rng.uniform(-3, 3, 50)])
     tracking = estimate(np.vstack([tight, stray]))
     assert np.sqrt(tracking.covariance[0, 0] + tracking.covariance[1, 1]) > 0.5  # whole cloud: wide
-    assert is_localized(tracking)
+    assert judge_localization(tracking).localized
     lost = estimate(np.column_stack([rng.uniform(0, 10, 1000), rng.uniform(0, 10, 1000),
                                      rng.uniform(-3, 3, 1000)]))
-    assert not is_localized(lost)
+    assert not judge_localization(lost).localized
 
 
 def test_scans_reach_the_costmap_only_once_the_pose_is_certain(room):

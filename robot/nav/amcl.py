@@ -26,8 +26,10 @@ an initial pose / global localization) it runs one filter step:
 next scan redraws them from its likelihood over a grid of candidate poses (0.25 m, 10 deg).
 
 Without a filter step a scan still yields an estimate (the last correction applied to the new
-odometry pose), so the output runs at the laser rate. No threads, no clocks, no I/O: time comes in
-with the messages and ``now``. Vectorised over particles and beams throughout.
+odometry pose), so the output runs at the laser rate; so does the score (the scan's fit to the map
+at the estimate, averaged over the last few scans), which ``robot.nav.localization`` judges. No
+threads, no clocks, no I/O: time comes in with the messages and ``now``. Vectorised over particles
+and beams throughout.
 """
 
 from __future__ import annotations
@@ -107,6 +109,9 @@ class AmclConfig:
     estimate_from: str = "best_cluster"  # or "weighted_mean"
     # Below this weight share of the best cluster the reported covariance is the whole cloud's.
     ambiguous_cluster_share: float = 0.9
+    # Weight of the newest scan in the reported score (an exponential average over scans): one
+    # scan blocked by a passer-by does not read as lost; a scan that never matches does within a few.
+    score_smoothing: float = 0.3
     initial_covariance: tuple[float, float, float] = (0.25, 0.25, (math.pi / 12) ** 2)  # ROS defaults
 
     def __post_init__(self) -> None:
@@ -134,6 +139,8 @@ class AmclConfig:
             raise ValueError("recovery alphas must be in [0, 1]")
         if self.recovery_alpha_slow > 0 and not self.recovery_alpha_fast > self.recovery_alpha_slow:
             raise ValueError("recovery_alpha_fast must exceed recovery_alpha_slow")
+        if not (0 < self.score_smoothing <= 1.0):
+            raise ValueError("score_smoothing must be in (0, 1]")
 
 
 @dataclass
@@ -144,7 +151,7 @@ class AmclEstimate:
     covariance: np.ndarray  # 3x3 over (x, y, yaw): the best cluster's, or the whole cloud's if ambiguous
     particles: np.ndarray  # (N, 3) current particle cloud (after resampling)
     weights: np.ndarray  # (N,) normalised weights of ``particles``
-    score: float  # 0..1: mean fit of the beams at ``pose`` (1 = every beam on a mapped obstacle)
+    score: float  # 0..1: beams' fit at ``pose`` (1 = all on a mapped obstacle), see score_smoothing
     map_to_odom: Pose2D  # correction: map_T_odom = map_T_base * inverse(odom_T_base)
     n_particles: int
     stamp: float
@@ -152,6 +159,7 @@ class AmclEstimate:
     random_fraction: float = 0.0  # share of the last resampled set drawn uniformly (augmented MCL)
     cluster_weight: float = 1.0  # weight share of the cluster the pose comes from
     cluster_covariance: np.ndarray | None = None  # 3x3 of the heaviest cluster alone (never the cloud's)
+    scored: bool = True  # False: no scan with returns since the pose was set (``score`` means nothing)
 
 
 class Amcl:
@@ -184,6 +192,8 @@ class Amcl:
         self.last_estimate: AmclEstimate | None = None
         self._covariance = np.diag(c.initial_covariance)
         self._score = 0.0
+        self._scored = False
+        self._scan_fit: float | None = None  # this scan's fit at the pose, if the filter step computed it
         self._random_fraction = 0.0
         self._cluster_weight = 1.0
         self._cluster_covariance = np.zeros((3, 3))
@@ -279,6 +289,7 @@ class Amcl:
         self._w_slow = self._w_fast = 0.0
         self._pose, self._covariance, self._cluster_covariance = pose, cov, cov
         self._score, self._random_fraction, self._cluster_weight = 0.0, 0.0, 1.0
+        self._scored = False
         if self._odom_at_update is not None:
             self.map_to_odom = pose.compose(self._odom_at_update.inverse())
         self._odom_at_update = None  # the next scan's odometry becomes the reference
@@ -318,12 +329,14 @@ class Amcl:
             updated = True
             self.map_to_odom = self._pose.compose(cur.inverse())
         pose = self.map_to_odom.compose(cur)
+        self._update_score(pose, scan)
         est = AmclEstimate(
             pose=pose,
             covariance=self._covariance.copy(),
             particles=self.particles.copy(),
             weights=self.weights.copy(),
             score=self._score,
+            scored=self._scored,
             map_to_odom=self.map_to_odom,
             n_particles=len(self.particles),
             stamp=stamp,
@@ -334,6 +347,23 @@ class Amcl:
         )
         self.last_estimate = est
         return est
+
+    def _update_score(self, pose: Pose2D, scan: LaserScan) -> None:
+        """Blend this scan's fit at ``pose`` into the score (every scan, filter step or not).
+
+        Standing still there are no filter steps, yet the scan may stop matching (or match again
+        once a passer-by has gone): the score follows the scan, not the last filter step.
+        """
+        fit, self._scan_fit = self._scan_fit, None
+        if fit is None:
+            beams = select_beams(scan, self.config.max_beams,
+                                 valid_only=(self.config.laser_model == "likelihood_field"))
+            if not beams.valid.any():
+                return  # nothing in range: no evidence either way
+            fit = float(self.model.hit_fraction(np.array([pose.as_tuple()]), beams)[0])
+        a = self.config.score_smoothing
+        self._score = fit if not self._scored else self._score + a * (fit - self._score)
+        self._scored = True
 
     def _filter_step(self, prev: Pose2D, cur: Pose2D, scan: LaserScan) -> None:
         c = self.config
@@ -350,7 +380,7 @@ class Amcl:
             self._global_pending = False
             self._draw_from_scan(beams)
             self._pose, self._covariance = self._estimate(self.weights)
-            self._score = float(self.model.hit_fraction(np.array([self._pose.as_tuple()]), beams)[0])
+            self._scan_fit = float(self.model.hit_fraction(np.array([self._pose.as_tuple()]), beams)[0])
             return
         loglik_all = self.model.beam_log_likelihood(self.particles, beams)  # (N, B)
         loglik = self._skip_beams(loglik_all)
@@ -364,7 +394,7 @@ class Amcl:
         fit = float(w @ np.exp(loglik_all).mean(axis=1))
         # 3. estimate
         self._pose, self._covariance = self._estimate(w)
-        self._score = float(self.model.hit_fraction(np.array([self._pose.as_tuple()]), beams)[0])
+        self._scan_fit = float(self.model.hit_fraction(np.array([self._pose.as_tuple()]), beams)[0])
         # 4. augmented MCL averages
         if c.recovery_alpha_slow > 0:
             if self._w_slow == 0.0:

@@ -114,3 +114,7 @@ class RobotState:
     collision: bool = False  # simulator only: the true footprint touched the world
     battery_charge: float | None = None  # state of charge, percent 0..100 (VDA 5050); None: not measured
     charging: bool = False  # the battery is being charged (VDA 5050 batteryState.charging)
+    # robot.nav.localization's judgement, the one the navigator drives by ("localized" | "uncertain"
+    # | "lost") and why; ``localized`` is False exactly when the level is "lost".
+    localization_level: str = ""
+    localization_reason: str = ""

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -26,19 +26,21 @@ from robot.geometry import Pose2D
 from robot.kinematics import WheelCommand, limit_wheel_command, twist_to_limited_wheel, wheel_to_twist
 from robot.mapfile import MapBundle, load_map
 from robot.messages import DriveFeedback, LaserScan, Odometry
+from robot.nav.localization import (
+    GLOBAL_SEARCH,
+    NO_POSE,
+    POSE_UNCHECKED,
+    LocalizationJudgement,
+    judge_localization,
+)
 from robot.runtime import interface as ri
 from robot.runtime.config import RuntimeConfig
 from robot.sim.clock import Clock, SteppedClock
-
-if TYPE_CHECKING:
-    from robot.nav.amcl import AmclEstimate
 
 ScanSource = Callable[[], "LaserScan | None"]  # the newest scan not yet returned, or None
 
 DEFAULT_INITIAL_COV = np.diag([0.05**2, 0.05**2, 0.05**2])
 MAX_ERRORS = 20
-LOCALIZED_MAX_STD_M = 0.5
-LOCALIZED_MIN_CLUSTER_WEIGHT = 0.5
 
 
 MARKING_MAX_STD_M = 0.03
@@ -48,17 +50,6 @@ off paints ghost obstacles that far in front of every wall, and the wall halo th
 returns on mapped walls from the planners is one 5 cm cell wide."""
 
 
-def is_localized(est: AmclEstimate) -> bool:
-    """Localized while the heaviest particle cluster is tight and carries most of the weight.
-
-    The whole cloud's spread is the wrong measure while tracking: augmented MCL keeps injecting a
-    few random particles (they widen the cloud, not the robot's uncertainty), and judging by it
-    aborted good runs as "localization lost". A global localization or a kidnap leaves no tight
-    cluster holding most of the weight, so those still read as not localized.
-    """
-    cov = est.cluster_covariance if est.cluster_covariance is not None else est.covariance
-    spread = math.sqrt(max(float(cov[0, 0] + cov[1, 1]), 0.0))
-    return spread < LOCALIZED_MAX_STD_M and est.cluster_weight >= LOCALIZED_MIN_CLUSTER_WEIGHT
 ALIGN_STOP_RAD = math.radians(30.0)
 
 
@@ -147,7 +138,7 @@ class RobotStack:
         self._last_feedback: DriveFeedback | None = None
         self._odom: Odometry | None = None
         self._map_to_odom = Pose2D()
-        self._localized = False
+        self._localization: LocalizationJudgement = NO_POSE  # the navigator and the state read this
         self._score = 0.0
         self._covariance = DEFAULT_INITIAL_COV.copy()
         self._particles: np.ndarray | None = None
@@ -248,7 +239,7 @@ class RobotStack:
         self._covariance = np.asarray(est.covariance, dtype=float)
         self._particles = getattr(est, "particles", None)
         self._score = float(getattr(est, "score", 0.0))
-        self._localized = is_localized(est)
+        self._localization = judge_localization(est)
 
     def _decide(self, now: float, scan: LaserScan | None, fb: DriveFeedback) -> WheelCommand | None:
         """The wheel set point of this cycle: None while e-stopped (nothing is commanded)."""
@@ -261,7 +252,8 @@ class RobotStack:
         if self.navigator is not None and self._navigating:
             mv, mw = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad, self.params)
             out = self.navigator.update(now, self.pose, mv, mw, fb.steering_angle_rad, scan,
-                                        localized=self._localized, mark_obstacles=self.pose_settled)
+                                        localized=self._localization.localized,
+                                        mark_obstacles=self.pose_settled)
             self._nav_state, self._nav_reason = out.state, out.reason
             return WheelCommand(out.wheel_speed, out.steering_rad)
         return WheelCommand(0.0, fb.steering_angle_rad)
@@ -321,7 +313,7 @@ class RobotStack:
             if self.amcl is None:
                 raise ValueError("no localization available")
             self.amcl.global_localization()
-            self._localized = False
+            self._localization = GLOBAL_SEARCH
         elif isinstance(command, ri.NavigateTo):
             self._navigate(command)
         elif isinstance(command, ri.CancelNavigation):
@@ -363,8 +355,9 @@ class RobotStack:
         self._covariance = cov
         if self.amcl is not None:
             self.amcl.set_initial_pose(pose, cov)
-        self._localized = True
-        self._score = 1.0
+        # The operator's word until a scan has checked it (without AMCL nothing ever will).
+        self._localization = POSE_UNCHECKED
+        self._score = 0.0
 
     def _navigate(self, command: ri.NavigateTo) -> None:
         g = command.goal
@@ -407,13 +400,18 @@ class RobotStack:
 
     @property
     def localized(self) -> bool:
-        return self._localized
+        return self._localization.localized
+
+    @property
+    def localization(self) -> LocalizationJudgement:
+        """The judgement the navigator drives by (see robot.nav.localization)."""
+        return self._localization
 
     @property
     def pose_settled(self) -> bool:
         """Is the pose certain enough to put scans into the costmap (see MARKING_MAX_STD_M)?"""
         c = self._covariance
-        return bool(self._localized and math.sqrt(max(c[0, 0] + c[1, 1], 0.0)) <= MARKING_MAX_STD_M
+        return bool(self.localized and math.sqrt(max(c[0, 0] + c[1, 1], 0.0)) <= MARKING_MAX_STD_M
                     and math.sqrt(max(c[2, 2], 0.0)) <= MARKING_MAX_STD_YAW_RAD)
 
     @property
@@ -467,7 +465,9 @@ class RobotStack:
             parts = p[:: max(1, len(p) // self.config.publish_particles), :3]
         return ri.RobotState(
             stamp=self.clock.now(), pose=self.pose, covariance=self._covariance.copy(),
-            localized=self._localized, localization_score=self._score, v=v, w=w,
+            localized=self._localization.localized, localization_score=self._score,
+            localization_level=self._localization.level, localization_reason=self._localization.reason,
+            v=v, w=w,
             steering_rad=fb.steering_angle_rad, lift_height_m=fb.lift_height_m,
             drives_ok=fb.ok, homed=fb.homed, estop=self._estop, nav_state=self._nav_state,
             nav_reason=self._nav_reason, goal=self._goal, errors=errors,
