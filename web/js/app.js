@@ -1,6 +1,7 @@
 // The console shell: sign-in, role, navigation between views, top bar status, e-stop, 3-D link.
 import { ApiError, get, getToken, hooks, post, setToken } from "./api.js";
 import { Live } from "./live.js";
+import { localization } from "./localization.js";
 import { decodeGrid } from "./mapview.js";
 import { setFootprint } from "./footprint.js";
 import { act, toast } from "./ui.js";
@@ -115,8 +116,10 @@ function updateTop(s, live) {
   const chip = (id, text, kind) => { const c = $(id); c.textContent = text; c.className = `chip ${kind}`; };
   chip("chip-conn", live.connected ? "live" : "reconnecting…", live.connected ? "ok" : "bad");
   if (!s) return;
-  if (s.available === false) chip("chip-loc", "robot offline", "bad");
-  else chip("chip-loc", s.localized ? `localized ${Math.round((s.localization_score || 0) * 100)}%` : "not localized", s.localized ? "ok" : "warn");
+  const loc = localization(s);
+  chip("chip-loc", loc.text, loc.kind);
+  $("chip-loc").title = `localization: ${loc.reason || loc.label}`;
+  $("chip-loc").dataset.level = loc.level;
   const nav = s.navigation?.state || "—";
   chip("chip-nav", `nav ${nav}`, nav === "aborted" ? "bad" : ["following", "planning", "recovering"].includes(nav) ? "info" : "");
   const m = s.mission;

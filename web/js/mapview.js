@@ -29,6 +29,7 @@ export class MapView {
     this.cx = 0;
     this.cy = 0;
     this.overlays = [];
+    this.labelBoxes = [];
     this.screenOverlays = [];
     this.tool = null; // {down(w, ev), move(w, ev), up(w, ev), cursor}
     this.onHover = null;
@@ -206,6 +207,7 @@ export class MapView {
 
   draw() {
     const ctx = this.ctx;
+    this.labelBoxes = []; // screen boxes of this frame's labels and station marks (see label)
     ctx.setTransform(1, 0, 0, 1, 0, 0);
     ctx.fillStyle = "#d9dee5";
     ctx.fillRect(0, 0, this.canvas.width, this.canvas.height);
@@ -345,26 +347,62 @@ export class MapView {
     ctx.restore();
   }
 
-  /** A label in screen pixels at a world point. */
-  label(ctx, x, y, text, { color = "#18212b", bg = "rgba(255,255,255,.85)", dy = -14, dx = 0, font = "12px system-ui, sans-serif", align = "center" } = {}) {
-    let [sx, sy] = this.toScreen(x, y);
-    sx += dx;
+  /**
+   * A label in screen pixels at a world point, placed where it covers no earlier label or mark of
+   * this frame: the first free one of the offsets around the point (``dx``/``dy`` first), then the
+   * same at a smaller font; if none is free it is left out (``force``: drawn where asked anyway).
+   * Returns the label's screen box, or null when left out.
+   */
+  label(ctx, x, y, text, { color = "#18212b", bg = "rgba(255,255,255,.85)", dy = -14, dx = 0, font = "12px system-ui, sans-serif", align = "center", force = false } = {}) {
+    const [px, py] = this.toScreen(x, y);
     ctx.save();
     this.screenTransform(ctx);
-    ctx.font = font;
-    const w = ctx.measureText(text).width + 8;
-    if (align === "left") sx += w / 2;
-    ctx.fillStyle = bg;
-    ctx.fillRect(sx - w / 2, sy + dy - 9, w, 16);
-    ctx.fillStyle = color;
-    ctx.textAlign = "center";
-    ctx.textBaseline = "middle";
-    ctx.fillText(text, sx, sy + dy);
+    const size = Number(/(\d+)px/.exec(font)?.[1] || 12);
+    let spot = null;
+    for (const s of [size, Math.max(8, size - 2)]) {
+      ctx.font = font.replace(/\d+px/, `${s}px`);
+      const w = ctx.measureText(text).width + 8;
+      const hgt = s + 4;
+      const first = [dx + (align === "left" ? w / 2 : 0), dy];
+      const around = [[0, -(hgt / 2 + 6)], [0, hgt / 2 + 7], [w / 2 + 9, 0], [-(w / 2 + 9), 0],
+        [w / 2 + 4, -(hgt / 2 + 6)], [-(w / 2 + 4), -(hgt / 2 + 6)], [w / 2 + 4, hgt / 2 + 7], [-(w / 2 + 4), hgt / 2 + 7],
+        [0, -(hgt * 1.5 + 8)], [0, hgt * 1.5 + 9]];
+      for (const [ox, oy] of [first, ...around]) {
+        const box = { x0: px + ox - w / 2, y0: py + oy - hgt / 2, x1: px + ox + w / 2, y1: py + oy + hgt / 2 };
+        if (!this.labelBoxes.some((b) => boxesOverlap(b, box))) { spot = { box, s }; break; }
+      }
+      if (spot) break;
+    }
+    if (!spot && force) {
+      ctx.font = font;
+      const w = ctx.measureText(text).width + 8;
+      const cx = px + dx + (align === "left" ? w / 2 : 0);
+      spot = { box: { x0: cx - w / 2, y0: py + dy - (size + 4) / 2, x1: cx + w / 2, y1: py + dy + (size + 4) / 2 }, s: size };
+    }
+    if (spot) {
+      const { box, s } = spot;
+      this.labelBoxes.push({ ...box, text });
+      ctx.font = font.replace(/\d+px/, `${s}px`);
+      ctx.fillStyle = bg;
+      ctx.fillRect(box.x0, box.y0, box.x1 - box.x0, box.y1 - box.y0);
+      ctx.fillStyle = color;
+      ctx.textAlign = "center";
+      ctx.textBaseline = "middle";
+      ctx.fillText(text, (box.x0 + box.x1) / 2, (box.y0 + box.y1) / 2 + 0.5);
+    }
     ctx.restore();
+    return spot ? spot.box : null;
   }
 
   stations(ctx, stations, { selected = null, color = "#6f42c1", labels = this.scale >= 30 } = {}) {
-    for (const [name, p] of Object.entries(stations || {})) {
+    const all = Object.entries(stations || {});
+    // every mark first, so no label covers another station; the selected station's label first
+    for (const [, p] of all) {
+      const [sx, sy] = this.toScreen(p.x, p.y);
+      this.labelBoxes.push({ x0: sx - 6, y0: sy - 6, x1: sx + 6, y1: sy + 6, mark: true });
+    }
+    all.sort(([a], [b]) => (b === selected) - (a === selected));
+    for (const [name, p] of all) {
       const sel = name === selected;
       ctx.save();
       ctx.translate(p.x, p.y);
@@ -377,7 +415,7 @@ export class MapView {
       ctx.moveTo(r * 1.6, 0); ctx.lineTo(-r, r); ctx.lineTo(-r * 0.4, 0); ctx.lineTo(-r, -r); ctx.closePath();
       ctx.fill(); ctx.stroke();
       ctx.restore();
-      if (labels || sel) this.label(ctx, p.x, p.y, name, { color: sel ? "#7a4d00" : "#3d2466" });
+      if (labels || sel) this.label(ctx, p.x, p.y, name, { color: sel ? "#7a4d00" : "#3d2466", force: sel });
     }
   }
 
@@ -402,6 +440,10 @@ export class MapView {
       if (this.scale >= 30) this.label(ctx, cx, cy, text, { color: keep ? "#8f1d17" : "#7a4d00", bg: "rgba(255,255,255,.7)", dy: -10, dx: 3, align: "left", font: "11px system-ui, sans-serif" });
     }
   }
+}
+
+function boxesOverlap(a, b) {
+  return a.x0 < b.x1 && b.x0 < a.x1 && a.y0 < b.y1 && b.y0 < a.y1;
 }
 
 /** RViz-style press-and-drag pose tool: press sets the position, dragging sets the heading. */

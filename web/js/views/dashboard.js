@@ -1,5 +1,6 @@
 // Dashboard: the robot at a glance, errors with levels, the current mission, a live mini map.
 import { get, post } from "../api.js";
+import { localization } from "../localization.js";
 import { MapView } from "../mapview.js";
 import { liveOverlay } from "../overlays.js";
 import { act, badge, clear, fmt, h, stepLabel } from "../ui.js";
@@ -89,12 +90,20 @@ export function unmount() {
   off = view = null;
 }
 
-function kpi(id, title, value, sub, kind = "", bar = null) {
+function kpi(id, title, value, sub, kind = "", bar = null, barColor = null) {
   return h("div.card.kpi", { id },
     h("h3", title),
     h("div.value", { class: `value ${kind}` }, value),
     h("div.sub", sub),
-    bar === null ? null : h("div.bar", h("i", { style: { width: `${Math.round(bar * 100)}%`, background: bar > 0.6 ? "#1a9a5a" : bar > 0.3 ? "#d48806" : "#d0342c" } })));
+    bar === null ? null : h("div.bar", h("i", { style: { width: `${Math.round(bar * 100)}%`, background: barColor || (bar > 0.6 ? "#1a9a5a" : bar > 0.3 ? "#d48806" : "#d0342c") } })));
+}
+
+/** The robot's own judgement (the navigator's), never a threshold of the console's. */
+function locKpi(s, p) {
+  const loc = localization(s);
+  const where = p ? ` · x ${fmt.num(p.x)} y ${fmt.num(p.y)} θ ${fmt.deg(p.yaw)}` : " · no pose";
+  return kpi("kpi-loc", "Localization", loc.label, `${loc.reason || `score ${fmt.pct(s.localization_score)}`}${where}`,
+    "", s.localization_score ?? 0, `var(--${loc.kind})`);
 }
 
 function renderKpis(el, s) {
@@ -102,8 +111,7 @@ function renderKpis(el, s) {
   const p = s.pose;
   const nav = s.navigation || {};
   clear(el,
-    kpi("kpi-loc", "Localization", s.localized ? "Localized" : "Not localized",
-      p ? `score ${fmt.pct(s.localization_score)} · x ${fmt.num(p.x)} y ${fmt.num(p.y)} θ ${fmt.deg(p.yaw)}` : "no pose", "", s.localization_score ?? 0),
+    locKpi(s, p),
     kpi("kpi-nav", "Navigation", nav.state || "—", nav.reason || (nav.goal ? `goal (${fmt.num(nav.goal.x)}, ${fmt.num(nav.goal.y)})` : "no goal")),
     kpi("kpi-drives", "Drives", s.drives_ok ? "OK" : (s.available === false ? "Offline" : "Fault"),
       `${s.homed ? "steering homed" : "steering not homed"}${s.estop ? " · e-stop" : ""}`),

@@ -16,7 +16,7 @@ export function mount(el, ctx) {
   const st = {
     name: null, info: null, base: null, grid: null, stations: {}, zones: [],
     undo: [], redo: [], tool: "pan", value: "occupied", brush: 2, polyAction: "keepout",
-    poly: [], hover: null, selected: null,
+    poly: [], hover: null, selected: null, selectedZone: null,
   };
   const mapBox = h("div.mapbox", { style: { height: "calc(100vh - 56px - 32px - 120px)" } });
   const toolbar = h("div.toolbar#editor-toolbar");
@@ -135,6 +135,7 @@ export function mount(el, ctx) {
       let name = (nameEl.value || "").trim() || `${a}_${st.zones.length + 1}`;
       if (st.zones.some((z) => z.name === name)) name = `${name}_${st.zones.length + 1}`;
       const speed = Number(el.querySelector("#zone-speed").value) || 0.3;
+      st.selectedZone = name; // selected and scrolled into view in the zone list (renderSide)
       changeMeta(() => st.zones.push({ name, kind: a, polygon: poly, max_speed_mps: a === "speed" ? speed : null }));
       nameEl.value = "";
       toast(`Zone ${name} added`, "ok");
@@ -258,7 +259,9 @@ export function mount(el, ctx) {
         }, h("td", n), h("td.mono", `${fmt.num(st.stations[n].x)}, ${fmt.num(st.stations[n].y)}`), h("td.mono", fmt.deg(st.stations[n].yaw, 0)))))),
         h("div", { style: { marginTop: "10px" } }, stationForm)),
       h("div.card", h("h3", `Zones (${st.zones.length})`),
-        h("div.scroll", { style: { maxHeight: "130px" } }, h("table.list#zone-list", st.zones.map((z) => h("tr", { dataset: { name: z.name } },
+        h("div.scroll", { style: { maxHeight: "130px" } }, h("table.list#zone-list", st.zones.map((z) => h("tr.click", {
+          class: `click${z.name === st.selectedZone ? " sel" : ""}`, dataset: { name: z.name },
+          onclick: () => { st.selectedZone = z.name; renderSide(); view.redraw(); } },
           h("td", z.name), h("td", badge(z.kind === "keepout" ? "keep-out" : `≤ ${z.max_speed_mps} m/s`, z.kind === "keepout" ? "bad" : "warn")),
           h("td", h("button.btn.small.danger", { type: "button", disabled: !canEdit, onclick: () => changeMeta(() => { st.zones = st.zones.filter((q) => q.name !== z.name); }) }, "✕"))))))),
       h("div.card", h("h3", "Versions"),
@@ -280,6 +283,17 @@ export function mount(el, ctx) {
           h("input#import-files", { type: "file", multiple: true, accept: ".zip,.yaml,.yml,.pgm,.png", disabled: !canEdit }),
           h("div.row", h("input#import-name", { placeholder: "map name", disabled: !canEdit, style: { flex: 1 } }),
             h("button.btn#btn-import", { type: "button", disabled: !canEdit, onclick: (ev) => act(ev.currentTarget, importFiles) }, "⇧ Import")))));
+    // the selected zone (a new one is selected) is visible in its scrolled list, not below the fold
+    const zoneRow = side.querySelector("#zone-list tr.sel");
+    if (zoneRow) scrollIntoList(zoneRow);
+  }
+
+  /** Scroll the row's own list (not the page) so the row is fully visible. */
+  function scrollIntoList(row) {
+    const box = row.closest(".scroll");
+    const r = row.getBoundingClientRect(), b = box.getBoundingClientRect();
+    if (r.top < b.top) box.scrollTop -= b.top - r.top;
+    else if (r.bottom > b.bottom) box.scrollTop += r.bottom - b.bottom;
   }
 
   function stationEditor(name) {

@@ -1,6 +1,7 @@
 // Live map: the map, the robot footprint, scan, paths, goals and stations; pan/zoom;
 // RViz-style "2D Pose Estimate" and "2D Nav Goal" by press-and-drag.
 import { post } from "../api.js";
+import { localization } from "../localization.js";
 import { MapView, poseDragTool } from "../mapview.js";
 import { DEFAULT_LAYERS, legend, liveOverlay } from "../overlays.js";
 import { act, clear, fmt, h, toast } from "../ui.js";
@@ -110,7 +111,7 @@ export function mount(el, ctx) {
     clear(kv,
       row("pose", `${fmt.num(s.pose.x)}, ${fmt.num(s.pose.y)}, ${fmt.deg(s.pose.yaw)}`),
       s.sim_truth ? row("truth (sim)", `${fmt.num(s.sim_truth.x)}, ${fmt.num(s.sim_truth.y)}, ${fmt.deg(s.sim_truth.yaw)}`) : null,
-      row("localized", s.localized ? `yes (${fmt.pct(s.localization_score)})` : "no"),
+      row("localization", `${localization(s).label} (${fmt.pct(s.localization_score)})${s.localization_reason ? ` — ${s.localization_reason}` : ""}`),
       row("navigation", `${s.navigation?.state}${s.navigation?.reason ? ` — ${s.navigation.reason}` : ""}`),
       row("speed", `${s.velocity.v.toFixed(2)} m/s, ${fmt.deg(s.velocity.w)}/s`),
       row("mission", s.mission ? `#${s.mission.id} step ${s.mission.step + 1} (${s.mission.status})` : "none"));

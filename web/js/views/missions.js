@@ -7,9 +7,11 @@ let timer = 0;
 let offMissions = null;
 const draft = { name: "", steps: [] }; // kept across visits to the view
 
+// Goal tolerances as the API's defaults (server/models.py): navigate 5 cm / 0.035 rad (2 deg), dock
+// 2 cm / 0.02 rad; the operator may loosen them per step (a 2 deg heading can take long to meet).
 const STEP_DEFAULTS = {
-  navigate: () => ({ type: "navigate", target: "station", station: "", x: 0, y: 0, yaw: 0 }),
-  dock: () => ({ type: "dock", station: "", xy_tolerance: 0.02 }),
+  navigate: () => ({ type: "navigate", target: "station", station: "", x: 0, y: 0, yaw: 0, xy_tolerance: 0.05, yaw_tolerance: 0.035 }),
+  dock: () => ({ type: "dock", station: "", xy_tolerance: 0.02, yaw_tolerance: 0.02 }),
   lift: () => ({ type: "lift", height: 0.2 }),
   wait: () => ({ type: "wait", seconds: 2 }),
 };
@@ -43,6 +45,20 @@ export function mount(el, ctx) {
     });
   }
 
+  /** A heading tolerance kept in radians (as the API wants it), edited in degrees. */
+  function degrees(step, key) {
+    return h("input", {
+      type: "number", step: "0.5", min: "0.1", value: ((step[key] * 180) / Math.PI).toFixed(1), class: `step-${key}`,
+      oninput: (ev) => { step[key] = (Number(ev.target.value) * Math.PI) / 180; },
+    });
+  }
+
+  function tolerances(step, xyMax) {
+    return h("span.step-tolerances", { title: "how close the robot must come: position (m) and heading (degrees)" },
+      h("span", "position ±", num(step, "xy_tolerance", { step: "0.01", min: "0.005", max: String(xyMax) }), "m"),
+      h("span", "heading ±", degrees(step, "yaw_tolerance"), "°"));
+  }
+
   function stepFields(step) {
     switch (step.type) {
       case "navigate": {
@@ -50,10 +66,10 @@ export function mount(el, ctx) {
           onchange: (ev) => { step.target = ev.target.value; renderComposer(); },
         }, h("option", { value: "station", selected: step.target === "station" }, "station"),
         h("option", { value: "pose", selected: step.target === "pose" }, "pose"));
-        return step.target === "station" ? [mode, stationSelect(step)]
-          : [mode, "x", num(step, "x"), "y", num(step, "y"), "yaw°", num(step, "yaw", { step: "5" })];
+        return step.target === "station" ? [mode, stationSelect(step), tolerances(step, 1.0)]
+          : [mode, "x", num(step, "x"), "y", num(step, "y"), "yaw°", num(step, "yaw", { step: "5" }), tolerances(step, 1.0)];
       }
-      case "dock": return [stationSelect(step), "tol (m)", num(step, "xy_tolerance", { step: "0.01", min: "0.005" })];
+      case "dock": return [stationSelect(step), tolerances(step, 0.5)];
       case "lift": return ["height (m)", num(step, "height", { step: "0.05", min: "0", max: "0.3" })];
       case "wait": return ["seconds", num(step, "seconds", { step: "1", min: "0" })];
       default: return [];
@@ -84,12 +100,16 @@ export function mount(el, ctx) {
 
   function toApi(s, i) {
     const need = (cond, msg) => { if (!cond) throw new Error(`step ${i + 1}: ${msg}`); };
+    const tol = () => {
+      need(s.xy_tolerance > 0 && s.yaw_tolerance > 0, "tolerances must be positive numbers");
+      return { xy_tolerance: s.xy_tolerance, yaw_tolerance: s.yaw_tolerance };
+    };
     switch (s.type) {
       case "navigate":
-        if (s.target === "station") { need(s.station, "choose a station"); return { type: "navigate", station: s.station }; }
+        if (s.target === "station") { need(s.station, "choose a station"); return { type: "navigate", station: s.station, ...tol() }; }
         need([s.x, s.y, s.yaw].every(Number.isFinite), "x, y and yaw must be numbers");
-        return { type: "navigate", pose: { x: s.x, y: s.y, yaw: (s.yaw * Math.PI) / 180 } };
-      case "dock": need(s.station, "choose a station"); return { type: "dock", station: s.station, xy_tolerance: s.xy_tolerance };
+        return { type: "navigate", pose: { x: s.x, y: s.y, yaw: (s.yaw * Math.PI) / 180 }, ...tol() };
+      case "dock": need(s.station, "choose a station"); return { type: "dock", station: s.station, ...tol() };
       case "lift": need(s.height >= 0 && s.height <= 0.3, "height must lie in 0..0.30 m"); return { type: "lift", height: s.height };
       case "wait": need(s.seconds >= 0, "seconds must not be negative"); return { type: "wait", seconds: s.seconds };
       default: throw new Error(`unknown step ${s.type}`);
