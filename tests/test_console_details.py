@@ -186,8 +186,10 @@ def test_station_and_zone_labels_never_overlap_on_the_default_map(page, server, 
     drawn = {b["t"] for b in boxes}
     assert not overlaps(boxes), overlaps(boxes)
     missing = stations - drawn
-    # close stations keep their labels where there is room (a label may move, or shrink, first)
-    assert len(missing) <= len(stations) // 4 and {"shelf_3_entry", "shelf_3"} <= drawn, missing
+    print(f"\n[labels at {scale} px/m] {len(stations) - len(missing)}/{len(stations)} stations labelled, "
+          f"{len(boxes)} labels, no overlap; left out: {sorted(missing)}")
+    # on this map every station keeps its label (moved or shrunk where a neighbour is close)
+    assert not missing, missing
     if scale == 30:
         shot(page, "details_04_labels_30px_per_m")
 
