@@ -121,3 +121,7 @@ class RobotState:
     map_yaml: str = ""  # the map YAML the robot runs on ("" : not reported)
     map_command_id: int = 0  # the last SetMap the robot answered (0: none yet)
     map_refused: str = ""  # why that SetMap was refused; "" : accepted
+    # robot.nav.localization's judgement, the one the navigator drives by ("localized" | "uncertain"
+    # | "lost") and why; ``localized`` is False exactly when the level is "lost".
+    localization_level: str = ""
+    localization_reason: str = ""
