@@ -10,9 +10,13 @@ produced after its own set points. The master produces the host heartbeat the dr
 (0x603F, 0x1001, 0x1003), resets the fault, re-initialises a drive that does not come back, and
 reports what happened.
 
-Time: heartbeats are due in ``clock`` time. With ``background=True`` (real time) a thread keeps
-them going; otherwise every ``exchange``/``sleep`` call services them, so a host that stops
-calling (a hung control loop) really does fall silent.
+Time: heartbeats are due in ``clock`` time. With ``background=True`` they are kept going
+independently of the control loop: by a thread in real time, or, on a stepped (simulated)
+clock, as a listener of that clock, i.e. every 40 ms of simulated time whatever the loop does,
+as the robot's thread would (a stalled host stalls that clock too, so the simulated drives
+never see a stall as heartbeat loss). Without ``background`` every ``exchange``/``sleep`` call
+services them, so a host that stops calling (a hung control loop) really does fall silent.
+The waits for an answer (boot-up, SDO, a SYNC's TPDOs) are in wall time, as on the bus.
 """
 
 from __future__ import annotations
@@ -56,6 +60,7 @@ class MasterConfig:
     drive_heartbeat_period_s: float = 0.10  # drives' producer
     boot_timeout_s: float = 3.0  # wall time
     feedback_timeout_s: float = 0.25  # wall time to wait for the TPDOs of one SYNC
+    sdo_timeout_s: float = 0.5  # wall time to wait for one SDO answer
 
     def __post_init__(self) -> None:
         ids = [*self.node_ids.values(), self.host_node_id]
@@ -128,7 +133,7 @@ class DriveMaster:
         classes = {"traction": TractionDrive, "steering": SteeringDrive, "lift": LiftDrive}
         for kind, node_id in self.config.node_ids.items():
             node = canopen.RemoteNode(node_id, odx.build_drive_od(node_id))
-            node.sdo.RESPONSE_TIMEOUT = 0.5
+            node.sdo.RESPONSE_TIMEOUT = self.config.sdo_timeout_s
             network.add_node(node)
             drive = classes[kind](node, self.params)
             setattr(self, kind, drive)
@@ -166,11 +171,15 @@ class DriveMaster:
         for drive in self.drives.values():
             self.enable(drive)
         self._initial_set_points()
-        if self.background and self._thread is None:
+        if self.background and not self._running:
             self._running = True
-            self._thread = threading.Thread(target=self._background_loop, name="can-master-heartbeat",
-                                            daemon=True)
-            self._thread.start()
+            add_listener = getattr(self.clock, "add_listener", None)
+            if add_listener is not None:
+                add_listener(self._on_tick)
+            else:
+                self._thread = threading.Thread(target=self._background_loop, name="can-master-heartbeat",
+                                                daemon=True)
+                self._thread.start()
         self.exchange()
 
     def _wait_boot(self, drives: list[Drive]) -> None:
@@ -247,6 +256,11 @@ class DriveMaster:
             self.clock.sleep(s)
             remaining -= s
         self.service()
+
+    def _on_tick(self, _t: float, _dt: float) -> None:
+        """Stepped-clock listener: the background heartbeat in simulated time."""
+        if self._running:
+            self.service()
 
     def _background_loop(self) -> None:
         while self._running:
@@ -366,6 +380,9 @@ class DriveMaster:
     # --- shutdown ---------------------------------------------------------------------------
     def close(self) -> None:
         self._running = False
+        remove_listener = getattr(self.clock, "remove_listener", None)
+        if remove_listener is not None:
+            remove_listener(self._on_tick)
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None

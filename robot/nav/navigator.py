@@ -596,6 +596,11 @@ class Navigator:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
         self._future = self._pool.submit(_run_plan, *job)
 
+    @property
+    def plan_in_flight(self) -> bool:
+        """Is an asynchronous plan running (or done and not yet taken up by ``update``)?"""
+        return self._state == PLANNING and self._future is not None
+
     def _abandon_plan(self) -> None:
         if self._future is not None:
             self._future.cancel()  # a running plan ends on its own budget; its result is ignored

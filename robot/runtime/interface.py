@@ -114,3 +114,5 @@ class RobotState:
     collision: bool = False  # simulator only: the true footprint touched the world
     battery_charge: float | None = None  # state of charge, percent 0..100 (VDA 5050); None: not measured
     charging: bool = False  # the battery is being charged (VDA 5050 batteryState.charging)
+    sim_speedup_actual: float | None = None  # simulated s per wall s over the last seconds; None: hardware
+    sim_speedup_max: float | None = None  # the requested speed-up (a maximum); None: as fast as possible

@@ -3,11 +3,26 @@
 The server (``server.supervisor``) spawns ``run_robot_process`` with two ``multiprocessing``
 queues. Each cycle the loop drains every pending command, runs one control cycle and publishes
 the newest ``RobotState``; a full state queue loses its oldest snapshot, never the newest, so a
-slow reader sees the present and not a backlog. Pacing: one control period (1 / control rate)
-of robot time per cycle, i.e. ``period / sim_speed`` of wall time; with ``sim_speed=None`` (as fast
-as possible) the loop does not wait at all. A ``Shutdown`` (or ``None``) on the command queue, or
-a closed queue, ends the loop cleanly; an exception in the stack is reported as a fatal error in
-one last state and then re-raised so the process dies and the supervisor restarts it.
+slow reader sees the present and not a backlog. A ``Shutdown`` (or ``None``) on the command queue,
+or a closed queue, ends the loop cleanly; an exception in the stack is reported as a fatal error
+in one last state and then re-raised so the process dies and the supervisor restarts it.
+
+Time. In simulation this loop owns simulated time: the world is a ``SteppedClock`` listener and
+moves only when the loop advances it, by one control period after each cycle, so the world can
+never run ahead of the stack, whatever the host's load. ``sim_speed`` is then a maximum: the
+``Pacer`` sleeps so that simulated time runs at most that many times wall time, and a late cycle
+just makes simulated time wait (the achieved factor, measured by ``SpeedMeter`` over the last
+seconds, is published as ``RobotState.sim_speedup_actual`` next to the requested
+``sim_speedup_max``). With ``sim_speed=None`` the loop does not sleep at all. On hardware the
+clock is the wall clock and the loop paces itself to one control period per cycle.
+
+Planning stays asynchronous in a served simulation (the navigator's worker thread, as on the
+robot: the loop keeps handling commands, the e-stop included, and keeps publishing), but while a
+plan is in flight the loop does not advance simulated time: the robot stands while it plans, in
+the world as on the robot, and a plan that takes long in wall time (a loaded host) costs no
+simulated time, so it can neither make the world outrun the controller nor exhaust the
+navigator's planning budget, which is counted in robot time. ``PLAN_HOLD_MAX_S`` bounds that wait
+in wall time for a planner that never returns; the robot-time budget then abandons the plan.
 """
 
 from __future__ import annotations
@@ -20,8 +35,10 @@ from typing import Any
 
 from robot.runtime.config import RuntimeConfig
 from robot.runtime.interface import RobotState
+from robot.runtime.pacing import Pacer, SpeedMeter
 
 PUBLISH_MAX_HZ = 50.0  # wall-clock cap on published snapshots (a fast sim need not flood the server)
+PLAN_HOLD_MAX_S = 5.0  # wall time simulated time waits for one asynchronous plan (planner budget: 2 s)
 
 
 @dataclass
@@ -64,12 +81,24 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
 
     stack = RobotStack(config)
     period = config.control_period_s
-    wall_period = 0.0 if config.sim_speed is None else period / config.sim_speed
+    max_speed = config.sim_speed if config.sim else 1.0
+    pacer = Pacer(max_speed)
+    meter = SpeedMeter() if config.sim else None
+
+    def snapshot() -> RobotState:
+        s = stack.state()
+        if meter is not None:
+            s.sim_speedup_actual = meter.speedup
+            s.sim_speedup_max = max_speed
+        return s
+
     min_publish_gap = 1.0 / PUBLISH_MAX_HZ
     last_publish = -1e9
-    next_wall = time.monotonic()
+    hold_since: float | None = None
     try:
-        _publish(states, stack.state())
+        if meter is not None:
+            meter.sample(stack.now)
+        _publish(states, snapshot())
         while True:
             if not _drain(stack, commands):
                 break
@@ -78,21 +107,24 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
             except Exception as exc:
                 stack.record_error("stack_crashed", f"{type(exc).__name__}: {exc}", "fatal")
                 with contextlib.suppress(Exception):
-                    _publish(states, stack.state())
+                    _publish(states, snapshot())
                 raise
             now_wall = time.monotonic()
             if now_wall - last_publish >= min_publish_gap:
-                _publish(states, stack.state())
+                _publish(states, snapshot())
                 last_publish = now_wall
-            stack.advance(period)
-            if wall_period > 0:
-                next_wall += wall_period
-                delay = next_wall - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                elif delay < -10 * wall_period:  # far behind (e.g. suspended): do not try to catch up
-                    next_wall = time.monotonic()
+            hold = config.sim and stack.planning_in_flight
+            if hold:
+                hold_since = now_wall if hold_since is None else hold_since
+                hold = now_wall - hold_since < PLAN_HOLD_MAX_S
+            else:
+                hold_since = None
+            if not hold:
+                stack.advance(period)
+            pacer.wait(period)  # a held cycle costs its wall slot too, so the loop does not spin
+            if meter is not None:
+                meter.sample(stack.now)
         with contextlib.suppress(Exception):
-            _publish(states, stack.state())
+            _publish(states, snapshot())
     finally:
         stack.close()

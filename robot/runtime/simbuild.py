@@ -6,9 +6,13 @@ ground-truth probe (``truth``, ``in_collision``) that the stack copies into ``Ro
 and ``RobotState.collision`` and that the scenario runner judges trials by. The control path
 never touches the simulator object.
 
-Clocks: ``sim_speed=None`` -> a ``SteppedClock`` with the simulator as listener (deterministic, as
-fast as the machine allows; whoever runs the loop advances it); otherwise a ``RealTimeClock``
-scaled by ``sim_speed`` with the simulator stepping itself in its own thread.
+Clock: always a ``SteppedClock`` with the simulator (and the simulated drives) as listeners;
+whoever runs the control loop advances it, so simulated time never moves unless the stack moved
+it. ``sim_speed`` is only how fast the loop lets it move (``robot.runtime.process`` paces it, at
+most ``sim_speed`` times wall time; ``None``: as fast as the machine allows). A world stepping
+itself in its own thread against a scaled real-time clock ran ahead of the control loop on a
+loaded host (fewer control cycles per simulated second, goals missed, start-up checks failed), and
+no two runs were alike; now a served run is as deterministic as a headless one.
 """
 
 from __future__ import annotations
@@ -24,13 +28,12 @@ from robot.geometry import Pose2D
 from robot.mapfile import MapBundle
 from robot.messages import LaserScan
 from robot.runtime.config import BoxObstacle, CircleObstacle, RuntimeConfig
-from robot.sim.clock import Clock, RealTimeClock, SteppedClock
+from robot.sim.clock import Clock, SteppedClock
 from robot.sim.physics import DEFAULT_SLIP, IDEAL
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import Box, Circle, World
 
-SIM_STEP_S = 0.005  # real time: the simulator thread's step
-FAST_STEP_S = 0.01  # stepped clock: 10 ms sub-steps (drive lags are 30-50 ms; 5 mm of travel per step)
+SIM_STEP_S = 0.01  # the stepped clock's sub-steps (drive lags are 30-50 ms; 5 mm of travel per step)
 
 
 class NewScans:
@@ -96,14 +99,8 @@ def build_simulation(config: RuntimeConfig, bundle: MapBundle) -> SimHandles:
         laser_noise_std=0.012 if config.sim_noise else 0.0,
         laser_dropout_prob=0.001 if config.sim_noise else 0.0,
     )
-    clock: Clock
-    if config.fast:
-        clock = SteppedClock(max_step=FAST_STEP_S)
-        sim.attach(clock)
-    else:
-        clock = RealTimeClock(config.sim_speed or 1.0)
-    if not config.fast:
-        sim.run_realtime(clock, SIM_STEP_S)
+    clock = SteppedClock(max_step=SIM_STEP_S)
+    sim.attach(clock)
     extra = None
     warnings: list[str] = []
     if config.resolved_backend == "direct":
@@ -136,7 +133,7 @@ class _Closer:
             fn()
 
 
-SIM_HEARTBEAT_TOLERANCE = 3.0  # see _can_drivetrain
+SIM_WALL_TIMEOUT_S = 10.0  # see _can_drivetrain
 
 
 def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock) -> tuple[DriveTrain, Any]:
@@ -155,17 +152,19 @@ def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock)
         raise ValueError("the simulated drives live on python-can's virtual bus, not "
                          f"{config.can.interface!r}; set sim=False to use real drives")
     channel = f"{config.can.channel}.{os.getpid()}.{next(_channel_counter)}"
-    # The drives count heartbeat time on the simulated clock; in real time sped up N times, the
-    # host's wall-clock tolerance would shrink N-fold (20 ms at 5x: homing then fails on a busy
-    # machine). Scale period and timeout so the wall-clock figures stay those of the real robot.
-    # The simulated world also shares this host with the whole stack (no real-time scheduling),
-    # so its drives tolerate SIM_HEARTBEAT_TOLERANCE times the real robot's timeout; the real
-    # robot's figures (MasterConfig defaults) are what the CANopen tests check on a stepped clock.
-    speed = max(1.0, config.sim_speed or 1.0)
-    base = MasterConfig()
+    # Timing on the simulated clock, with the real robot's figures: the host heartbeat is produced
+    # every 40 ms of simulated time (``background=True`` on a stepped clock: a clock listener, the
+    # simulated counterpart of the robot's heartbeat thread) and the drives fault after 100 ms of
+    # simulated silence; homing polls and times out in simulated time. A stalled host stalls
+    # the simulated clock with it, so a stall is no heartbeat loss here (nor the world moving on).
+    # What stays in wall time are the master's waits for an answer (boot-up, SDO, the TPDOs of a
+    # SYNC): the simulated drives answer in zero simulated time, so those waits cannot let the
+    # world move; they only measure how soon this host schedules the drives' receive thread,
+    # which a loaded host delays by far more than the 0.25 s a real drive is allowed. They become
+    # liveness bounds of SIM_WALL_TIMEOUT_S (a drive that never answers is still reported).
     master_cfg = MasterConfig(bus=BusConfig("virtual", channel, config.can.bitrate),
-                              heartbeat_period_s=base.heartbeat_period_s * speed,
-                              heartbeat_timeout_s=base.heartbeat_timeout_s * speed * SIM_HEARTBEAT_TOLERANCE)
+                              boot_timeout_s=SIM_WALL_TIMEOUT_S, feedback_timeout_s=SIM_WALL_TIMEOUT_S,
+                              sdo_timeout_s=SIM_WALL_TIMEOUT_S)
     drivetrain, drives = attach_can_drivetrain(sim, clock, channel=channel, home=True, config=master_cfg,
-                                               host_params=config.params)
+                                               host_params=config.params, background=True)
     return drivetrain, _Closer(drives.stop)

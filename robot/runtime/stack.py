@@ -230,6 +230,12 @@ class RobotStack:
         self._command(cmd, fb)
         self.cycles += 1
 
+    @property
+    def planning_in_flight(self) -> bool:
+        """A plan runs in the navigator's worker thread (the robot stands meanwhile); see process.py."""
+        nav = self.navigator
+        return nav is not None and not self._synchronous_planning and nav.plan_in_flight
+
     def advance(self, dt: float) -> None:
         """Let ``dt`` of robot time pass: steps a stepped (simulated) clock; real time passes by itself."""
         if isinstance(self.clock, SteppedClock):

@@ -54,6 +54,12 @@ class SteppedClock:
     def add_listener(self, listener: TickListener) -> None:
         self._listeners.append(listener)
 
+    def remove_listener(self, listener: TickListener) -> None:
+        """Stop stepping ``listener`` (no error if it was not registered)."""
+        with self._lock:
+            if listener in self._listeners:
+                self._listeners.remove(listener)
+
     def now(self) -> float:
         return self._t
 

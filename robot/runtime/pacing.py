@@ -1,0 +1,75 @@
+"""Pacing a simulated world against the wall clock, and measuring the speed-up it achieved.
+
+In simulation the control loop owns simulated time (a ``SteppedClock``): it advances the world by
+one control period per cycle and only then asks ``Pacer.wait`` how long to sleep so that the
+world does not run faster than the requested speed-up. A late cycle is never caught up by
+running the world faster afterwards beyond one period of slack: the speed-up is a maximum, and
+when the stack cannot follow, simulated time waits for it (Gazebo's real-time factor drops the
+same way). ``SpeedMeter`` reports honestly what came out, simulated seconds per wall second
+over the last few wall seconds.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from collections.abc import Callable
+
+WallClock = Callable[[], float]
+
+
+class Pacer:
+    """Sleeps so that simulated time runs at most ``max_speed`` times wall time (None: no limit)."""
+
+    def __init__(self, max_speed: float | None, wall: WallClock = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if max_speed is not None and not (max_speed > 0 and math.isfinite(max_speed)):
+            raise ValueError(f"max_speed must be a positive number or None, got {max_speed!r}")
+        self.max_speed = max_speed
+        self._wall = wall
+        self._sleep = sleep
+        self._next = wall()
+
+    def wait(self, sim_dt: float) -> None:
+        """Called after ``sim_dt`` of simulated time passed: sleep until the wall clock allows it.
+
+        Behind by more than one slot (a slow cycle, a stalled host): start afresh from now rather
+        than hurrying the world to catch up.
+        """
+        if self.max_speed is None:
+            return
+        slot = sim_dt / self.max_speed
+        self._next += slot
+        delay = self._next - self._wall()
+        if delay > 0:
+            self._sleep(delay)
+        elif delay < -slot:
+            self._next = self._wall()
+
+
+class SpeedMeter:
+    """Simulated seconds per wall second over the last ``window_s`` wall seconds."""
+
+    def __init__(self, window_s: float = 3.0, wall: WallClock = time.monotonic) -> None:
+        if not window_s > 0:
+            raise ValueError("window_s must be positive")
+        self.window_s = window_s
+        self._wall = wall
+        self._samples: collections.deque[tuple[float, float]] = collections.deque()
+
+    def sample(self, sim_now: float) -> None:
+        w = self._wall()
+        self._samples.append((w, sim_now))
+        while len(self._samples) > 2 and w - self._samples[1][0] >= self.window_s:
+            self._samples.popleft()
+
+    @property
+    def speedup(self) -> float | None:
+        """The measured factor, or None before two samples a measurable time apart."""
+        if len(self._samples) < 2:
+            return None
+        (w0, s0), (w1, s1) = self._samples[0], self._samples[-1]
+        if w1 - w0 <= 1e-6:
+            return None
+        return (s1 - s0) / (w1 - w0)
