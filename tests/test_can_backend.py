@@ -63,3 +63,54 @@ def test_real_time_with_background_heartbeat():
     finally:
         dt.close()
         sim.stop()
+
+
+def test_can_start_up_passes_on_a_host_slower_than_the_simulated_clock(tmp_path, monkeypatch):
+    """The served simulation's CANopen start-up waits on the simulated clock: the drives answering
+    the first SYNC 0.4 s late in wall time (beyond the real bus' 0.25 s) and a 0.5 s host stall in
+    the middle of homing (5 s of robot time at 10x) change nothing: no fallback to the direct
+    backend, and the homing is the very one an undisturbed start finds."""
+    from robot.can.drivetrain import CanDriveTrain
+    from robot.can.master import DriveMaster
+    from robot.mapfile import load_map
+    from robot.runtime.config import RuntimeConfig
+    from robot.runtime.simbuild import build_simulation
+    from robot.sim.canopen_drives import SimulatedDrives
+    from tests.test_stack import make_room
+
+    room = make_room(tmp_path)
+    cfg = RuntimeConfig(str(room), sim=True, backend="auto", sim_speed=10.0, seed=2)
+
+    def start(disturbed: bool):
+        if disturbed:
+            dispatch, exchange = SimulatedDrives._dispatch, DriveMaster.exchange
+            late, calls = [True], [0]
+
+            def late_dispatch(self, msg):
+                if msg.arbitration_id == 0x80 and late[0]:  # the first SYNC: the start-up check
+                    late[0] = False
+                    time.sleep(0.4)
+                dispatch(self, msg)
+
+            def stalling_exchange(self):
+                calls[0] += 1
+                if calls[0] == 60:  # homing's coarse search, the wheel turning
+                    time.sleep(0.5)
+                exchange(self)
+
+            monkeypatch.setattr(SimulatedDrives, "_dispatch", late_dispatch)
+            monkeypatch.setattr(DriveMaster, "exchange", stalling_exchange)
+        h = build_simulation(cfg, load_map(str(room)))
+        monkeypatch.undo()
+        try:
+            assert h.warnings == []
+            assert isinstance(h.drivetrain, CanDriveTrain)
+            homing = h.drivetrain.homing
+            assert homing.ok and not homing.out_of_bounds, homing
+            return homing, h.clock.now(), h.simulator.steering.angle_rad_true
+        finally:
+            h.drivetrain.close()
+            h.close()
+
+    disturbed, undisturbed = start(True), start(False)
+    assert disturbed == undisturbed

@@ -128,3 +128,88 @@ def test_process_navigates_to_a_goal(room, sim_speed):
         if proc.is_alive():
             proc.kill()
             proc.join(5.0)
+
+
+def _run_loop_in_process(cfg, monkeypatch, first_commands, stop_when, stack_delay_s=0.0, plan_delay_s=0.0):
+    """``run_robot_process`` in this process (plain queues) until ``stop_when(stack, cycle)``.
+
+    ``stack_delay_s``: wall time added to every control cycle (a stack too slow for the requested
+    speed-up); ``plan_delay_s``: wall time added to every plan (a slow planner on a loaded host).
+    Returns every published state; the last one is the state after the loop ended.
+    """
+    from robot.nav import navigator as nav_mod
+    from robot.runtime.stack import RobotStack
+
+    commands, states = queue.Queue(), queue.Queue()
+    for c in first_commands:
+        commands.put(c)
+    cycles = [0]
+    step = RobotStack.step
+
+    def slow_step(self):
+        step(self)
+        cycles[0] += 1
+        if stack_delay_s:
+            time.sleep(stack_delay_s)
+        if stop_when(self, cycles[0]):
+            commands.put(Shutdown())
+
+    monkeypatch.setattr(RobotStack, "step", slow_step)
+    if plan_delay_s:
+        run_plan = nav_mod._run_plan
+
+        def slow_plan(*args):
+            time.sleep(plan_delay_s)
+            return run_plan(*args)
+
+        monkeypatch.setattr(nav_mod, "_run_plan", slow_plan)
+    run_robot_process(cfg, commands, states)
+    out = []
+    while not states.empty():
+        out.append(states.get_nowait())
+    return out
+
+
+def test_simulated_time_waits_for_a_slow_stack(room, monkeypatch):
+    """At 10x with a stack that needs 25 ms of wall time per 50 ms cycle, the world does not run
+    ahead: simulated time advanced exactly one control period per cycle, the true pose is the one
+    an unloaded stepped run reaches with the same commands, and the measured speed-up says 2x."""
+    n = 80
+    cfg = RuntimeConfig(str(room), sim=True, backend="direct", sim_speed=10.0, seed=3)
+    cmds = [ri.Teleop(0.4, 0.3, deadman_s=60.0)]
+    loaded = _run_loop_in_process(cfg, monkeypatch, cmds, lambda _s, c: c == n, stack_delay_s=0.025)
+    monkeypatch.undo()
+    free = _run_loop_in_process(cfg.with_(sim_speed=None), monkeypatch, cmds, lambda _s, c: c == n)
+    last, ref = loaded[-1], free[-1]
+    assert last.stamp == pytest.approx(n * cfg.control_period_s, abs=1e-9)
+    assert last.stamp == ref.stamp
+    assert last.sim_truth.distance_to(START) > 0.5  # it did drive
+    assert last.sim_truth == ref.sim_truth and last.pose == ref.pose
+    # every cycle took >= 25 ms for 50 ms of robot time: at most 2x, whatever was asked for
+    assert last.sim_speedup_max == 10.0
+    assert last.sim_speedup_actual is not None and last.sim_speedup_actual <= 2.0
+    assert ref.sim_speedup_max is None  # as fast as possible: no maximum
+
+
+def test_a_slow_plan_costs_no_simulated_time(room, monkeypatch):
+    """Planning stays in the navigator's thread when served, but the world waits for it: a plan
+    slowed by 1.5 s of wall time (30 s of robot time at 20x, beyond the 2 s planning budget if
+    counted in robot time) leads to the same navigation, to the same true end pose, as planning
+    inline on an unloaded stepped run."""
+    goal = Pose2D(4.0, 2.6, 0.3)
+    cfg = RuntimeConfig(str(room), sim=True, backend="direct", sim_speed=20.0, seed=5,
+                        publish_particles=0, publish_scan_points=0)
+
+    def done(stack, cycle):
+        return stack.nav_state in ("succeeded", "aborted", "canceled") or cycle > 3000
+
+    cmds = [ri.NavigateTo(goal, 0.05, 0.035)]
+    served = _run_loop_in_process(cfg, monkeypatch, cmds, done, plan_delay_s=1.5)
+    monkeypatch.undo()
+    free = _run_loop_in_process(cfg.with_(sim_speed=None), monkeypatch, cmds, done)
+    last, ref = served[-1], free[-1]
+    assert any(s.nav_state == "planning" for s in served)  # the plan really ran while the loop went on
+    assert ref.nav_state == "succeeded", ref.nav_reason
+    assert last.nav_state == "succeeded", last.nav_reason
+    assert last.stamp == ref.stamp
+    assert last.sim_truth == ref.sim_truth
