@@ -230,6 +230,7 @@ class Station:
                 "charging": bool(s.charging),
             },
             "collision": bool(s.collision),
+            "sim_speedup": {"max": s.sim_speedup_max, "actual": s.sim_speedup_actual},
             "process": process,
         }
         down = [] if sup.alive else [

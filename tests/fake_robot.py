@@ -6,12 +6,15 @@ speed), then turns to the goal heading and reports ``succeeded``. The supervisor
 queue and the kill/restart paths are tested against it where the real stack adds nothing but
 run time. A goal with x or y below 0.3 m (the test map's walls) is refused (``aborted``).
 Its battery starts at 80 % and loses BATTERY_DRAIN_PCT_S per robot second while driving; while the
-e-stop is pressed it reports an ``estop_active`` warning.
+e-stop is pressed it reports an ``estop_active`` warning. Like the real loop it moves its world by
+one step per cycle and reports the speed-up it achieved; ``FAKE_ROBOT_EXTRA_CYCLE_S`` in the
+environment adds that much wall time to every cycle (a host too slow for the requested speed-up).
 """
 
 from __future__ import annotations
 
 import math
+import os
 import queue
 import time
 
@@ -19,6 +22,7 @@ import numpy as np
 
 from robot.geometry import Pose2D, wrap_angle
 from robot.runtime import interface as I
+from robot.runtime.pacing import SpeedMeter
 
 SPEED_MPS = 0.5
 TURN_RAD_S = 1.0
@@ -42,6 +46,8 @@ def run_fake_robot(config, commands, states) -> None:
     dt = 1.0 / RATE_HZ
     battery = 80.0
     map_yaml = config.map_yaml  # reported back as a warning so tests see which map it runs with
+    extra_cycle_s = float(os.environ.get("FAKE_ROBOT_EXTRA_CYCLE_S", "0"))
+    meter = SpeedMeter()  # sampled once a cycle, at the same point: a whole cycle between samples
     while True:
         t0 = time.monotonic()
         while True:
@@ -115,6 +121,7 @@ def run_fake_robot(config, commands, states) -> None:
         if v or w:
             battery = max(0.0, battery - BATTERY_DRAIN_PCT_S * step)
         t += step
+        meter.sample(t)
         errors = [I.RobotError("fake_map", map_yaml, "warning")]
         if estop:
             errors.append(I.RobotError("estop_active", "the e-stop is pressed", "warning"))
@@ -145,6 +152,8 @@ def run_fake_robot(config, commands, states) -> None:
                 sim_truth=truth,
                 battery_charge=battery,
                 charging=False,
+                sim_speedup_actual=meter.speedup,
+                sim_speedup_max=config.sim_speed,
             )
         )
-        time.sleep(max(0.0, dt - (time.monotonic() - t0)))
+        time.sleep(max(0.0, dt - (time.monotonic() - t0)) + extra_cycle_s)

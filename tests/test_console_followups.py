@@ -66,6 +66,10 @@ def test_dashboard_shows_the_battery(page, srv):
         what="battery tile",
     )
     assert "discharging" in page.text_content("#kpi-battery .sub")
+    # the simulation's requested speed-up is shown beside the robot clock (with the measured one
+    # only when it falls short, see test_dashboard_shows_a_degraded_speed_up)
+    assert state(client)["sim_speedup"]["max"] == 20.0
+    wait_until(lambda: page.text_content("#dash-speed").startswith("sim 20×"), timeout=10, what="speed chip")
 
 
 def test_acknowledge_errors_keeps_the_estop(page, srv):
@@ -134,3 +138,37 @@ def test_history_uses_the_runs_map(page, srv):
     page.wait_for_function("document.querySelector('#view .mapbox').mapView.grid != null", timeout=10000)
     assert version_reads == []  # no scan over every map's versions
     assert not page.errors, page.errors
+
+
+def test_dashboard_shows_a_degraded_speed_up(page, tmp_path, monkeypatch):
+    """A robot that cannot keep up with the requested 20x (each cycle 60 ms of wall time longer: at
+    most 5x) is shown as "sim 20× (actual N×)" with N the measured factor, not as 20x."""
+    monkeypatch.setenv("FAKE_ROBOT_EXTRA_CYCLE_S", "0.06")  # inherited by the spawned fake robot
+    settings = fake_station_settings(tmp_path)
+    with station_server(settings, FAKE_TARGET) as (station, port), \
+            httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=auth(), timeout=30) as client:
+        station.supervisor.wait_for_state(timeout=60)
+
+        def measured():
+            sp = state(client)["sim_speedup"]
+            return sp if sp["actual"] else None
+
+        sp = wait_until(measured, timeout=20, what="a measured speed-up")
+        assert sp["max"] == 20.0 and 0 < sp["actual"] <= 5.0
+        ctx = page.context.browser.new_context(viewport={"width": 1440, "height": 900})  # a second browser
+        try:
+            pg = ctx.new_page()
+            url = f"http://127.0.0.1:{port}"
+            pg.goto(url + "/")
+            pg.fill("#signin-token", ADMIN)
+            pg.click("#signin-submit")
+            pg.wait_for_selector("#shell:not([hidden])")
+            goto(pg, url, "dashboard")
+            pg.wait_for_selector("#dash-speed[data-degraded='true']", timeout=10000)
+            text = pg.text_content("#dash-speed")
+            assert text.startswith("sim 20× (actual ") and text.endswith("×)"), text
+            shown = float(text.removeprefix("sim 20× (actual ").removesuffix("×)"))
+            assert 0 < shown <= 5.0
+            shot(pg, "21_dashboard_degraded_speed")
+        finally:
+            ctx.close()

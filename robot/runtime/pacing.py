@@ -49,12 +49,18 @@ class Pacer:
 
 
 class SpeedMeter:
-    """Simulated seconds per wall second over the last ``window_s`` wall seconds."""
+    """Simulated seconds per wall second over the last ``window_s`` wall seconds.
 
-    def __init__(self, window_s: float = 3.0, wall: WallClock = time.monotonic) -> None:
-        if not window_s > 0:
-            raise ValueError("window_s must be positive")
+    Nothing is reported before samples span ``min_span_s`` of wall time: one cycle's ratio says
+    more about where the sample fell than about the speed-up.
+    """
+
+    def __init__(self, window_s: float = 3.0, min_span_s: float = 0.5,
+                 wall: WallClock = time.monotonic) -> None:
+        if not 0 < min_span_s <= window_s:
+            raise ValueError("need 0 < min_span_s <= window_s")
         self.window_s = window_s
+        self.min_span_s = min_span_s
         self._wall = wall
         self._samples: collections.deque[tuple[float, float]] = collections.deque()
 
@@ -66,10 +72,10 @@ class SpeedMeter:
 
     @property
     def speedup(self) -> float | None:
-        """The measured factor, or None before two samples a measurable time apart."""
+        """The measured factor, or None before the samples span ``min_span_s``."""
         if len(self._samples) < 2:
             return None
         (w0, s0), (w1, s1) = self._samples[0], self._samples[-1]
-        if w1 - w0 <= 1e-6:
+        if w1 - w0 < self.min_span_s:
             return None
         return (s1 - s0) / (w1 - w0)

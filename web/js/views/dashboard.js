@@ -27,7 +27,7 @@ export function mount(el, ctx) {
   }, "Acknowledge");
   const mapBox = h("div.mapbox", { style: { flex: "1", minHeight: "360px", border: "0" } });
   el.append(
-    h("div.page-head", h("h2", "Dashboard"), h("span.spacer"), h("span.muted#dash-stamp")),
+    h("div.page-head", h("h2", "Dashboard"), h("span.spacer"), h("span#dash-speed"), h("span.muted#dash-stamp")),
     kpis,
     h("div.split", { style: { marginTop: "14px" } },
       h("div.card", { style: { padding: "0", display: "flex", overflow: "hidden" } }, mapBox),
@@ -76,6 +76,7 @@ export function mount(el, ctx) {
     renderKpis(kpis, s);
     renderErrors(errors, s);
     el.querySelector("#dash-stamp").textContent = s?.stamp !== undefined ? `robot clock ${s.stamp.toFixed(1)} s` : "";
+    renderSpeed(el.querySelector("#dash-speed"), s?.sim_speedup);
     view.redraw();
   });
 }
@@ -119,6 +120,21 @@ function batteryKpi(b) {
   const charge = b?.battery_charge;
   if (charge === null || charge === undefined) return kpi("kpi-battery", "Battery", "n/a", "not reported by this robot");
   return kpi("kpi-battery", "Battery", `${charge.toFixed(0)} %`, b.charging ? "charging" : "discharging", "", charge / 100);
+}
+
+// The simulated world's speed-up is a maximum: a stack that cannot follow makes simulated time wait.
+// Shown as asked for, and with the measured factor when that falls clearly short (or when unbounded).
+const SPEED_SHORTFALL = 0.9;
+function renderSpeed(el, sp) {
+  const max = sp?.max ?? null, actual = sp?.actual ?? null;
+  const degraded = max !== null && actual !== null && actual < SPEED_SHORTFALL * max;
+  el.dataset.degraded = String(degraded);
+  el.className = degraded ? "badge warn" : "muted";
+  el.style.textTransform = "none"; // a badge capitalizes; "× (actual …)" is not a title
+  el.title = "simulated seconds per wall second: requested maximum and measured over the last seconds";
+  if (max === null && actual === null) el.textContent = ""; // hardware
+  else if (max === null) el.textContent = `sim as fast as possible (actual ${actual.toFixed(1)}×)`;
+  else el.textContent = degraded ? `sim ${max}× (actual ${actual.toFixed(1)}×)` : `sim ${max}×`;
 }
 
 function renderErrors(el, s) {
