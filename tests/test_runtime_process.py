@@ -213,3 +213,32 @@ def test_a_slow_plan_costs_no_simulated_time(room, monkeypatch):
     assert last.nav_state == "succeeded", last.nav_reason
     assert last.stamp == ref.stamp
     assert last.sim_truth == ref.sim_truth
+
+
+def test_pacer_keeps_the_speed_up_a_maximum():
+    """The pacer sleeps a fast loop down to the maximum, and a late cycle is not made up for by
+    running faster afterwards (beyond one slot): the world never outpaces the requested factor."""
+    from robot.runtime.pacing import Pacer, SpeedMeter
+
+    wall = [0.0]
+
+    def sleep(dt):
+        assert dt > 0
+        wall[0] += dt
+
+    pacer = Pacer(10.0, wall=lambda: wall[0], sleep=sleep)
+    meter = SpeedMeter(window_s=100.0, wall=lambda: wall[0])
+    sim = 0.0
+    meter.sample(sim)
+    for i in range(200):
+        wall[0] += 0.001 if i != 100 else 1.0  # the cycle's own work; one cycle stalls for 1 s
+        sim += 0.05
+        pacer.wait(0.05)
+        meter.sample(sim)
+        if i == 99:
+            assert wall[0] == pytest.approx(0.5)  # 5 s simulated in 0.5 s: exactly 10x while on time
+            assert meter.speedup == pytest.approx(10.0)
+    # after the stall: 99 more cycles at 10x, none faster to catch up
+    assert wall[0] == pytest.approx(0.5 + 1.0 + 99 * 0.005, abs=1e-9)
+    assert meter.speedup == pytest.approx(10.0 / 2.0, rel=0.01)  # 10 s simulated in ~2 s
+    assert Pacer(None).wait(0.05) is None  # as fast as possible: no sleeping at all

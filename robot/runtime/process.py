@@ -21,8 +21,9 @@ robot: the loop keeps handling commands, the e-stop included, and keeps publishi
 plan is in flight the loop does not advance simulated time: the robot stands while it plans, in
 the world as on the robot, and a plan that takes long in wall time (a loaded host) costs no
 simulated time, so it can neither make the world outrun the controller nor exhaust the
-navigator's planning budget, which is counted in robot time. ``PLAN_HOLD_MAX_S`` bounds that wait
-in wall time for a planner that never returns; the robot-time budget then abandons the plan.
+navigator's planning budget, which is counted in robot time (the planner's own search budget is
+CPU time, in wall seconds, as on the robot). ``PLAN_HOLD_MAX_S`` bounds that wait in wall time for
+a planner that never returns; the robot-time budget then abandons the plan.
 """
 
 from __future__ import annotations
