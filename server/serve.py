@@ -16,7 +16,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int)
     p.add_argument("--data-dir", dest="data_dir")
     p.add_argument("--map", help="ROS map YAML imported at first start (default maps/service_station.yaml)")
-    p.add_argument("--sim-speed", dest="sim_speed", type=float, help="simulated world N times real time")
+    p.add_argument("--sim-speed", dest="sim_speed", type=float,
+                   help="simulated world at most N times real time (a stack that cannot keep up slows it)")
     p.add_argument(
         "--no-sim",
         dest="sim",
