@@ -10,7 +10,9 @@ the parts. The issue's aim: at least 20x.
 CANopen backend) at ``--sim-speed N`` drives the basic-movement scenario's goal, optionally with
 ``--hogs K`` busy processes loading the host. Reported: control cycles per simulated second (the
 control rate as the simulated world saw it: 20 when the world never outran the stack), the
-achieved speed-up, the backend fallback (if any) and the goal's result and true error.
+achieved speed-up, the backend fallback (if any) and the goal's result and true error. (A few
+cycles more than 20 per simulated second are the cycles that ran while simulated time waited for
+an asynchronous plan.)
 
     python3 benchmarks/bench_sim_speed.py [--runs 5] [--depth]
     python3 benchmarks/bench_sim_speed.py --served 10 [--hogs 2] [--timeout 120]

@@ -133,7 +133,7 @@ class _Closer:
             fn()
 
 
-SIM_WALL_TIMEOUT_S = 10.0  # see _can_drivetrain
+SIM_WALL_TIMEOUT_S = 2.0  # see _can_drivetrain
 
 
 def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock) -> tuple[DriveTrain, Any]:
@@ -160,8 +160,9 @@ def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock)
     # What stays in wall time are the master's waits for an answer (boot-up, SDO, the TPDOs of a
     # SYNC): the simulated drives answer in zero simulated time, so those waits cannot let the
     # world move; they only measure how soon this host schedules the drives' receive thread,
-    # which a loaded host delays by far more than the 0.25 s a real drive is allowed. They become
-    # liveness bounds of SIM_WALL_TIMEOUT_S (a drive that never answers is still reported).
+    # which a loaded host delays by more than the 0.25 s a real drive is allowed. They become
+    # liveness bounds of SIM_WALL_TIMEOUT_S: a drive that never answers is still reported, within
+    # that much wall time, while the world stands still (the loop, blocked, does not advance it).
     master_cfg = MasterConfig(bus=BusConfig("virtual", channel, config.can.bitrate),
                               boot_timeout_s=SIM_WALL_TIMEOUT_S, feedback_timeout_s=SIM_WALL_TIMEOUT_S,
                               sdo_timeout_s=SIM_WALL_TIMEOUT_S)

@@ -674,8 +674,9 @@ def attach_can_drivetrain(simulator: Any, clock: Clock, channel: str = "forklift
 
     ``simulator`` needs ``traction``, ``steering``, ``lift`` (``robot.sim.drives`` models) and
     ``params``, like ``robot.sim.simulator.ForkliftSimulator``. The controllers are put on the
-    virtual ``channel`` around those very models, a ``DriveMaster`` is started on it (heartbeat
-    thread when ``background``, default: when the clock cannot be stepped) and, if ``home``,
+    virtual ``channel`` around those very models, a ``DriveMaster`` is started on it (background
+    heartbeat when ``background``, default: when the clock cannot be stepped; on a stepped clock
+    that heartbeat is a clock listener, in simulated time) and, if ``home``,
     the steering is homed. ``host_params``: what the host is configured with (default: the
     simulator's true figures; e.g. a wrong wheel radius for the thesis' wall test). Returns
     ``(CanDriveTrain, SimulatedDrives)``; close with ``drivetrain.close(); drives.stop()``.
