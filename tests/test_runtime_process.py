@@ -170,18 +170,21 @@ def _run_loop_in_process(cfg, monkeypatch, first_commands, stop_when, stack_dela
     return out
 
 
-def test_simulated_time_waits_for_a_slow_stack(room, monkeypatch):
+@pytest.mark.parametrize("backend", ["direct", "can"])
+def test_simulated_time_waits_for_a_slow_stack(room, monkeypatch, backend):
     """At 10x with a stack that needs 25 ms of wall time per 50 ms cycle, the world does not run
     ahead: simulated time advanced exactly one control period per cycle, the true pose is the one
-    an unloaded stepped run reaches with the same commands, and the measured speed-up says 2x."""
+    an unloaded stepped run reaches with the same commands, and the measured speed-up says 2x.
+    Over CANopen too (the served default), homing and heartbeats included."""
     n = 80
-    cfg = RuntimeConfig(str(room), sim=True, backend="direct", sim_speed=10.0, seed=3)
+    cfg = RuntimeConfig(str(room), sim=True, backend=backend, sim_speed=10.0, seed=3)
     cmds = [ri.Teleop(0.4, 0.3, deadman_s=60.0)]
     loaded = _run_loop_in_process(cfg, monkeypatch, cmds, lambda _s, c: c == n, stack_delay_s=0.025)
     monkeypatch.undo()
     free = _run_loop_in_process(cfg.with_(sim_speed=None), monkeypatch, cmds, lambda _s, c: c == n)
     last, ref = loaded[-1], free[-1]
-    assert last.stamp == pytest.approx(n * cfg.control_period_s, abs=1e-9)
+    started = loaded[0].stamp  # the state before the first cycle (after homing, over CANopen)
+    assert last.stamp - started == pytest.approx(n * cfg.control_period_s, abs=1e-9)
     assert last.stamp == ref.stamp
     assert last.sim_truth.distance_to(START) > 0.5  # it did drive
     assert last.sim_truth == ref.sim_truth and last.pose == ref.pose

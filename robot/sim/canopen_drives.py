@@ -548,6 +548,12 @@ class SimulatedDrives:
             for c in self.controllers.values():
                 c.step(t, dt, self.step_models)
 
+    def _take_messages(self, _t: float, _dt: float) -> None:
+        """Stepped-clock listener ahead of the models' owner: what the host sent acts from this step on."""
+        with self.lock:
+            if self._running:
+                self.drain()
+
     def _step_loop(self) -> None:
         while self._running:
             now = self.clock.now()
@@ -626,6 +632,12 @@ def attach_simulated_drives(channel: str, clock: Clock, traction: TractionDriveM
     sim.power_on()
     add_listener = getattr(clock, "add_listener", None)
     if add_listener is not None:
+        if not step_models:
+            # The models' owner (the forklift simulator) is an earlier listener and steps them
+            # first: take the host's frames (set points) off the bus before it does, or whether a
+            # set point sent just before the clock moved acts in this step or the next would
+            # depend on how soon this host ran the receive thread.
+            add_listener(sim._take_messages, first=True)
         add_listener(sim.step)
     else:
         th = threading.Thread(target=sim._step_loop, name=f"sim-drives-step-{channel}", daemon=True)

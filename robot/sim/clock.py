@@ -51,8 +51,13 @@ class SteppedClock:
         self._listeners: list[TickListener] = []
         self._lock = threading.RLock()
 
-    def add_listener(self, listener: TickListener) -> None:
-        self._listeners.append(listener)
+    def add_listener(self, listener: TickListener, first: bool = False) -> None:
+        """Step ``listener`` on every sub-step, after those already registered (before, if ``first``)."""
+        with self._lock:
+            if first:
+                self._listeners.insert(0, listener)
+            else:
+                self._listeners.append(listener)
 
     def remove_listener(self, listener: TickListener) -> None:
         """Stop stepping ``listener`` (no error if it was not registered)."""
