@@ -248,6 +248,7 @@ class Station:
             },
             "collision": bool(s.collision),
             "map_yaml": s.map_yaml or None,  # the map file the robot says it runs on
+            "sim_speedup": {"max": s.sim_speedup_max, "actual": s.sim_speedup_actual},
             "process": process,
         }
         down = [] if sup.alive else [

@@ -125,3 +125,5 @@ class RobotState:
     # | "lost") and why; ``localized`` is False exactly when the level is "lost".
     localization_level: str = ""
     localization_reason: str = ""
+    sim_speedup_actual: float | None = None  # simulated s per wall s over the last seconds; None: hardware
+    sim_speedup_max: float | None = None  # the requested speed-up (a maximum); None: as fast as possible
