@@ -1,11 +1,12 @@
-"""FastAPI dependencies: the station object and bearer-token access control by role."""
+"""FastAPI dependencies: the station object, bearer-token access control by role, and bounded
+path/query parameter types shared by the routes."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from server.auth import Principal
@@ -56,3 +57,15 @@ Anyone = Annotated[Principal, Depends(principal)]
 Viewer = Annotated[Principal, Depends(viewer)]
 Operator = Annotated[Principal, Depends(operator)]
 Admin = Annotated[Principal, Depends(admin)]
+
+# Path and query integers: SQLite stores 64-bit signed integers, so anything beyond is no id at all
+# (2**63 used to reach the database and fail there with a 500).
+MAX_INT64 = 2**63 - 1
+IdPath = Annotated[int, Path(ge=1, le=MAX_INT64, description="an id (1 .. 2^63-1)")]
+VersionPath = Annotated[int, Path(ge=1, le=MAX_INT64, description="a map version (1 .. 2^63-1)")]
+VersionQuery = Annotated[
+    int | None, Query(ge=1, le=MAX_INT64, description="a map version (1 .. 2^63-1); default: the newest")
+]
+OffsetQuery = Annotated[int, Query(ge=0, le=MAX_INT64)]
+LimitQuery = Annotated[int, Query(ge=1, le=1000, description="at most this many (1..1000)")]
+AuditLimitQuery = Annotated[int, Query(ge=1, le=5000, description="at most this many (1..5000)")]

@@ -1,6 +1,9 @@
 """Request and response bodies of the REST API (pydantic), so bad input is a 422 naming the field.
 
 Every request model forbids unknown fields: a typo (``"hieght"``) is an error, not a silent default.
+Numbers are finite and bounded to what a station can mean (coordinates within 100 km, angles
+within two turns, covariances within (100 m)^2 and (2 pi)^2), so absurd values are a 422 and
+never reach the robot. The error bodies the API answers with are described here too.
 """
 
 from __future__ import annotations
@@ -11,6 +14,13 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+MAX_COORD_M = 1e5  # |x|, |y| of anything on a map: 100 km is already far beyond any station
+MAX_YAW = 4 * math.pi  # two turns either way: headings are angles, not accumulated windings
+MAX_VAR_XY = 1e4  # m^2: a 100 m standard deviation is "anywhere"
+MAX_VAR_YAW = (2 * math.pi) ** 2  # rad^2: a full turn of uncertainty
+Coord = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_COORD_M, le=MAX_COORD_M)]
+Yaw = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_YAW, le=MAX_YAW)]
+CovEntry = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_VAR_XY, le=MAX_VAR_XY)]
 
 
 class Strict(BaseModel):
@@ -18,17 +28,19 @@ class Strict(BaseModel):
 
 
 class PoseIn(Strict):
-    x: Finite
-    y: Finite
-    yaw: Finite = 0.0
+    x: Coord
+    y: Coord
+    yaw: Yaw = 0.0
 
 
 class InitialPoseIn(Strict):
-    x: Finite
-    y: Finite
-    yaw: Finite = 0.0
-    covariance: list[list[Finite]] | None = Field(
-        None, description="3x3 covariance of (x, y, yaw), symmetric positive semi-definite"
+    x: Coord
+    y: Coord
+    yaw: Yaw = 0.0
+    covariance: list[list[CovEntry]] | None = Field(
+        None,
+        description="3x3 covariance of (x, y, yaw), symmetric positive semi-definite; variances at most "
+        f"{MAX_VAR_XY:g} m^2 (x, y) and {MAX_VAR_YAW:.1f} rad^2 (yaw)",
     )
 
     @field_validator("covariance")
@@ -41,6 +53,11 @@ class InitialPoseIn(Strict):
         for i in range(3):
             if c[i][i] < 0:
                 raise ValueError("covariance diagonal must not be negative")
+            if c[i][i] > (MAX_VAR_XY if i < 2 else MAX_VAR_YAW):
+                raise ValueError(
+                    f"covariance variances must be at most {MAX_VAR_XY:g} m^2 (x, y) and "
+                    f"{MAX_VAR_YAW:.1f} rad^2 (yaw); got {c[i][i]:g} at [{i}][{i}]"
+                )
             for j in range(3):
                 if abs(c[i][j] - c[j][i]) > 1e-9 * max(1.0, abs(c[i][j])):
                     raise ValueError("covariance must be symmetric")
@@ -129,13 +146,16 @@ class MapUploadIn(Strict):
 class ZoneIn(Strict):
     name: str = Field(..., min_length=1, max_length=100)
     kind: Literal["keepout", "speed"]
-    polygon: list[tuple[Finite, Finite]] = Field(..., min_length=3)
+    polygon: list[tuple[Coord, Coord]] = Field(..., min_length=3)
     max_speed_mps: float | None = Field(None, gt=0, le=2.0)
+
+
+CellIndex = Annotated[int, Field(ge=0, le=2**31 - 1)]
 
 
 class CellsEdit(Strict):
     op: Literal["cells"]
-    cells: list[tuple[int, int]] = Field(
+    cells: list[tuple[CellIndex, CellIndex]] = Field(
         ..., min_length=1, description="[col, row] pairs, row 0 at the origin"
     )
     value: Literal["occupied", "free", "unknown"]
@@ -143,7 +163,7 @@ class CellsEdit(Strict):
 
 class PolygonEdit(Strict):
     op: Literal["polygon"]
-    polygon: list[tuple[Finite, Finite]] = Field(..., min_length=3, description="[x, y] map frame")
+    polygon: list[tuple[Coord, Coord]] = Field(..., min_length=3, description="[x, y] map frame")
     value: Literal["occupied", "free", "unknown"]
 
 
@@ -180,10 +200,39 @@ class MapEditIn(Strict):
 
 
 class ActivateIn(Strict):
-    version: int | None = Field(None, ge=1, description="default: the newest version")
+    version: int | None = Field(None, ge=1, le=2**63 - 1, description="default: the newest version")
 
 
 # --- tokens -------------------------------------------------------------------------------
 class TokenIn(Strict):
     name: str = Field(..., min_length=1, max_length=100)
     role: Literal["viewer", "operator", "admin"]
+
+
+# --- error answers (what app.py's handlers and the request guard really send) --------------------
+class ErrorOut(BaseModel):
+    detail: str = Field(..., description="what went wrong, for a person to read")
+
+
+class FieldErrorOut(BaseModel):
+    loc: list[str | int] = Field(..., description="where: 'body', 'query', 'path' then the field names")
+    msg: str
+    type: str
+
+
+class ValidationErrorOut(BaseModel):
+    detail: str = Field(..., description="every problem, 'field: message', joined by '; '")
+    errors: list[FieldErrorOut] | None = Field(None, description="one entry per problem (request validation)")
+
+
+ERROR_RESPONSES: dict[int | str, dict] = {
+    400: {"model": ErrorOut, "description": "the body could not be read (not UTF-8)"},
+    401: {"model": ErrorOut, "description": "missing, unknown or revoked token"},
+    403: {"model": ErrorOut, "description": "the token's role is not enough"},
+    404: {"model": ErrorOut, "description": "no such thing"},
+    409: {"model": ErrorOut, "description": "refused in the current state (mission running, e-stop, ...)"},
+    413: {"model": ErrorOut, "description": "request body over the limit"},
+    422: {"model": ValidationErrorOut, "description": "invalid request"},
+    429: {"model": ErrorOut, "description": "too many failed authentications from here (Retry-After)"},
+    503: {"model": ErrorOut, "description": "the robot process is not available"},
+}

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException
 
-from server.deps import Admin, Anyone, StationDep
-from server.models import TokenIn
+from server.deps import Admin, Anyone, AuditLimitQuery, IdPath, StationDep
+from server.models import ERROR_RESPONSES, TokenIn
 
-router = APIRouter(prefix="/api", tags=["access"])
+router = APIRouter(prefix="/api", tags=["access"], responses=ERROR_RESPONSES)
 
 
 @router.get("/auth/me")
@@ -31,7 +31,7 @@ def create_token(*, body: TokenIn, station: StationDep, who: Admin) -> dict:
 
 
 @router.delete("/tokens/{token_id}")
-def revoke_token(*, token_id: int, station: StationDep, who: Admin) -> dict:
+def revoke_token(*, token_id: IdPath, station: StationDep, who: Admin) -> dict:
     rows = station.store.query("select role from tokens where id = ? and revoked_at is null", [token_id])
     if not rows:
         raise HTTPException(404, f"token {token_id} does not exist or is already revoked")
@@ -43,7 +43,7 @@ def revoke_token(*, token_id: int, station: StationDep, who: Admin) -> dict:
 
 
 @router.get("/audit")
-def audit(*, limit: int = 200, station: StationDep, _: Admin) -> list[dict]:
+def audit(*, limit: AuditLimitQuery = 200, station: StationDep, _: Admin) -> list[dict]:
     if not 1 <= limit <= 5000:
         raise HTTPException(422, "limit must lie in 1..5000")
     return station.store.query("select * from audit order by id desc limit ?", [limit])

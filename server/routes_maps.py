@@ -12,10 +12,25 @@ from fastapi.responses import Response
 from PIL import Image
 
 from robot.runtime.interface import SetMap
-from server.deps import Admin, StationDep, Viewer
-from server.models import ActivateIn, MapEditIn, MapUploadIn
+from server.deps import Admin, StationDep, VersionPath, VersionQuery, Viewer
+from server.models import ERROR_RESPONSES, ActivateIn, MapEditIn, MapUploadIn
 
-router = APIRouter(prefix="/api/maps", tags=["maps"])
+router = APIRouter(prefix="/api/maps", tags=["maps"], responses=ERROR_RESPONSES)
+
+
+class PNGResponse(Response):
+    media_type = "image/png"
+
+
+class ZipResponse(Response):
+    media_type = "application/zip"
+
+
+def _binary(media: str, what: str) -> dict:
+    return {"description": what, "content": {media: {"schema": {"type": "string", "format": "binary"}}}}
+
+
+_ZIP_BODY = {"requestBody": {"required": True, "content": _binary("application/zip", "")["content"]}}
 MAX_UPLOAD = 64 * 1024 * 1024
 
 
@@ -69,7 +84,7 @@ def upload_map(*, body: MapUploadIn, station: StationDep, who: Admin) -> dict:
     return info
 
 
-@router.post("/{name}/zip", status_code=201)
+@router.post("/{name}/zip", status_code=201, openapi_extra=_ZIP_BODY)
 async def upload_zip(*, name: str, request: Request, station: StationDep, who: Admin) -> dict:
     """Upload a zip (body: application/zip) of a map YAML, its image and optionally the stations file,
     as produced by the download endpoint."""
@@ -84,7 +99,7 @@ async def upload_zip(*, name: str, request: Request, station: StationDep, who: A
 
 
 @router.get("/{name}")
-def get_map(*, name: str, version: int | None = None, station: StationDep, _: Viewer) -> dict:
+def get_map(*, name: str, version: VersionQuery = None, station: StationDep, _: Viewer) -> dict:
     """The map's head (or given) version: geometry, stations, zones, and its version list."""
     row, bundle = station.maps.bundle(name, version)
     out = {
@@ -102,7 +117,7 @@ def versions(*, name: str, station: StationDep, _: Viewer) -> list[dict]:
 
 
 @router.get("/{name}/grid")
-def grid(*, name: str, version: int | None = None, station: StationDep, _: Viewer) -> dict:
+def grid(*, name: str, version: VersionQuery = None, station: StationDep, _: Viewer) -> dict:
     """Cells for drawing and editing: ``data`` is base64 of int8 values (-1 unknown, 0..100), row-major,
     row 0 at the origin (lowest y)."""
     row, bundle = station.maps.bundle(name, version)
@@ -111,8 +126,8 @@ def grid(*, name: str, version: int | None = None, station: StationDep, _: Viewe
     return out
 
 
-@router.get("/{name}/image.png")
-def image_png(*, name: str, version: int | None = None, station: StationDep, _: Viewer) -> Response:
+@router.get("/{name}/image.png", response_class=PNGResponse, responses={200: _binary("image/png", "PNG")})
+def image_png(*, name: str, version: VersionQuery = None, station: StationDep, _: Viewer) -> Response:
     """The map as a grey PNG (top row = highest y): white free, black occupied, grey unknown."""
     _, bundle = station.maps.bundle(name, version)
     d = bundle.grid.data
@@ -122,8 +137,10 @@ def image_png(*, name: str, version: int | None = None, station: StationDep, _: 
     return Response(buf.getvalue(), media_type="image/png")
 
 
-@router.get("/{name}/download")
-def download(*, name: str, version: int | None = None, station: StationDep, _: Viewer) -> Response:
+@router.get(
+    "/{name}/download", response_class=ZipResponse, responses={200: _binary("application/zip", "map files")}
+)
+def download(*, name: str, version: VersionQuery = None, station: StationDep, _: Viewer) -> Response:
     """A zip of the ROS map files: ``<name>.yaml``, its image, ``<name>.stations.yaml``."""
     row = station.maps.version_row(name, version)
     data = station.maps.zip_bytes(name, version)
@@ -134,8 +151,22 @@ def download(*, name: str, version: int | None = None, station: StationDep, _: V
     )
 
 
-@router.get("/{name}/files/{filename}")
-def file(*, name: str, filename: str, version: int | None = None, station: StationDep, _: Viewer) -> Response:
+@router.get(
+    "/{name}/files/{filename}",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "the file: YAML text or the image",
+            "content": {
+                "text/yaml": {"schema": {"type": "string"}},
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
+            },
+        }
+    },
+)
+def file(
+    *, name: str, filename: str, version: VersionQuery = None, station: StationDep, _: Viewer
+) -> Response:
     """One of the map's files by name (the YAML, the image it names, or the stations side file)."""
     files = station.maps.files(name, version)
     if filename not in files:
@@ -155,7 +186,7 @@ def edit(*, name: str, body: MapEditIn, station: StationDep, who: Admin) -> dict
 
 
 @router.post("/{name}/versions/{version}/restore", status_code=201)
-def restore(*, name: str, version: int, station: StationDep, who: Admin) -> dict:
+def restore(*, name: str, version: VersionPath, station: StationDep, who: Admin) -> dict:
     """Make an older version the newest again (as a new version; nothing is lost)."""
     info = station.maps.restore(name, version, who.name)
     station.store.audit(who.name, who.role, "map_restore", f"map/{name}", info)

@@ -8,14 +8,14 @@ from fastapi import APIRouter, HTTPException
 from pydantic import TypeAdapter, ValidationError
 
 from server.auth import Principal
-from server.deps import Operator, StationDep, Viewer
+from server.deps import IdPath, LimitQuery, OffsetQuery, Operator, StationDep, Viewer
 from server.missions import ACTIVE, TERMINAL
-from server.models import MissionIn, Step
+from server.models import ERROR_RESPONSES, MissionIn, Step
 from server.routes_robot import check_in_map
 from server.runs import get_run, list_runs
 from server.station import Station
 
-router = APIRouter(prefix="/api")
+router = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
 STATUSES = ("queued", *ACTIVE, *TERMINAL)
 _steps = TypeAdapter(list[Step])
 
@@ -67,7 +67,9 @@ def create_mission(*, body: MissionIn, station: StationDep, who: Operator) -> di
 
 
 @router.get("/missions", tags=["missions"])
-def missions(*, status: str | None = None, limit: int = 100, station: StationDep, _: Viewer) -> list[dict]:
+def missions(
+    *, status: str | None = None, limit: LimitQuery = 100, station: StationDep, _: Viewer
+) -> list[dict]:
     if status is not None and status not in STATUSES:
         raise HTTPException(422, f"status must be one of {STATUSES}, got {status!r}")
     if not 1 <= limit <= 1000:
@@ -76,12 +78,12 @@ def missions(*, status: str | None = None, limit: int = 100, station: StationDep
 
 
 @router.get("/missions/{mission_id}", tags=["missions"])
-def mission(*, mission_id: int, station: StationDep, _: Viewer) -> dict:
+def mission(*, mission_id: IdPath, station: StationDep, _: Viewer) -> dict:
     return station.missions.get(mission_id)
 
 
 def _action(action: str):
-    def endpoint(*, mission_id: int, station: StationDep, who: Operator) -> dict:
+    def endpoint(*, mission_id: IdPath, station: StationDep, who: Operator) -> dict:
         getattr(station.missions, action)(mission_id)
         station.store.audit(who.name, who.role, f"mission_{action}", f"mission/{mission_id}")
         return station.missions.get(mission_id)
@@ -98,14 +100,16 @@ for _name in ("pause", "resume", "cancel"):
 
 
 @router.get("/runs", tags=["runs"])
-def runs(*, limit: int = 100, offset: int = 0, station: StationDep, _: Viewer) -> list[dict]:
+def runs(
+    *, limit: LimitQuery = 100, offset: OffsetQuery = 0, station: StationDep, _: Viewer
+) -> list[dict]:
     if not 1 <= limit <= 1000 or offset < 0:
         raise HTTPException(422, "limit must lie in 1..1000 and offset must not be negative")
     return list_runs(station.store, limit, offset)
 
 
 @router.get("/runs/{run_id}", tags=["runs"])
-def run(*, run_id: int, station: StationDep, _: Viewer) -> dict:
+def run(*, run_id: IdPath, station: StationDep, _: Viewer) -> dict:
     r = get_run(station.store, run_id)
     if r is None:
         raise HTTPException(404, f"run {run_id} does not exist")

@@ -11,10 +11,10 @@ from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS
 from robot.runtime.interface import EStop, GlobalLocalization, Reset, SetInitialPose, Teleop
 from server.deps import Anyone, Operator, StationDep, Viewer
-from server.models import ErrorsClearIn, GoalIn, InitialPoseIn, TeleopIn
+from server.models import ERROR_RESPONSES, ErrorsClearIn, GoalIn, InitialPoseIn, TeleopIn
 from server.station import Station
 
-router = APIRouter(prefix="/api")
+router = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
 TELEOP_AUDIT_GAP_S = 10.0  # teleop arrives at 10+ Hz: audit the start of a driving session, not each command
 _teleop_audited: dict[int, float] = {}
 

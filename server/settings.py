@@ -51,6 +51,15 @@ class Settings(BaseSettings):
     viser_rate_hz: float = Field(12.0, gt=0, le=60)
     # the first admin token; empty: generate one once and print it
     admin_token: str = ""
+    # request bodies: the most a request may send (413 beyond, counted while reading); map uploads
+    # (POST /api/maps, POST /api/maps/{name}/zip) get the larger limit
+    max_body_bytes: int = Field(1024 * 1024, gt=0)
+    max_upload_bytes: int = Field(64 * 1024 * 1024, gt=0)
+    # failed authentication: after auth_fail_limit unknown tokens within auth_fail_window_s, the
+    # client address gets 429 for auth_block_s (a valid token always gets through)
+    auth_fail_limit: int = Field(10, ge=1)
+    auth_fail_window_s: float = Field(60.0, gt=0)
+    auth_block_s: float = Field(60.0, gt=0)
     # robot process supervision
     restart_delay_s: float = Field(1.0, ge=0)
     # runs: trajectory downsampling (robot-clock seconds between samples)

@@ -1,4 +1,4 @@
-// Live robot state over the server's WebSocket (/api/ws?token=...), with reconnect and a REST fallback;
+// Live robot state over the server's WebSocket (/api/ws, token as a subprotocol), with reconnect and a REST fallback;
 // the same socket pushes the missions whose status or step changed ("missions" messages).
 import { get, getToken, hooks } from "./api.js";
 
@@ -38,9 +38,17 @@ export class Live {
   _open() {
     if (this._stopped) return;
     const proto = location.protocol === "https:" ? "wss" : "ws";
-    const ws = new WebSocket(`${proto}://${location.host}/api/ws?token=${encodeURIComponent(getToken())}`);
+    // The token goes in the subprotocol list, never in the URL (URLs end up in access logs); a
+    // token with characters a subprotocol cannot carry is sent as the first message instead.
+    const token = getToken();
+    const asProtocol = /^[A-Za-z0-9!#$%&'*+.^_`|~-]+$/.test(token);
+    const url = `${proto}://${location.host}/api/ws`;
+    const ws = asProtocol ? new WebSocket(url, ["forklift.v1", `bearer.${token}`]) : new WebSocket(url);
     this.ws = ws;
-    ws.onopen = () => { this.connected = true; this._retry = 500; this._emit(); };
+    ws.onopen = () => {
+      if (!asProtocol) ws.send(JSON.stringify({ type: "auth", token }));
+      this.connected = true; this._retry = 500; this._emit();
+    };
     ws.onmessage = (ev) => {
       try {
         const msg = JSON.parse(ev.data);
