@@ -64,14 +64,14 @@ __all__ = ["ADMIN", "FAKE_TARGET", "SyncASGIClient", "auth", "fake_station_setti
 class SyncASGIClient:
     """httpx's ASGI transport (in-process, no sockets) behind a synchronous facade for plain tests."""
 
-    def __init__(self, app, token: str | None = ADMIN) -> None:
+    def __init__(self, app, token: str | None = ADMIN, client: tuple[str, int] = ("127.0.0.1", 123)) -> None:
         import asyncio
 
         import httpx
 
         self._loop = asyncio.new_event_loop()
         headers = auth(token) if token else {}
-        self._client = httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://station",
+        self._client = httpx.AsyncClient(transport=httpx.ASGITransport(app=app, client=client), base_url="http://station",
                                          headers=headers, timeout=30.0)
 
     def request(self, method: str, url: str, **kw):

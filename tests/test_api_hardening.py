@@ -366,9 +366,7 @@ def test_sensible_pose_with_covariance_is_still_accepted(client):
 
 # --- finding 11: failed authentication throttled and audited ----------------------------------------
 def asgi_client(app, token: str | None, address: str) -> SyncASGIClient:
-    c = SyncASGIClient(app, token)
-    c._client._transport = httpx.ASGITransport(app=app, client=(address, 4000))
-    return c
+    return SyncASGIClient(app, token, client=(address, 4000))
 
 
 def test_failed_authentications_are_throttled_per_address_and_audited(srv):
