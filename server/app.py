@@ -132,7 +132,8 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         limit = request.scope.get(MAX_BODY_SIZE_SCOPE_KEY)
-        if exc.status_code == 413 and limit is not None:  # a streamed body hit the guard's limit
+        if exc.status_code == 413 and exc.detail == "Content Too Large" and limit is not None:
+            # Starlette's body limiter (set up by the request guard) stopped a streamed body
             return JSONResponse(
                 {"detail": f"request body larger than {limit} bytes"},
                 status_code=413,
