@@ -25,7 +25,7 @@ from server_support import (
     free_port,
     wait_until,
 )
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from server.app import create_app
@@ -271,6 +271,16 @@ def test_websocket_tokens_never_reach_the_logs(tmp_path):
     text = "\n".join(lines)
     assert "/api/health?token=<redacted>" in text  # the access log was captured, redacted
     assert ADMIN not in text and operator_token not in text, text
+
+
+def test_websocket_without_a_valid_first_message_is_closed_4401(srv):
+    _, port, _ = srv
+    for first in ({"type": "auth", "token": "wrong-token-0123456789"}, {"type": "hello"}, "not json"):
+        with connect(f"ws://127.0.0.1:{port}/api/ws", open_timeout=10) as ws:
+            ws.send(first if isinstance(first, str) else json.dumps(first))
+            with pytest.raises(ConnectionClosed) as closed:
+                ws.recv(timeout=10)
+        assert closed.value.rcvd.code == 4401, first
 
 
 # --- finding 14: where the JSON broke ----------------------------------------------------------------
