@@ -12,11 +12,11 @@ from robot.params import DEFAULT_PARAMS
 from robot.runtime.interface import EStop, GlobalLocalization, Reset, Teleop
 from server import robot_service
 from server.deps import Anyone, Operator, StationDep, Viewer
-from server.models import ErrorsClearIn, GoalIn, InitialPoseIn, TeleopIn
+from server.models import ERROR_RESPONSES, ErrorsClearIn, GoalIn, InitialPoseIn, TeleopIn
 from server.robot_service import OutsideMap, RobotCommandRefused, require_in_map
 from server.station import Station
 
-router = APIRouter(prefix="/api")
+router = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
 TELEOP_AUDIT_GAP_S = 10.0  # teleop arrives at 10+ Hz: audit the start of a driving session, not each command
 _teleop_audited: dict[int, float] = {}
 

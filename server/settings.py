@@ -52,9 +52,18 @@ class Settings(BaseSettings):
     # the first admin token; empty: generate one once and print it
     admin_token: str = ""
     # map uploads: largest image (pixels, checked from its header before decoding) and largest
-    # upload (bytes: the image, and a zip's members inflated, counted while they stream)
+    # upload (bytes: the request body of POST /api/maps and .../zip, the image, and a zip's members
+    # inflated, counted while they stream)
     map_max_pixels: int = Field(16_000_000, gt=0)
     map_max_upload_bytes: int = Field(32 * 1024 * 1024, gt=0)
+    # request bodies other than map uploads: the most a request may send (413 beyond, counted
+    # while reading)
+    max_body_bytes: int = Field(1024 * 1024, gt=0)
+    # failed authentication: after auth_fail_limit unknown tokens within auth_fail_window_s, the
+    # client address gets 429 for auth_block_s (a valid token always gets through)
+    auth_fail_limit: int = Field(10, ge=1)
+    auth_fail_window_s: float = Field(60.0, gt=0)
+    auth_block_s: float = Field(60.0, gt=0)
     # robot process supervision
     restart_delay_s: float = Field(1.0, ge=0)
     # runs: trajectory downsampling (robot-clock seconds between samples)
