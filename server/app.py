@@ -20,13 +20,12 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.middleware.body_limit import MAX_BODY_SIZE_SCOPE_KEY
 from swagger_ui_bundle import swagger_ui_path
 
 from robot.mapfile import MapFileError, MapTooLarge
 from server import routes_admin, routes_maps, routes_missions, routes_robot
 from server.auth import AuthFailures, Principal, install_log_redaction
-from server.guard import RequestGuard, client_address
+from server.guard import BODY_LIMIT_SCOPE_KEY, RequestGuard, client_address, too_large
 from server.maps import MapNotFound
 from server.mission_service import InvalidMission, describe_location
 from server.missions import MissionError, MissionNotFound
@@ -132,14 +131,9 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        limit = request.scope.get(MAX_BODY_SIZE_SCOPE_KEY)
+        limit = request.scope.get(BODY_LIMIT_SCOPE_KEY)
         if exc.status_code == 413 and exc.detail == "Content Too Large" and limit is not None:
-            # Starlette's body limiter (set up by the request guard) stopped a streamed body
-            return JSONResponse(
-                {"detail": f"request body larger than {limit} bytes"},
-                status_code=413,
-                headers={"Connection": "close"},
-            )
+            return too_large(*limit)  # Starlette's body limiter (set up by the guard) stopped a stream
         return await http_exception_handler(request, exc)
 
     def handler(status: int):

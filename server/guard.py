@@ -9,7 +9,7 @@ guard an anonymous client could make the server buffer and parse any amount of J
    single byte of the body is read;
 2. refuses a body whose ``Content-Length`` exceeds the limit with 413 at once, and counts a body
    of unknown length (chunked) as it streams, stopping at the limit (Starlette's body limiter; the
-   route then answers 413). The limit is ``max_body_bytes`` for JSON and ``max_upload_bytes`` for
+   route then answers 413). The limit is ``max_body_bytes`` for JSON and ``map_max_upload_bytes`` for
    the map uploads.
 
 Every refusal of a request with a body carries ``Connection: close``, so the server drops the
@@ -46,9 +46,12 @@ def bearer_token(headers: Headers) -> str | None:
     return token.strip() or None
 
 
-def too_large(limit: int) -> JSONResponse:
+BODY_LIMIT_SCOPE_KEY = "forklift.body_limit"  # (bytes, setting name) of the limit this request got
+
+
+def too_large(limit: int, setting: str) -> JSONResponse:
     return JSONResponse(
-        {"detail": f"request body larger than {limit} bytes"},
+        {"detail": f"request body larger than {limit} bytes (setting {setting})"},
         status_code=413,
         headers={"Connection": "close"},
     )
@@ -73,8 +76,11 @@ class RequestGuard:
         max_upload_bytes: int,
     ) -> None:
         self.tokens, self.failures = tokens, failures
-        self.limits = {False: max_body_bytes, True: max_upload_bytes}
-        self.apps = {k: RequestBodyLimitMiddleware(app, max_body_size=v) for k, v in self.limits.items()}
+        self.limits = {
+            False: (max_body_bytes, "max_body_bytes"),
+            True: (max_upload_bytes, "map_max_upload_bytes"),
+        }
+        self.apps = {k: RequestBodyLimitMiddleware(app, max_body_size=v[0]) for k, v in self.limits.items()}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -91,8 +97,9 @@ class RequestGuard:
                 return
         upload = scope["method"] == "POST" and _UPLOAD.fullmatch(path) is not None
         length = headers.get("content-length", "")
-        if length.isdigit() and int(length) > self.limits[upload]:
-            await too_large(self.limits[upload])(scope, receive, send)
+        limit, setting = scope[BODY_LIMIT_SCOPE_KEY] = self.limits[upload]
+        if length.isdigit() and int(length) > limit:
+            await too_large(limit, setting)(scope, receive, send)
             return
         await self.apps[upload](scope, receive, send)
 

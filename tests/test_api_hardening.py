@@ -160,7 +160,7 @@ def test_authenticated_100_mib_json_body_stops_at_the_limit(srv):
     with PeakRSS() as mem:
         r, sent = post_stream(port, "/api/robot/initial-pose", 100 * MiB, auth())
     assert r.status_code == 413, r.text
-    assert r.json()["detail"] == f"request body larger than {MiB} bytes"
+    assert r.json()["detail"] == f"request body larger than {MiB} bytes (setting max_body_bytes)"
     assert app.body_bytes <= MiB + 256 * 1024, f"the server read {app.body_bytes} bytes"
     assert sent < 100 * MiB
     assert mem.growth_mb < 20, f"server memory grew by {mem.growth_mb:.1f} MB"

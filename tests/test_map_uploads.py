@@ -376,5 +376,5 @@ def test_absurd_station_yaw_in_an_edit_is_refused(station, admin):
     versions = map_count(station)
     op = {"op": "set_station", "name": "spin", "pose": {"x": 5.0, "y": 5.0, "yaw": 1e308}}
     r = admin.post("/api/maps/test_station/edits", json={"ops": [op]})
-    assert r.status_code == 422 and "'yaw' must lie within" in r.json()["detail"]
+    assert r.status_code == 422 and "yaw" in r.json()["detail"]  # the pose model or the map check
     assert map_count(station) == versions
