@@ -421,18 +421,24 @@ class MissionExecutor:
         self._notify(mission_id)
 
     def _recover_after_restart(self) -> None:
-        """Missions left running by a server that died are failed (their robot state is unknown)."""
+        """Missions left running or paused by a server that died are failed (their robot state is
+        unknown), and so is the step that was running; the steps after it are canceled. Nothing
+        may stay ``running`` with nobody running it."""
+        reason = "server stopped while it ran"
         for r in self.store.query("select id from missions where status in ('running', 'paused')"):
-            self._end_pending_steps(r["id"], "canceled")
-            self.store.update(
-                "missions",
-                r["id"],
-                {
-                    "status": "failed",
-                    "ended_at": utcnow(),
-                    "reason": "server restarted while the mission ran",
-                },
-            )
+            now = utcnow()
+            with self.store.tx() as db:  # one mission at a time, all or nothing
+                db.execute(
+                    "update mission_steps set status = 'failed', reason = ?, ended_at = ? "
+                    "where mission_id = ? and status = 'running'",
+                    [reason, now, r["id"]],
+                )
+                db.execute(
+                    "update mission_steps set status = 'canceled', reason = ?, ended_at = ? "
+                    "where mission_id = ? and status = 'pending'",
+                    [reason, now, r["id"]],
+                )
+                db["missions"].update(r["id"], {"status": "failed", "ended_at": now, "reason": reason})
         for r in self.store.query("select id from runs where outcome is null"):
             self.store.update(
                 "runs",

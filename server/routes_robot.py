@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import APIRouter, HTTPException, Request, Response
 
 from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS
@@ -13,6 +13,7 @@ from robot.runtime.interface import EStop, GlobalLocalization, Reset, SetInitial
 from server.deps import Anyone, Operator, StationDep, Viewer
 from server.models import ErrorsClearIn, GoalIn, InitialPoseIn, TeleopIn
 from server.station import Station
+from server.supervisor import STATE_STALE_S
 
 router = APIRouter(prefix="/api")
 TELEOP_AUDIT_GAP_S = 10.0  # teleop arrives at 10+ Hz: audit the start of a driving session, not each command
@@ -34,13 +35,26 @@ def check_in_map(station: Station, x: float, y: float, what: str) -> None:
         )
 
 
-@router.get("/health", tags=["station"])
-async def health(*, station: StationDep) -> dict:
+@router.get(
+    "/health",
+    tags=["station"],
+    responses={503: {"description": "starting: the robot process has not sent its first state yet"}},
+)
+async def health(*, station: StationDep, response: Response) -> dict:
+    """``ok`` when the robot process runs and reports; ``starting`` (HTTP 503, so a container
+    health check or a load balancer waits) until the running process has sent its first state,
+    e.g. after a restart; ``degraded`` while it is down or has been silent for 5 s."""
     sup = station.supervisor
     age = sup.state_age_s()
-    ok = sup.alive and age < 5.0
+    if not sup.alive:
+        status = "degraded"
+    elif not sup.has_current_state:
+        status = "starting"
+        response.status_code = 503
+    else:
+        status = "ok" if age < STATE_STALE_S else "degraded"
     return {
-        "status": "ok" if ok else "degraded",
+        "status": status,
         "robot_alive": sup.alive,
         "restarts": sup.restarts,
         "state_age_s": None if age == float("inf") else round(age, 3),

@@ -26,6 +26,7 @@ from server.db import Store
 from server.errors import ErrorBook
 from server.maps import MapStore
 from server.missions import MissionExecutor
+from server.pidlock import ROBOT_LOCK, SERVER_LOCK, PidLock, check_free
 from server.runs import RunRecorder
 from server.settings import Settings
 from server.supervisor import DEFAULT_TARGET, RobotSupervisor
@@ -72,6 +73,15 @@ class Station:
     ) -> None:
         self.settings = settings
         settings.data_dir.mkdir(parents=True, exist_ok=True)
+        # One server and one robot process per data directory, before anything is read or
+        # written (a second server would fail the first one's running missions): LockHeld, a
+        # ValueError, names the live holder's PID.
+        self._server_lock = PidLock(settings.data_dir / SERVER_LOCK, "a station server is").acquire()
+        try:
+            check_free(settings.data_dir / ROBOT_LOCK, "a robot process is")
+        except Exception:
+            self._server_lock.release()
+            raise
         self.store = Store(settings.db_path)
         self.tokens = TokenStore(self.store)
         self.generated_admin_token = self.tokens.bootstrap_admin(settings.admin_token)
@@ -89,7 +99,9 @@ class Station:
             sim_speed=settings.sim_speed,
             **{**stack_choices(settings), **(runtime_overrides or {})},
         )
-        self.supervisor = RobotSupervisor(config, robot_target, restart_delay_s=settings.restart_delay_s)
+        self.supervisor = RobotSupervisor(
+            config, robot_target, restart_delay_s=settings.restart_delay_s, lock_dir=settings.data_dir
+        )
         self.recorder = RunRecorder(self.store, settings.trajectory_period_s)
         self.missions = MissionExecutor(
             self.store, self.supervisor.send, self.recorder, map_version=self.maps.active_version_id
@@ -143,6 +155,7 @@ class Station:
             self.view3d.stop()
         self.supervisor.stop()
         self.store.close()
+        self._server_lock.release()
 
     def _observe_errors(self, s: RobotState) -> None:
         self.errors.observe("robot", [e.code for e in s.errors], s.stamp)
@@ -180,9 +193,15 @@ class Station:
 
     # --- state as JSON ----------------------------------------------------------------------
     def state_dict(self, full: bool = False) -> dict[str, Any]:
-        """The robot state in VDA 5050 terms (pose, localization, velocity, drives, errors, ...)."""
+        """The robot state in VDA 5050 terms (pose, localization, velocity, drives, errors, ...).
+
+        A snapshot that does not describe the present (its process died, the restarted one has
+        not reported yet, or the live one has been silent for STATE_STALE_S) is still shown, as
+        the last thing known, but marked ``stale`` with its age and ``available: false``.
+        """
         s: RobotState | None = self.supervisor.latest()
         sup = self.supervisor
+        stale = sup.latest_is_stale()
         process = {
             "alive": sup.alive,
             "pid": sup.pid,
@@ -208,7 +227,9 @@ class Station:
             "robot", [{"code": e.code, "message": e.message, "level": e.level} for e in s.errors]
         )
         d: dict[str, Any] = {
-            "available": sup.alive,
+            "available": not stale,
+            "stale": stale,
+            "stale_age_s": process["state_age_s"] if stale else None,
             "stamp": s.stamp,
             "pose": _pose(s.pose),
             "covariance": _arr(s.covariance, 6),
@@ -239,6 +260,16 @@ class Station:
                 "message": process["last_death"] or "robot process is not running",
             }
         ]
+        if sup.alive and stale:
+            age = process["state_age_s"]
+            down.append({
+                "code": "robot_state_stale",
+                "level": "warning",
+                "message": f"no state from the running robot process (pid {sup.pid}) for {age:.1f} s"
+                if sup.has_current_state
+                else f"the last state ({age:.1f} s old) is from a robot process that died; "
+                "waiting for the restarted one",
+            })
         server_errors, server_acked = self._server_errors(down)
         d["errors"] += server_errors
         d["acknowledged_errors"] += server_acked

@@ -8,22 +8,33 @@ the latest snapshot and hands every snapshot to the listeners (mission executor,
 When the process dies the supervisor tells the listeners why (exit code or signal, plus the last
 fatal error the robot reported), starts a fresh process with the last map it was given, and
 reports the robot as not localized until someone sets a pose: the new process's localization
-starts from a guess, and a guess must not be shown as knowledge.
+starts from a guess, and a guess must not be shown as knowledge. Until the new process has sent
+its first state, the last snapshot is the dead process's: ``current`` says so (the API marks it
+stale and health says "starting").
+
+The robot process never outlives the server: on Linux the kernel kills it when its parent dies
+(``PR_SET_PDEATHSIG``), and its control loop also watches the parent (``robot.runtime.process``)
+where that is missing. It holds ``robot.lock`` in the data directory for its whole life, so a
+second robot process on the same bus refuses to start while one lives.
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import ctypes
 import dataclasses
 import importlib
 import logging
 import multiprocessing as mp
+import os
 import queue
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,21 +47,66 @@ from robot.runtime.interface import (
     SetInitialPose,
     SetMap,
 )
+from server.pidlock import ROBOT_LOCK, LockHeld, PidLock
 
 log = logging.getLogger("forklift.supervisor")
 
 DEFAULT_TARGET = "robot.runtime.process:run_robot_process"
 QUICK_DEATH_S = 10.0  # a process that dies sooner than this after its start counts as a crash loop
 MAX_RESTART_DELAY_S = 30.0
+STATE_STALE_S = 5.0  # a live process silent for longer than this is not reporting the present
+ROBOT_LOCKED_EXIT = 75  # the child's exit code when another robot process holds robot.lock
+PR_SET_PDEATHSIG = 1
 StateListener = Callable[[RobotState], None]
 EventListener = Callable[[str, str], None]  # (kind, message): "died", "restarted", "started"
 
 
-def _robot_entry(target: Callable[..., Any], config: Any, commands: Any, states: Any) -> None:
-    """The child's entry: ignore Ctrl+C (the terminal sends it to the whole process group; the
-    server stops the robot itself, with a Shutdown command), then run the robot process."""
+def die_with_parent(parent_pid: int) -> bool:
+    """Ask the kernel to SIGKILL this process when its parent dies (Linux ``PR_SET_PDEATHSIG``).
+
+    SIGKILL, not SIGTERM: the death must be certain even with a wedged main thread; the drives
+    stop by their own heartbeat watch, as for any host death. The parent may have died before the
+    call (the race ``prctl`` has): then exit at once. Returns False where ``prctl`` is missing
+    (the control loop's parent watch is the only guard there).
+    """
+    armed = False
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+    if os.getppid() != parent_pid:
+        print(f"robot process {os.getpid()}: the server (pid {parent_pid}) is already gone; exiting",
+              file=sys.stderr, flush=True)
+        os._exit(1)
+    return armed
+
+
+def _robot_entry(
+    target: Callable[..., Any],
+    config: Any,
+    commands: Any,
+    states: Any,
+    parent_pid: int | None = None,
+    lock_path: str | None = None,
+) -> None:
+    """The child's entry: die with the server, take ``robot.lock``, ignore Ctrl+C (the terminal
+    sends it to the whole process group; the server stops the robot itself, with a Shutdown
+    command), then run the robot process."""
+    if parent_pid is not None:
+        die_with_parent(parent_pid)
+    lock = None
+    if lock_path is not None:
+        try:
+            lock = PidLock(lock_path, "a robot process is").acquire()
+        except LockHeld as exc:
+            print(f"robot process {os.getpid()}: refusing to start: {exc}", file=sys.stderr, flush=True)
+            sys.exit(ROBOT_LOCKED_EXIT)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    target(config, commands, states)
+    try:
+        target(config, commands, states)
+    finally:
+        if lock is not None:
+            lock.release()
 
 
 class RobotUnavailable(RuntimeError):
@@ -75,6 +131,8 @@ def describe_exit(exitcode: int | None) -> str:
             return f"killed by signal {signal.Signals(-exitcode).name}"
         except ValueError:
             return f"killed by signal {-exitcode}"
+    if exitcode == ROBOT_LOCKED_EXIT:
+        return f"exited with code {exitcode} (another robot process holds {ROBOT_LOCK})"
     return f"exited with code {exitcode}"
 
 
@@ -87,8 +145,11 @@ class RobotSupervisor:
         target: str | Callable[..., Any] = DEFAULT_TARGET,
         restart_delay_s: float = 1.0,
         poll_s: float = 0.02,
+        lock_dir: str | Path | None = None,
     ) -> None:
         self.config = config  # a robot.runtime.config.RuntimeConfig (anything with .map_yaml/.with_)
+        # the child takes <lock_dir>/robot.lock (None: no lock, for tests without a data dir)
+        self.lock_path = None if lock_dir is None else str(Path(lock_dir) / ROBOT_LOCK)
         self.target = resolve_target(target)
         self.restart_delay_s = restart_delay_s
         self._spawned_at = 0.0
@@ -109,23 +170,41 @@ class RobotSupervisor:
         self.restarts = 0
         self.deaths: list[dict[str, Any]] = []
         self.states_received = 0
+        self._states_this_process = 0  # snapshots from the process running now (0: none yet)
+        self._spawn_error: BaseException | None = None
+        self._stop_timeout = 5.0
         self.arrivals: collections.deque[tuple[float, float]] = collections.deque(maxlen=4000)
 
     # --- lifecycle ----------------------------------------------------------------------
     def start(self) -> None:
+        """Start the monitor thread, which spawns the robot process (and every restart): the
+        kernel's parent-death signal follows the thread that forked, so all forks come from the
+        one thread that lives as long as the supervisor."""
+        spawned = threading.Event()
         with self._lock:
             if self._thread is not None:
                 raise RuntimeError("supervisor already started")
-            self._spawn()
-            self._thread = threading.Thread(target=self._monitor, name="robot-supervisor", daemon=True)
+            self._thread = threading.Thread(
+                target=self._monitor, args=(spawned,), name="robot-supervisor", daemon=True
+            )
             self._thread.start()
+        spawned.wait()
+        if self._spawn_error is not None:
+            raise self._spawn_error
         self._emit("started", f"robot process started (pid {self.pid})")
 
     def stop(self, timeout: float = 5.0) -> None:
-        """Ask the robot process to shut down cleanly; terminate it if it does not within ``timeout``."""
+        """Ask the robot process to shut down cleanly; terminate it if it does not within ``timeout``.
+
+        The monitor thread does it before it ends: the thread that forked the process must outlive
+        it, or the parent-death signal kills it before it could stop cleanly."""
+        self._stop_timeout = timeout
         self._stopping.set()
         if self._thread is not None:
-            self._thread.join(timeout)
+            self._thread.join(3 * timeout)
+        self._shutdown_process(timeout)  # never started, or the monitor thread is stuck
+
+    def _shutdown_process(self, timeout: float) -> None:
         with self._lock:
             if self.alive:
                 with contextlib.suppress(Exception):
@@ -135,6 +214,7 @@ class RobotSupervisor:
                     self._proc.join(timeout)
             proc = self._proc
             self._terminate(timeout)
+            self._proc = None
             if proc is not None:
                 log.info("robot process stopped, %s", describe_exit(proc.exitcode))
 
@@ -143,12 +223,13 @@ class RobotSupervisor:
         self._state_q = self._ctx.Queue()
         proc = self._ctx.Process(
             target=_robot_entry,
-            args=(self.target, self.config, self._cmd_q, self._state_q),
+            args=(self.target, self.config, self._cmd_q, self._state_q, os.getpid(), self.lock_path),
             name="forklift-robot",
             daemon=True,
         )
         proc.start()
         self._proc = proc
+        self._states_this_process = 0
         self._spawned_at = time.monotonic()
         log.info("robot process started, pid %s, map %s", proc.pid, getattr(self.config, "map_yaml", "?"))
 
@@ -193,6 +274,16 @@ class RobotSupervisor:
     def latest(self) -> RobotState | None:
         with self._lock:
             return self._latest
+
+    @property
+    def has_current_state(self) -> bool:
+        """True once the process running now has sent a state (False while down or starting)."""
+        return self.alive and self._states_this_process > 0
+
+    def latest_is_stale(self) -> bool:
+        """The last snapshot does not describe the present: it comes from a dead process (or none
+        has come from the running one yet), or the running one has been silent too long."""
+        return not self.has_current_state or self.state_age_s() > STATE_STALE_S
 
     def state_age_s(self) -> float:
         """Wall seconds since the last snapshot arrived (inf before the first)."""
@@ -251,13 +342,22 @@ class RobotSupervisor:
         return dataclasses.replace(state, localized=False, localization_score=0.0, errors=errors)
 
     # --- monitor thread -------------------------------------------------------------------
-    def _monitor(self) -> None:
+    def _monitor(self, spawned: threading.Event) -> None:
+        try:
+            with self._lock:
+                self._spawn()
+        except BaseException as exc:
+            self._spawn_error = exc
+            return
+        finally:
+            spawned.set()
         while not self._stopping.is_set():
             self._drain(block_s=self.poll_s)
             proc = self._proc
             if proc is not None and not proc.is_alive() and not self._stopping.is_set():
                 self._drain()
                 self._handle_death(proc)
+        self._shutdown_process(self._stop_timeout)
 
     def _drain(self, block_s: float = 0.0) -> bool:
         """Hand every queued snapshot to the listeners; wait up to ``block_s`` for the first one
@@ -278,6 +378,7 @@ class RobotSupervisor:
                 self._latest = adjusted
                 self._latest_wall = now
                 self.states_received += 1
+                self._states_this_process += 1
                 self.arrivals.append((now, float(state.stamp)))
             for listener in list(self.state_listeners):
                 try:

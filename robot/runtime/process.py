@@ -8,12 +8,21 @@ of robot time per cycle, i.e. ``period / sim_speed`` of wall time; with ``sim_sp
 as possible) the loop does not wait at all. A ``Shutdown`` (or ``None``) on the command queue, or
 a closed queue, ends the loop cleanly; an exception in the stack is reported as a fatal error in
 one last state and then re-raised so the process dies and the supervisor restarts it.
+
+The process never drives without its server: each cycle checks that the parent (the server that
+spawned it) still lives; when it is gone the drives are quick-stopped and released and the process
+exits, within a control period, so well inside the drives' heartbeat timeout. (On Linux the
+kernel also kills the process with its parent, see ``server.supervisor.die_with_parent``; this is
+the guard elsewhere.)
 """
 
 from __future__ import annotations
 
 import contextlib
+import multiprocessing as mp
+import os
 import queue
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -22,6 +31,7 @@ from robot.runtime.config import RuntimeConfig
 from robot.runtime.interface import RobotState
 
 PUBLISH_MAX_HZ = 50.0  # wall-clock cap on published snapshots (a fast sim need not flood the server)
+PARENT_LOST_EXIT = 3  # exit code when the server died (nobody reaps it but init; for the record)
 
 
 @dataclass
@@ -41,8 +51,33 @@ def _publish(states: Any, state: RobotState) -> None:
         states.put_nowait(state)
 
 
+def parent_lost() -> bool:
+    """True once the process that spawned this one is gone: its sentinel pipe reached EOF (every
+    platform) or this process was reparented. False when not started by ``multiprocessing``."""
+    parent = mp.parent_process()
+    return parent is not None and (not parent.is_alive() or os.getppid() != parent.pid)
+
+
+def _stop_without_parent(stack: Any) -> None:
+    """The server is gone: zero command (quick stop) on the drives, release them and the bus, and
+    exit at once. Nobody is left to report to, and an ordinary interpreter exit (threads, queue
+    feeders, module teardown) can take seconds on a loaded host."""
+    parent = mp.parent_process()
+    print(f"robot process {os.getpid()}: the server (pid {parent.pid if parent else '?'}) is gone: "
+          "stopping the drives and exiting", file=sys.stderr, flush=True)
+    try:
+        with contextlib.suppress(Exception):
+            stack.drivetrain.quick_stop()
+        with contextlib.suppress(Exception):
+            stack.close()
+    finally:
+        os._exit(PARENT_LOST_EXIT)
+
+
 def _drain(stack: Any, commands: Any) -> bool:
-    """Apply all pending commands; False when the loop must end."""
+    """Apply all pending commands; False when the loop must end. The server gone: the process ends."""
+    if parent_lost():
+        _stop_without_parent(stack)
     while True:
         try:
             cmd = commands.get_nowait()
@@ -63,6 +98,7 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
     from robot.runtime.stack import RobotStack
 
     stack = RobotStack(config)
+    _install_fault_hooks(stack)
     period = config.control_period_s
     wall_period = 0.0 if config.sim_speed is None else period / config.sim_speed
     min_publish_gap = 1.0 / PUBLISH_MAX_HZ
@@ -96,3 +132,12 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
             _publish(states, stack.state())
     finally:
         stack.close()
+
+
+def _install_fault_hooks(stack: Any) -> None:
+    """Simulation only: SIGUSR1 silences the host's side of the CAN bus (see ``robot.sim.faults``),
+    for the fault-injection script. Never on hardware."""
+    if getattr(stack.config, "sim", False):
+        from robot.sim.faults import install_silence_signal
+
+        install_silence_signal(stack.drivetrain)
