@@ -12,10 +12,12 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import time
 from pathlib import Path
 
 SERVER_LOCK = "server.lock"
 ROBOT_LOCK = "robot.lock"
+ROBOT_LOCK_GRACE_S = 3.0  # how long a starting server waits for a dying robot process's lock
 
 
 class LockHeld(ValueError):
@@ -71,6 +73,16 @@ class PidLock:
         return self._fd is not None
 
 
-def check_free(path: str | Path, what: str) -> None:
-    """Raise ``LockHeld`` if a live process holds ``path``; leaves the lock free either way."""
-    PidLock(path, what).acquire().release()
+def check_free(path: str | Path, what: str, wait_s: float = 0.0) -> None:
+    """Raise ``LockHeld`` if a live process holds ``path`` for longer than ``wait_s``; leaves the
+    lock free either way. (The robot process of a server that was just killed needs a moment to
+    die: a server restarted at once should not be refused for that.)"""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            PidLock(path, what).acquire().release()
+            return
+        except LockHeld:
+            if time.monotonic() >= deadline:
+                raise
+        time.sleep(0.05)

@@ -26,7 +26,7 @@ from server.db import Store
 from server.errors import ErrorBook
 from server.maps import MapStore
 from server.missions import MissionExecutor
-from server.pidlock import ROBOT_LOCK, SERVER_LOCK, PidLock, check_free
+from server.pidlock import ROBOT_LOCK, ROBOT_LOCK_GRACE_S, SERVER_LOCK, PidLock, check_free
 from server.runs import RunRecorder
 from server.settings import Settings
 from server.supervisor import DEFAULT_TARGET, RobotSupervisor
@@ -78,7 +78,7 @@ class Station:
         # ValueError, names the live holder's PID.
         self._server_lock = PidLock(settings.data_dir / SERVER_LOCK, "a station server is").acquire()
         try:
-            check_free(settings.data_dir / ROBOT_LOCK, "a robot process is")
+            check_free(settings.data_dir / ROBOT_LOCK, "a robot process is", wait_s=ROBOT_LOCK_GRACE_S)
         except Exception:
             self._server_lock.release()
             raise

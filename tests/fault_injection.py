@@ -49,6 +49,7 @@ GOAL_STATION = "shelf_2_entry"  # 17 m from the start: still driving when each f
 MOVING_MPS = 0.15  # the truth moves at least this fast: "driving"
 STILL_M = 0.002  # truth displacement below this over STILL_WINDOW_S: standing still
 STILL_WINDOW_S = 1.0
+LATER_S = 10.0  # the silent-bus case is looked at again this much later (what became of the mission)
 FAULTS = ("robot", "server", "can")
 
 
@@ -221,19 +222,24 @@ def _api_snapshot(serve: ServeProcess, c: httpx.Client, mid: int) -> dict[str, A
         "available": s.get("available"), "stale": s.get("stale"), "localized": s.get("localized"),
         "drives_ok": s.get("drives_ok"),
         "errors": sorted({e["code"] for e in s.get("errors", [])}),
+        "messages": sorted({f"{e['code']}: {e['message']}" for e in s.get("errors", [])})[:6],
     }
     out["mission"] = {"status": m["status"], "reason": m["reason"],
                       "steps": [st["status"] for st in m["steps"]]}
     return out
 
 
-def _standstill_from_truth(c: httpx.Client, t0: float, timeout: float = 20.0) -> dict[str, Any]:
+def _standstill_from_truth(c: httpx.Client, t0: float, pid: int, timeout: float = 20.0) -> dict[str, Any]:
     """Sample ``sim_truth`` until it has not moved more than STILL_M for STILL_WINDOW_S; the
-    standstill time is the first sample of that window, after ``t0``."""
+    standstill time is the first sample of that window, after ``t0``. Only fresh states of the
+    same robot process count (a stale snapshot of a dead process never moves)."""
     samples: list[tuple[float, tuple[float, float]]] = []
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        p = _truth(c.get("/api/robot/state").json())
+        s = c.get("/api/robot/state").json()
+        if s["process"]["pid"] != pid or not s["process"]["alive"]:
+            return {"standstill_s": None, "how": "the robot process died: ground truth lost"}
+        p = _truth(s) if s.get("available") and not s.get("stale") else None
         now = time.monotonic()
         if p is not None:
             samples.append((now, p))
@@ -320,13 +326,16 @@ def fault_can(serve: ServeProcess, c: httpx.Client) -> dict[str, Any]:
     pid = c.get("/api/robot/state").json()["process"]["pid"]
     t0 = time.monotonic()
     os.kill(pid, signal.SIGUSR1)  # the host's CAN transmissions stop (robot/sim/faults.py)
-    still = _standstill_from_truth(c, t0)
+    still = _standstill_from_truth(c, t0, pid)
     said = wait_for(lambda: (a := _api_snapshot(serve, c, mid))["state"]["drives_ok"] is False and a, 20,
                     "API reports the drives' fault")
     said["after_s"] = round(time.monotonic() - t0, 3)
+    time.sleep(LATER_S)
+    later = _api_snapshot(serve, c, mid)
+    later["after_s"] = round(time.monotonic() - t0, 3)
     after = _history(c)
-    return {"fault": "can (host side of the bus silent)", "api": said, "standstill": still,
-            "recovered_s": None, "trajectory_samples": _run_with_trajectory(c, mid),
+    return {"fault": "can (host side of the bus silent)", "api": said, "api_later": later,
+            "standstill": still, "recovered_s": None, "trajectory_samples": _run_with_trajectory(c, mid),
             "history": _history_kept(before, after, mid)}
 
 

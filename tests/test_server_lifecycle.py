@@ -119,6 +119,38 @@ def test_a_second_robot_process_refuses_to_start_while_one_holds_the_robot_lock(
         holder.wait()
 
 
+IDLE_PARENT = """
+import time
+from server.supervisor import RobotSupervisor
+
+def idle(config, commands, states):  # a robot process that never looks at its parent
+    while True:
+        time.sleep(1)
+
+if __name__ == "__main__":
+    sup = RobotSupervisor(None, target=idle)
+    sup.start()
+    print(sup.pid, flush=True)
+    time.sleep(600)
+"""
+
+
+def test_the_kernel_kills_the_robot_process_with_its_server(tmp_path):
+    """PR_SET_PDEATHSIG: even a robot process that never checks on its parent dies with it."""
+    script = tmp_path / "idle_parent.py"
+    script.write_text(IDLE_PARENT)
+    parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path,
+                              env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, text=True)
+    try:
+        robot_pid = int(parent.stdout.readline())
+        assert not pid_gone(robot_pid)
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+        wait_until(lambda: pid_gone(robot_pid), timeout=2.0, period=0.01, what="robot process gone")
+    finally:
+        parent.kill()
+
+
 ORPHAN_PARENT = """
 import multiprocessing as mp, sys
 from robot.runtime.config import RuntimeConfig
