@@ -9,8 +9,8 @@ When the process dies the supervisor tells the listeners why (exit code or signa
 fatal error the robot reported), starts a fresh process with the last map it was given, and
 reports the robot as not localized until someone sets a pose: the new process's localization
 starts from a guess, and a guess must not be shown as knowledge. Until the new process has sent
-its first state, the last snapshot is the dead process's: ``current`` says so (the API marks it
-stale and health says "starting").
+its first state, the last snapshot is the dead process's: ``has_current_state`` says so (the API
+marks it stale and health says "starting").
 
 The robot process never outlives the server: on Linux the kernel kills it when its parent dies
 (``PR_SET_PDEATHSIG``), and its control loop also watches the parent (``robot.runtime.process``)
