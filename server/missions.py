@@ -50,6 +50,7 @@ LIFT_TOLERANCE_M = 0.005
 STALE_STATES = 10
 HOLD_ESTOP = "e-stop is active (after its release an operator must resume the queue)"
 HOLD_RESUME = "the e-stop was released: an operator must resume the queue"
+HOLD_SERVER_START = "the server (re)started with missions queued: an operator must resume the queue"
 HOLD_NOT_LOCALIZED = "robot is not localized"
 
 
@@ -116,7 +117,12 @@ class MissionExecutor:
         self._maybe_queued = True  # False once the queue was seen empty (saves a query per state)
         self.hold_reason = ""  # why queued missions do not start ("" = they would)
         self.resume_required = False  # an e-stop was seen: nothing starts until resume_queue()
+        self._resume_why = HOLD_RESUME
         self._recover_after_restart()
+        if self.store.query("select id from missions where status = 'queued' limit 1"):
+            # missions queued before a server stop do not drive off by themselves at the next start:
+            # nobody may be watching the robot that the last operator left (a reset never starts motion)
+            self.resume_required, self._resume_why = True, HOLD_SERVER_START
 
     # --- queries -----------------------------------------------------------------------
     def get(self, mission_id: int) -> dict[str, Any]:
@@ -275,7 +281,7 @@ class MissionExecutor:
 
     def estop(self) -> None:
         with self._lock:
-            self.resume_required = True
+            self.resume_required, self._resume_why = True, HOLD_RESUME
             self.hold_reason = HOLD_ESTOP
             if self._active is not None:
                 self._finish("failed", "e-stop pressed")
@@ -285,7 +291,7 @@ class MissionExecutor:
         if state is not None and state.estop:
             return HOLD_ESTOP
         if self.resume_required:
-            return HOLD_RESUME
+            return self._resume_why
         if state is not None and not state.localized:
             return HOLD_NOT_LOCALIZED
         return ""
@@ -308,7 +314,7 @@ class MissionExecutor:
         with self._lock:
             self._last_state = state
             if state.estop:
-                self.resume_required = True
+                self.resume_required, self._resume_why = True, HOLD_RESUME
             if self._active is None:
                 self.hold_reason = self.hold_for(state)
                 self._maybe_start(state)

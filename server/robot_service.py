@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from robot.geometry import Pose2D
-from robot.runtime.interface import SetInitialPose
+from robot.runtime.interface import EStop, Reset, SetInitialPose
+from server.supervisor import RobotUnavailable
 
 if TYPE_CHECKING:
     from server.auth import Principal
@@ -75,3 +76,30 @@ def set_initial_pose(
     detail.update(pose.as_dict())
     detail["covariance"] = covariance
     station.store.audit(who.name, who.role, "initial_pose", "robot", detail)
+
+
+def press_estop(station: Station, who: Principal, via: str = "rest") -> bool:
+    """E-stop: latched by the station first, then sent. Returns whether the robot process got it.
+
+    The latch is what makes the e-stop win over a robot process that is down or restarting: the
+    running mission fails and the queue holds at once, and a restarted process is e-stopped before
+    it does anything else (``Station`` re-sends it), so a crash can never release an e-stop.
+    """
+    station.estop_latched = True
+    station.missions.estop()
+    delivered = True
+    try:
+        station.supervisor.send(EStop())
+    except RobotUnavailable:
+        delivered = False
+    station.store.audit(who.name, who.role, "estop", "robot", {"via": via, "delivered": delivered})
+    return delivered
+
+
+def release_estop(station: Station, who: Principal) -> None:
+    """Reset: release the e-stop and clear drive faults. Starts nothing (the queue stays held until
+    an operator resumes it); raises ``RobotUnavailable`` while the robot process is down, and the
+    latch then stays."""
+    station.supervisor.send(Reset())
+    station.estop_latched = False
+    station.store.audit(who.name, who.role, "reset", "robot")

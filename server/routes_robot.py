@@ -9,7 +9,7 @@ from fastapi import APIRouter, HTTPException, Request, Response
 
 from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS
-from robot.runtime.interface import EStop, GlobalLocalization, Reset, Teleop
+from robot.runtime.interface import GlobalLocalization, Teleop
 from server import robot_service
 from server.deps import Anyone, Operator, StationDep, Viewer
 from server.models import ERROR_RESPONSES, ErrorsClearIn, GoalIn, InitialPoseIn, TeleopIn
@@ -92,18 +92,16 @@ def global_localization(*, station: StationDep, who: Operator) -> dict:
 
 @router.post("/robot/estop", tags=["robot"])
 def estop(*, station: StationDep, who: Anyone) -> dict:
-    """Emergency stop: allowed for every role."""
-    station.supervisor.send(EStop())
-    station.missions.estop()
-    station.store.audit(who.name, who.role, "estop", "robot")
-    return {"ok": True}
+    """Emergency stop: allowed for every role. Latched by the station even while the robot process
+    is down (``delivered`` false): a restarted process is e-stopped before anything else."""
+    delivered = robot_service.press_estop(station, who)
+    return {"ok": True, "delivered": delivered}
 
 
 @router.post("/robot/reset", tags=["robot"])
 def reset(*, station: StationDep, who: Operator) -> dict:
-    """Release the e-stop and clear drive faults."""
-    station.supervisor.send(Reset())
-    station.store.audit(who.name, who.role, "reset", "robot")
+    """Release the e-stop and clear drive faults; starts nothing (resume the queue explicitly)."""
+    robot_service.release_estop(station, who)
     return {"ok": True}
 
 

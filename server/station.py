@@ -8,6 +8,7 @@ or the real one, and a temporary data directory.
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import math
 import threading
@@ -20,7 +21,7 @@ from robot.calibration import apply_calibration
 from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.runtime.config import CanBusConfig, RuntimeConfig
-from robot.runtime.interface import RobotState
+from robot.runtime.interface import EStop, RobotState
 from server.auth import TokenStore
 from server.db import Store
 from server.errors import ErrorBook
@@ -29,7 +30,7 @@ from server.missions import MissionExecutor
 from server.pidlock import ROBOT_LOCK, ROBOT_LOCK_GRACE_S, SERVER_LOCK, PidLock, check_free
 from server.runs import RunRecorder
 from server.settings import Settings
-from server.supervisor import DEFAULT_TARGET, RobotSupervisor
+from server.supervisor import DEFAULT_TARGET, RobotSupervisor, RobotUnavailable
 
 log = logging.getLogger("forklift.station")
 NAV_ACTIVE = ("planning", "following", "recovering", "paused")  # a global path is shown only in these
@@ -119,6 +120,7 @@ class Station:
         self._mission_changes: collections.deque[tuple[int, int]] = collections.deque(maxlen=200)
         self.supervisor.event_listeners.append(self._on_robot_event)
         self.robot_events: list[dict[str, Any]] = []
+        self.estop_latched = False  # pressed and not reset: re-applied to a restarted robot process
         self.view3d = None
         self._started = False
         self._arrays_cache: tuple[RobotState, dict[str, Any]] | None = None
@@ -197,6 +199,9 @@ class Station:
             self.missions.robot_died(message)
             self.store.audit("robot", "system", "robot_process_died", "robot", {"reason": message})
         elif kind == "restarted":
+            if self.estop_latched:  # a crash never releases an e-stop
+                with contextlib.suppress(RobotUnavailable):
+                    self.supervisor.send(EStop())
             self.store.audit("robot", "system", "robot_process_restarted", "robot", {"message": message})
 
     # --- state as JSON ----------------------------------------------------------------------

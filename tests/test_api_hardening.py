@@ -215,7 +215,7 @@ def test_revoked_bootstrap_token_is_ignored_at_the_next_start(tmp_path, caplog):
     other_id, other = first.tokens.create("second admin", "admin", "test")
     boot_id = first.tokens.authenticate(ADMIN).token_id
     assert first.tokens.revoke(boot_id)
-    first.store.close()
+    first.stop()  # the server lock too: a second Station on a live one is refused
     with caplog.at_level(logging.WARNING, logger="forklift.auth"):
         again = Station(settings)  # FORKLIFT_ADMIN_TOKEN still configured: used to refuse to start
     try:
@@ -226,7 +226,7 @@ def test_revoked_bootstrap_token_is_ignored_at_the_next_start(tmp_path, caplog):
         rows = again.store.query("select id, revoked_at from tokens order by id")
         assert [r["id"] for r in rows] == [boot_id, other_id] and rows[0]["revoked_at"]
     finally:
-        again.store.close()
+        again.stop()
 
 
 # --- finding 10: no token in any log line -----------------------------------------------------------

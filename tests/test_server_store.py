@@ -229,6 +229,33 @@ def test_missions_left_running_by_a_dead_server_are_failed(tmp_path):
     store.insert("runs", {"mission_id": mid, "started_at": "t", "reason": ""})
     ex2 = MissionExecutor(store, send=lambda c: None, recorder=RunRecorder(store))
     m = ex2.get(mid)
-    assert m["status"] == "failed" and "server restarted" in m["reason"]
+    assert m["status"] == "failed" and "server stopped while it ran" in m["reason"]
     assert store.query("select outcome from runs")[0]["outcome"] == "failed"
+    store.close()
+
+
+def test_missions_queued_before_a_server_stop_wait_for_an_operator_at_the_next_start(tmp_path):
+    """A restart never starts motion by itself: the queue a stopped server left is held until resumed."""
+    import dataclasses
+
+    from robot.geometry import Pose2D
+    from robot.runtime.interface import RobotState
+
+    store = Store(tmp_path / "s.sqlite")
+    MissionExecutor(store, send=lambda c: None, recorder=RunRecorder(store)).submit(
+        [{"type": "wait", "seconds": 1.0}], who="t"
+    )
+    sent: list = []
+    ex = MissionExecutor(store, send=sent.append, recorder=RunRecorder(store))
+    ready = RobotState(0.0, Pose2D(1.0, 1.0, 0.0), np.eye(3) * 1e-4, True, 0.99, 0.0, 0.0, 0.0, 0.0,
+                       True, True, False, "idle")
+    for k in range(20):
+        ex.on_state(dataclasses.replace(ready, stamp=0.1 * k))
+    assert ex.resume_required and "server (re)started" in ex.hold_reason
+    assert store.query("select status from missions")[0]["status"] == "queued"
+    assert ex.resume_queue()
+    ex.on_state(dataclasses.replace(ready, stamp=3.0))
+    assert store.query("select status from missions")[0]["status"] == "running"
+    empty = MissionExecutor(Store(tmp_path / "e.sqlite"), send=lambda c: None, recorder=RunRecorder(store))
+    assert not empty.resume_required  # nothing was queued: nothing to hold
     store.close()
