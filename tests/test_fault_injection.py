@@ -14,6 +14,8 @@ def test_a_silent_can_bus_stops_the_forklift_and_keeps_the_history(tmp_path):
     assert result["standstill"]["standstill_s"] is not None, result  # stood still in ground truth
     state = result["api"]["state"]
     assert state["drives_ok"] is False and "drive_fault" in state["errors"], result
+    later = result["api_later"]["mission"]  # the navigation the drives served ends, and the mission
+    assert later["status"] == "failed" and "drive fault" in later["reason"], result
     history = result["history"]
     assert history["ok"] and history["lost_missions"] == [] and history["lost_runs"] == [], result
     assert result["trajectory_samples"] > 0, result

@@ -272,6 +272,13 @@ class RobotStack:
             if now <= self._teleop.deadline:
                 return self._teleop_command(now, fb)
             self._teleop = None
+        if self.navigator is not None and self._navigating and not fb.ok:
+            # a drive that lost the host or faulted stops itself; the navigation it served ends
+            # here, so the mission fails with the reason instead of waiting on a robot that stands
+            self.navigator.cancel()
+            faults = "; ".join(fb.faults) or "drives not ready"
+            self._nav_state, self._nav_reason = "aborted", f"drive fault: {faults}"
+            return WheelCommand(0.0, fb.steering_angle_rad)
         if self.navigator is not None and self._navigating:
             mv, mw = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad, self.params)
             out = self.navigator.update(now, self.pose, mv, mw, fb.steering_angle_rad, scan,
