@@ -15,6 +15,10 @@ Maps (map frame = building frame; x east, y north; metres):
   docking poses, a battery rack and a charging shelf whose slots are 1.0 m wide narrow aisles the
   forklift enters forks first, hall columns, the robot's own charger. 0.05 m cells.
 - ``warehouse``: 30 m x 50 m racks and aisles at 0.03 m cells, for planner benchmarks.
+- ``turning_bays``: two dead-end 0.9 m aisles off a small hall, one ending in a round and one in a
+  square turning bay just larger than the forklift's pivot circle (0.905 m), for the pivot-aware
+  planner (the lattice's 0.3 m steps alone rarely land on the one spot where the pivot fits).
+  0.05 m cells.
 
 Unknown space is outside the walls (as in a gmapping map); walls and furniture are occupied.
 """
@@ -59,6 +63,14 @@ class Canvas:
         rows = np.nonzero((cy >= min(y0, y1)) & (cy <= max(y0, y1)))[0]
         if cols.size and rows.size:
             g.data[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1] = value
+
+    def disc(self, x: float, y: float, r: float, value: int) -> None:
+        """Cells whose centre is within ``r`` of (x, y)."""
+        g = self.grid
+        cx = g.origin.x + (np.arange(g.width) + 0.5) * self.res
+        cy = g.origin.y + (np.arange(g.height) + 0.5) * self.res
+        inside = np.hypot(cx[None, :] - x, cy[:, None] - y) <= r
+        g.data[inside] = value
 
     def free(self, x0: float, y0: float, x1: float, y1: float) -> None:
         self.rect(x0, y0, x1, y1, FREE)
@@ -251,9 +263,41 @@ def warehouse() -> MapBundle:
     return MapBundle(c.grid, stations, [], MapMeta(), "warehouse")
 
 
+# --- turning bays (pivot-aware planning) --------------------------------------------------------
+PIVOT_R = 0.905  # the footprint's sweep radius about base_link (chassis tail corners)
+BAY_SPARE = 0.05  # free space beyond the pivot circle, measured to the faces of the wall cells
+AISLE_W = 0.90
+TB_HALL_X1 = 3.5  # hall x in [0, 3.5], y in [0, 6]; aisles east of it, bays at their ends
+TB_BAY_X = 7.5  # bay centres (x)
+TB_ROUND_Y, TB_SQUARE_Y = 1.5, 4.5  # aisle / bay centre lines (y)
+
+
+def turning_bays() -> MapBundle:
+    c = Canvas(-0.6, -0.6, 9.2, 6.6, 0.05)
+    c.wall(-0.6, -0.6, 9.2, 6.6)
+    c.hall(0.0, 0.0, TB_HALL_X1, 6.0)
+    r = PIVOT_R + BAY_SPARE
+    for y in (TB_ROUND_Y, TB_SQUARE_Y):
+        c.free(TB_HALL_X1, y - AISLE_W / 2, TB_BAY_X, y + AISLE_W / 2)
+    # cell centres within r + 0.6 cell: the nearest wall cell faces are then r (+1 mm) from the centre
+    c.disc(TB_BAY_X, TB_ROUND_Y, r + 0.6 * c.res, FREE)
+    c.free(TB_BAY_X - r, TB_SQUARE_Y - r, TB_BAY_X + r, TB_SQUARE_Y + r)
+    # hall furniture, so AMCL has features besides the walls
+    c.wall(0.0, 2.6, 0.6, 3.4)  # cabinet on the west wall
+    c.wall(1.4, 5.5, 2.4, 6.0)  # bench on the north wall
+    c.wall(1.6, 0.0, 2.0, 0.3)  # radiator on the south wall
+    stations: dict[str, Pose2D] = {"start": pose(1.5, 3.0, E)}
+    for name, y in (("round", TB_ROUND_Y), ("square", TB_SQUARE_Y)):
+        stations[f"{name}_aisle_in"] = pose(5.6, y, E)  # in the aisle, forks towards the bay
+        stations[f"{name}_aisle_out"] = pose(4.2, y, W)  # near the aisle's mouth, turned round
+        stations[f"{name}_bay"] = pose(TB_BAY_X, y, W)  # pivot spot, facing out of the bay
+    return MapBundle(c.grid, stations, [], MapMeta(), "turning_bays")
+
+
 # name -> (drawing function, image format); the big warehouse is stored as PNG (map_server reads both).
 MAKERS = {"institute_floor": (institute_floor, "pgm"), "test_room": (test_room, "pgm"),
-          "service_station": (service_station, "pgm"), "warehouse": (warehouse, "png")}
+          "service_station": (service_station, "pgm"), "warehouse": (warehouse, "png"),
+          "turning_bays": (turning_bays, "pgm")}
 
 
 def main(out_dir: Path = HERE) -> None:

@@ -23,6 +23,27 @@ non-holonomic term: with the pivot it is no lower bound (a pivot turns in place 
 needs a loop). The hot loop is numba; it returns to Python every ``chunk_expansions`` (to check
 the time budget) and when a node is near enough to try an analytic expansion.
 
+Pivot spots (issue 16): the forklift's strength is turning on the spot, but a pivot fits in a
+tight place (a turning bay at the end of an aisle, a few cm larger than the 0.905 m sweep about
+base_link) only within a few cm of one spot, and the lattice's 0.3 m steps rarely land there.
+The options were a finer step everywhere (``step_m=0.15`` solves such a bay, but doubles the
+depth of every search and costs its speed on open maps), a finer lattice near obstacles (changes
+the closed set's resolution and the primitives per region: a second lattice to keep consistent)
+or a multi-resolution search (a second search to run when the first fails: the time of a failed
+search first). Chosen instead: an analytic *spot move*, a straight move of any length to the
+spot. From a node whose widest pivot (90 deg) just collided and whose clearance does not prove a
+full pivot free, the distance field is read (interpolated) along the heading, ahead and behind,
+within ``pivot_spot_reach_m`` (two steps); a clearance peak inside that reach, higher than the node
+by a cell and than the reach's end (a bay's centre, not the way into a wider space), above the
+tines' reach (0.74 m) and narrower than a step (else the lattice lands in it by itself), located
+to a fraction of a cell by a parabola, is the spot. The spot move's end only pivots, with the
+ordinary pivot primitives and checks, and spot nodes have their own closed-set entries (flag bit
+of the key) so a lattice node in the same cell and heading, whose position does not allow the
+pivot, cannot shadow them. It costs one ray of about a dozen distance-field reads at nodes that
+cannot turn, nothing elsewhere: on the benchmark problems expansions are unchanged except
+institute corridor_north->lab_center (+3 %) and the test room's turning manoeuvre (-4 %, and a
+cheaper path); ``pivot_spots=False`` turns it off.
+
 Checks: start, goal (and a docking approach's start) without margin; every swept motion with half
 a cell of margin (so the area between samples is covered); the final goal pose is met exactly.
 
@@ -41,6 +62,7 @@ import numpy as np
 from numba import njit, types
 from numba.typed import Dict
 
+from robot.footprint import footprint_parts
 from robot.geometry import Pose2D
 from robot.nav.collision import FootprintChecker, pose_collides
 from robot.nav.path import Path
@@ -102,16 +124,24 @@ class LatticeConfig:
     steering_weight: float = 1.0
     steering_flip_s: float = 0.3
     pivot_weight: float = 1.0
+    pivot_spots: bool = True  # straight moves to the clearance peaks along the heading (see above)
+    pivot_spot_reach_m: float = 0.6  # ... looked for this far ahead (and behind) of a node
 
 
 @njit(cache=True, nogil=True)
 def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outside, discs, disc_d,
             samples, order, n_samples, max_shift, dk, gear, phi, wheel_len,
             nbins, yaw0, xy_bin, nbx, nby, h2d, bear, inv_hres,
-            gx, gy, gyaw, cp,
-            nx, ny, nm, nphi, ngear, ng, nparent, nprim, nn,
+            gx, gy, gyaw, cp, sp,
+            nx, ny, nm, nphi, ngear, ng, nparent, nprim, nn, nflag, nlen,
             hk, hi, hs, best, pending, last_try, exp_done, max_exp):
-    """Resumable search loop; returns (status, node)."""
+    """Resumable search loop; returns (status, node).
+
+    Keys of the closed set are ``cell_and_heading * 2 + flag``: flag 1 marks pivot-spot nodes (the
+    end of a spot move and the pivots from there), kept apart from the lattice nodes of the same
+    cell and heading, whose position inside the cell does not allow the pivot. Child index
+    ``nprims`` / ``nprims + 1`` is the spot move forwards / in reverse (``nlen``: its signed length).
+    """
     dth = 2.0 * math.pi / nbins
     v = cp[0]
     rev_w = cp[1]
@@ -128,7 +158,18 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
     piv_w = cp[12]
     align_d = cp[13]
     cc_x = cp[14]
+    sp_on = sp[0] > 0.0
+    sp_reach = sp[1]
+    sp_ds = sp[2]
+    sp_min = sp[3]
+    sp_full = sp[4]
+    sp_rev = sp[5] > 0.0
+    sp_max = sp[6]
     nprims = samples.shape[0]
+    max_piv = 0
+    for p in range(nprims):
+        if gear[p] == 0:
+            max_piv = max(max_piv, abs(dk[p]))
     res = 1.0 / inv_res
     hh, hwid = dist.shape[0], dist.shape[1]
     h2h, h2w = h2d.shape[0], h2d.shape[1]
@@ -142,10 +183,11 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
                 return ST_NO_PATH, -1
             if exp_done[0] >= stop:
                 return ST_BUDGET, -1
-            if nn[0] + nprims >= nx.shape[0] or hs[0] + nprims >= hk.shape[0]:
+            if nn[0] + nprims + 2 >= nx.shape[0] or hs[0] + nprims + 2 >= hk.shape[0]:
                 return ST_GROW, -1
             _, n = heap_pop(hk, hi, hs)
-            key = ((math.floor(ny[n] / xy_bin) * nbx) + math.floor(nx[n] / xy_bin)) * nbins + nm[n]
+            key = ((((math.floor(ny[n] / xy_bin) * nbx) + math.floor(nx[n] / xy_bin)) * nbins + nm[n]) * 2
+                   + min(nflag[n], 1))
             if best.get(key, 1e300) < 0.0:
                 continue
             best[key] = -1.0  # closed
@@ -167,28 +209,60 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
         nrow = math.floor(y0 * inv_res)
         if 0 <= nrow < hh and 0 <= ncol < hwid:
             node_clr = dist[nrow, ncol]
-        for p in range(nprims):
-            last = n_samples[p] - 1
-            ex = samples[p, last, 0]
-            ey = samples[p, last, 1]
+        spot_f = 0.0
+        spot_r = 0.0
+        piv_hit = False  # a widest pivot from this node collided
+        for p in range(nprims + 2):
+            if p == nprims and piv_hit and sp_on and nflag[n] == 0 and node_clr < sp_full:
+                # pivot spots: the node cannot turn where it is; along the heading (ahead, and behind
+                # when reversing is allowed) the clearance peak inside the reach (a bay's centre),
+                # reached by one straight move of that length
+                spot_f = _spot_along(dist, inv_res, x0, y0, c, s, sp_reach, sp_ds, sp_min, sp_max, node_clr,
+                                     res)
+                if sp_rev:
+                    spot_r = -_spot_along(dist, inv_res, x0, y0, -c, -s, sp_reach, sp_ds, sp_min, sp_max,
+                                          node_clr, res)
+            if p < nprims:
+                if nflag[n] == 2 and gear[p] != 0:
+                    continue  # the end of a spot move only pivots (its moves would shift the lattice)
+                last = n_samples[p] - 1
+                ex = samples[p, last, 0]
+                ey = samples[p, last, 1]
+                dkp = dk[p]
+                g = gear[p]
+                wl = wheel_len[p]
+                shift = max_shift[p]
+            else:
+                spl = spot_f if p == nprims else spot_r
+                if spl == 0.0:
+                    continue
+                last = max(1, math.ceil(abs(spl) / res)) - 1  # samples one cell apart, end pose first
+                ex = spl
+                ey = 0.0
+                dkp = 0
+                g = 1 if spl > 0.0 else -1
+                wl = abs(spl)
+                shift = abs(spl)
             px = x0 + c * ex - s * ey
             py = y0 + s * ex + c * ey
             ix = math.floor(px / xy_bin)
             iy = math.floor(py / xy_bin)
             if ix < 0 or iy < 0 or ix >= nbx or iy >= nby:
                 continue
-            m2 = (nm[n] + dk[p]) % nbins
-            key2 = (iy * nbx + ix) * nbins + m2
+            m2 = (nm[n] + dkp) % nbins
+            # spot moves end on a spot (flag 2), pivots from there stay on it (flag 1), any other
+            # move leaves it (flag 0)
+            flag = 2 if p >= nprims else (1 if g == 0 and nflag[n] > 0 else 0)
+            key2 = ((iy * nbx + ix) * nbins + m2) * 2 + min(flag, 1)
             old = best.get(key2, 1e300)
             if old < 0.0:
                 continue  # closed
-            g = gear[p]
             if g == 0:
                 ph = math.pi / 2 if phi0 >= 0.0 else -math.pi / 2
-                move = piv_w * wheel_len[p] / v
+                move = piv_w * wl / v
             else:
-                ph = phi[p]
-                move = wheel_len[p] / v
+                ph = phi[p] if p < nprims else 0.0
+                move = wl / v
                 if g < 0:
                     move *= rev_w
             cost = move + steer_w * abs(ph - phi0) / rate
@@ -202,7 +276,7 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
                 if 0 <= row < hh and 0 <= col < hwid:
                     clr = dist[row, col]
                     if clr < prox_d:
-                        cost += prox_w * (wheel_len[p] / v) * (1.0 - clr / prox_d)
+                        cost += prox_w * (wl / v) * (1.0 - clr / prox_d)
             gn = ng[n] + cost
             if gn >= old:
                 continue  # no better than what is already open there
@@ -228,17 +302,25 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
             # the node's clearance already puts every sample beyond the checker's free distance
             # (the distance field is 1-Lipschitz: a sample's cell is at most shift + sqrt(2) cells away)
             hit = False
-            if node_clr > free_d + max_shift[p] + 1.5 * res:
+            if node_clr > free_d + shift + 1.5 * res:
                 last = -1
             for jj in range(last + 1):
-                j = order[p, jj]
-                sx = samples[p, j, 0]
-                sy = samples[p, j, 1]
+                if p < nprims:
+                    j = order[p, jj]
+                    sx = samples[p, j, 0]
+                    sy = samples[p, j, 1]
+                    syaw = samples[p, j, 2]
+                else:  # the spot move: end pose first, then from the node on
+                    sx = ex if jj == 0 else ex * jj / (last + 1)
+                    sy = 0.0
+                    syaw = 0.0
                 qx = x0 + c * sx - s * sy
                 qy = y0 + s * sx + c * sy
-                if pose_collides(prefix, dist, qx, qy, yaw + samples[p, j, 2],
+                if pose_collides(prefix, dist, qx, qy, yaw + syaw,
                                  inv_res, cbins, csub, runs, offs, free_d, hit_d, outside, discs, disc_d):
                     hit = True
+                    if g == 0 and abs(dkp) == max_piv:
+                        piv_hit = True
                     break
             if hit:
                 continue
@@ -263,8 +345,64 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
             ng[k] = gn
             nparent[k] = n
             nprim[k] = p
+            nflag[k] = flag
+            nlen[k] = ex if p >= nprims else 0.0
             heap_push(hk, hi, hs, gn + hw * hval, k)
         _ = res
+
+
+@njit(cache=True, nogil=True)
+def _clearance_at(dist, inv_res, x, y):
+    """The distance field bilinearly interpolated between cell centres (0 outside the grid)."""
+    fx = x * inv_res - 0.5
+    fy = y * inv_res - 0.5
+    c0 = math.floor(fx)
+    r0 = math.floor(fy)
+    h, w = dist.shape[0], dist.shape[1]
+    if c0 < 0 or r0 < 0 or c0 + 1 >= w or r0 + 1 >= h:
+        return 0.0
+    tx = fx - c0
+    ty = fy - r0
+    top = dist[r0, c0] * (1.0 - tx) + dist[r0, c0 + 1] * tx
+    bot = dist[r0 + 1, c0] * (1.0 - tx) + dist[r0 + 1, c0 + 1] * tx
+    return top * (1.0 - ty) + bot * ty
+
+
+@njit(cache=True, nogil=True)
+def _spot_along(dist, inv_res, x0, y0, c, s, reach, ds, min_clr, max_clr, node_clr, rise):
+    """Distance along (c, s) to the clearance peak within ``reach``, or 0 when there is none.
+
+    A peak: ``rise`` higher than the node and higher than the end of the reach (so it is a bay's
+    centre, not the way into a wider space), with at least ``min_clr`` and below ``max_clr`` (above
+    it the place is roomy enough for the lattice's own steps to land in); located to a fraction of a cell by a
+    parabola through the best sample and its neighbours."""
+    n = int(reach / ds)
+    best = -1.0
+    kb = 0
+    prev = node_clr
+    f_prev = 0.0
+    f_next = 0.0
+    last = 0.0
+    for k in range(1, n + 1):
+        f = _clearance_at(dist, inv_res, x0 + c * k * ds, y0 + s * k * ds)
+        if f > best:
+            best = f
+            kb = k
+            f_prev = prev
+            f_next = -1.0
+        elif k == kb + 1:
+            f_next = f
+        if f <= 0.0:
+            break  # into a wall: nothing beyond is reachable straight on
+        prev = f
+        last = f
+    if kb == 0 or kb == n or f_next < 0.0:
+        return 0.0  # no interior peak
+    if best < min_clr or best >= max_clr or best < node_clr + rise or best <= last + 1e-3:
+        return 0.0
+    den = f_prev - 2.0 * best + f_next
+    off = 0.5 * (f_prev - f_next) / den if den < -1e-12 else 0.0
+    return (kb + max(-0.5, min(0.5, off))) * ds
 
 
 class _Prepared:
@@ -287,6 +425,12 @@ class _Prepared:
         self.prims: PrimitiveSet = build_primitives(params, res, cfg.heading_bins, cfg.step_m, cfg.arc_bins,
                                                     cfg.pivot_bins, cfg.allow_reverse)
         h, w = pmap.lethal.shape
+        # pivot spots: looked for only from nodes where the distance field does not already prove a
+        # full pivot free, and only with room at least the tines' reach (the smallest radius a
+        # useful pivot sweeps: the chassis tail swings wider still)
+        self.spot_full_m = self.checker.circumscribed_m + math.sqrt(2.0) * res + self.checker.margin_m
+        self.spot_min_m = max(float(np.hypot(part[:, 0], part[:, 1]).max())
+                              for part in footprint_parts(params)[1:])
         self.nbx = math.ceil(w * res / cfg.xy_bin_m) + 1
         self.nby = math.ceil(h * res / cfg.xy_bin_m) + 1
         self.heur_cache: dict[tuple, tuple[np.ndarray, np.ndarray, float]] = {}
@@ -445,14 +589,16 @@ class LatticePlanner:
         nm = np.empty(cap, np.int64)
         nphi, ng = np.empty(cap), np.empty(cap)
         ngear, nparent, nprim = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+        nflag, nlen = np.zeros(cap, np.int64), np.zeros(cap)
         hk, hi = np.empty(cap), np.empty(cap, np.int64)
         hs = np.zeros(1, np.int64)
         nn = np.ones(1, np.int64)
         nx[0], ny[0], nm[0], nphi[0] = s[0], s[1], 0, phi0
         ngear[0], ng[0], nparent[0], nprim[0] = 0, 0.0, -1, -1
+        nflag[0], nlen[0] = 0, 0.0
         best = Dict.empty(key_type=types.int64, value_type=types.float64)
         xb = cfg.xy_bin_m
-        key0 = ((math.floor(s[1] / xb) * prep.nbx) + math.floor(s[0] / xb)) * cfg.heading_bins
+        key0 = ((math.floor(s[1] / xb) * prep.nbx) + math.floor(s[0] / xb)) * cfg.heading_bins * 2
         best[key0] = 0.0
         heap_push(hk, hi, hs, 0.0, 0)
         pending = np.full(1, -1, np.int64)
@@ -462,23 +608,27 @@ class LatticePlanner:
                        cfg.steering_weight, cfg.steering_flip_s, cfg.proximity_weight, cfg.proximity_m,
                        cfg.heuristic_weight, self.params.wheelbase_m, cfg.analytic_radius_m,
                        cfg.analytic_interval_per_m, cfg.pivot_weight, cfg.align_beyond_m, cc_x])
+        sp = np.array([float(cfg.pivot_spots), cfg.pivot_spot_reach_m, 0.5 * res, prep.spot_min_m,
+                       prep.spot_full_m, float(cfg.allow_reverse), prep.spot_full_m + 0.5 * cfg.step_m])
         ka = ch.kernel_args
         while True:
             st, node = _search(*ka, pr.samples, pr.order, pr.n_samples, pr.max_shift, pr.dk, pr.gear, pr.phi,
                                pr.wheel_length,
                                cfg.heading_bins, s[2], cfg.xy_bin_m, prep.nbx, prep.nby, h2d, bear, inv_hres,
-                               g[0], g[1], g[2], cp, nx, ny, nm, nphi, ngear, ng, nparent, nprim, nn,
-                               hk, hi, hs, best, pending, last_try, exp_done, cfg.chunk_expansions)
+                               g[0], g[1], g[2], cp, sp, nx, ny, nm, nphi, ngear, ng, nparent, nprim, nn,
+                               nflag, nlen, hk, hi, hs, best, pending, last_try, exp_done,
+                               cfg.chunk_expansions)
             stats["expansions"] = float(exp_done[0])
             stats["nodes"] = float(nn[0])
             self.last_nodes = (nx, ny, nn[0])  # for inspection and plotting
+            self.last_flags = nflag[: nn[0]]
             if st == ST_NO_PATH:
                 return NO_PATH
             if st == ST_GROW:
-                arrs = (nx, ny, nm, nphi, ngear, ng, nparent, nprim)
-                nx, ny, nm, nphi, ngear, ng, nparent, nprim = (
+                arrs = (nx, ny, nm, nphi, ngear, ng, nparent, nprim, nflag, nlen)
+                nx, ny, nm, nphi, ngear, ng, nparent, nprim, nflag, nlen = (
                     np.concatenate([a, np.empty_like(a)]) for a in arrs)
-                if hs[0] + pr.samples.shape[0] >= len(hk):
+                if hs[0] + pr.samples.shape[0] + 2 >= len(hk):
                     hk, hi = np.concatenate([hk, np.empty_like(hk)]), np.concatenate([hi, np.empty_like(hi)])
                 continue
             if clock() - t0 > budget or exp_done[0] >= cfg.max_expansions:
@@ -488,11 +638,11 @@ class LatticePlanner:
                 yaw = s[2] + nm[node] * 2 * math.pi / cfg.heading_bins
                 tail = self._analytic(prep, (nx[node], ny[node], yaw), g, nphi[node], int(ngear[node]))
                 if tail is not None:
-                    head = self._reconstruct(prep, node, s, nx, ny, nm, nparent, nprim)
+                    head = self._reconstruct(prep, node, s, nx, ny, nm, nparent, nprim, nlen)
                     return np.vstack([head, tail[1:]])
         _ = res
 
-    def _reconstruct(self, prep: _Prepared, node: int, s, nx, ny, nm, nparent, nprim) -> np.ndarray:
+    def _reconstruct(self, prep: _Prepared, node: int, s, nx, ny, nm, nparent, nprim, nlen) -> np.ndarray:
         pr = prep.prims
         chain = []
         n = node
@@ -507,10 +657,16 @@ class LatticePlanner:
             p = int(nprim[k])
             yaw = s[2] + nm[par] * dth
             c, sn = math.cos(yaw), math.sin(yaw)
-            smp = pr.samples[p, : pr.n_samples[p]]
+            if p < len(pr.gear):
+                smp = pr.samples[p, : pr.n_samples[p]]
+                gear = float(pr.gear[p])
+            else:  # a spot move: straight, samples one cell apart as the search checked them
+                n = max(1, math.ceil(abs(nlen[k]) / prep.pmap.resolution))
+                smp = np.column_stack([np.linspace(nlen[k] / n, nlen[k], n), np.zeros(n), np.zeros(n)])
+                gear = math.copysign(1.0, nlen[k])
             px = nx[par] + c * smp[:, 0] - sn * smp[:, 1]
             py = ny[par] + sn * smp[:, 0] + c * smp[:, 1]
-            rows.append(np.column_stack([px, py, yaw + smp[:, 2], np.full(len(smp), float(pr.gear[p]))]))
+            rows.append(np.column_stack([px, py, yaw + smp[:, 2], np.full(len(smp), gear)]))
         out = np.vstack(rows)
         if len(out) > 1:
             out[0, 3] = out[1, 3]
