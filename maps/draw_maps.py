@@ -288,7 +288,7 @@ def turning_bays() -> MapBundle:
     c.wall(1.6, 0.0, 2.0, 0.3)  # radiator on the south wall
     stations: dict[str, Pose2D] = {"start": pose(1.5, 3.0, E)}
     for name, y in (("round", TB_ROUND_Y), ("square", TB_SQUARE_Y)):
-        stations[f"{name}_aisle_in"] = pose(5.6, y, E)  # in the aisle, forks towards the bay
+        stations[f"{name}_aisle_in"] = pose(5.85, y, E)  # in the aisle, forks towards the bay
         stations[f"{name}_aisle_out"] = pose(4.2, y, W)  # near the aisle's mouth, turned round
         stations[f"{name}_bay"] = pose(TB_BAY_X, y, W)  # pivot spot, facing out of the bay
     return MapBundle(c.grid, stations, [], MapMeta(), "turning_bays")

@@ -27,10 +27,10 @@ Pivot spots (issue 16): the forklift's strength is turning on the spot, but a pi
 tight place (a turning bay at the end of an aisle, a few cm larger than the 0.905 m sweep about
 base_link) only within a few cm of one spot, and the lattice's 0.3 m steps rarely land there.
 The options were a finer step everywhere (``step_m=0.15`` solves such a bay, but doubles the
-depth of every search and costs its speed on open maps), a finer lattice near obstacles (changes
-the closed set's resolution and the primitives per region: a second lattice to keep consistent)
-or a multi-resolution search (a second search to run when the first fails: the time of a failed
-search first). Chosen instead: an analytic *spot move*, a straight move of any length to the
+depth of every search: 1.5-3x the expansions on most benchmark problems), a finer lattice near
+obstacles (changes the closed set's resolution and the primitives per region: a second lattice to
+keep consistent) or a multi-resolution search (a second search to run when the first fails: the
+time of a failed search first). Chosen instead: an analytic *spot move*, a straight move of any length to the
 spot. From a node whose widest pivot (90 deg) just collided and whose clearance does not prove a
 full pivot free, the distance field is read (interpolated) along the heading, ahead and behind,
 within ``pivot_spot_reach_m`` (two steps); a clearance peak inside that reach, higher than the node
