@@ -137,10 +137,11 @@ def _search(prefix, dist, inv_res, cbins, csub, runs, offs, free_d, hit_d, outsi
             hk, hi, hs, best, pending, last_try, exp_done, max_exp):
     """Resumable search loop; returns (status, node).
 
-    Keys of the closed set are ``cell_and_heading * 2 + flag``: flag 1 marks pivot-spot nodes (the
-    end of a spot move and the pivots from there), kept apart from the lattice nodes of the same
-    cell and heading, whose position inside the cell does not allow the pivot. Child index
-    ``nprims`` / ``nprims + 1`` is the spot move forwards / in reverse (``nlen``: its signed length).
+    ``nflag``: 0 a lattice node, 2 the end of a spot move (it only pivots), 1 a pivot from a spot.
+    Keys of the closed set are ``cell_and_heading * 2 + (flag > 0)``, so spot nodes are kept apart
+    from the lattice nodes of the same cell and heading, whose position inside the cell does not
+    allow the pivot. Child index ``nprims`` / ``nprims + 1`` is the spot move forwards / in reverse
+    (``nlen``: its signed length).
     """
     dth = 2.0 * math.pi / nbins
     v = cp[0]
