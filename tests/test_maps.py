@@ -18,7 +18,7 @@ from robot.grid import points_in_polygon
 from robot.mapfile import MapBundle, load_map
 
 MAPS = Path(__file__).resolve().parents[1] / "maps"
-NAMES = ("institute_floor", "test_room", "service_station", "warehouse")
+NAMES = ("institute_floor", "test_room", "service_station", "warehouse", "turning_bays")
 FOOT = sample_footprint_points(spacing_m=0.02)
 
 
@@ -278,3 +278,20 @@ def test_test_room_course_is_drivable(maps):
     st = b.stations
     assert route_is_free(b, [st["start"], Pose2D(st["room_turn"].x, 0.0, 0.0), st["room_turn"],
                              Pose2D(st["room_turn"].x, st["room_goal"].y, -math.pi / 2), st["room_goal"]])
+
+
+def test_turning_bays_are_just_larger_than_the_pivot_circle(maps):
+    """Each bay leaves a few cm around the footprint's sweep at its centre, and none 0.2 m off it;
+    the aisles are 0.9 m and too narrow to turn in."""
+    b = maps["turning_bays"]
+    for bay in ("round", "square"):
+        centre = b.station(f"{bay}_bay")
+        assert can_pivot(b, centre, pad=0.03), bay
+        assert not can_pivot(b, centre, pad=0.07), bay
+        assert not can_pivot(b, Pose2D(centre.x - 0.2, centre.y, 0.0), pad=0.0), bay
+        aisle = b.station(f"{bay}_aisle_in")
+        assert not can_pivot(b, aisle, pad=0.0)
+        col, row = b.grid.world_to_cell(aisle.x, aisle.y)
+        column = b.grid.data[row - 12: row + 12, col]  # 1.2 m across the aisle
+        assert np.count_nonzero(column == 0) * b.grid.resolution == pytest.approx(0.9)
+        assert straight_is_free(b, aisle, Pose2D(centre.x, centre.y, 0.0))
