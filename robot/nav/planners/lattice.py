@@ -42,7 +42,10 @@ of the key) so a lattice node in the same cell and heading, whose position does 
 pivot, cannot shadow them. It costs one ray of about a dozen distance-field reads at nodes that
 cannot turn, nothing elsewhere: on the benchmark problems expansions are unchanged except
 institute corridor_north->lab_center (+3 %) and the test room's turning manoeuvre (-4 %, and a
-cheaper path); ``pivot_spots=False`` turns it off.
+cheaper path); ``pivot_spots=False`` turns it off. The spot is only searched along the heading:
+the lateral placement comes from the lattice's arcs. With a conservative collision check (up to
+about 5.7 cm of dilation plus the half-cell swept margin) a bay with 5 cm to spare refuses the
+pivot on its exact centre line, and the spots that pass are a few cm beside it.
 
 Checks: start, goal (and a docking approach's start) without margin; every swept motion with half
 a cell of margin (so the area between samples is covered); the final goal pose is met exactly.
