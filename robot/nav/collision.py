@@ -205,10 +205,107 @@ def _raster_masks(bins, subcell, yaw_samples, n, res, h, boxes):
     return masks
 
 
+def pack_geometry(discs: np.ndarray, parts: list[np.ndarray] | None) -> np.ndarray:
+    """The covering discs and (for the exact decision) the convex parts, packed in one float array.
+
+    Why packed: the kernel's argument list is shared by the planners' numba loops, which pass it
+    through unchanged; packing keeps it stable. Layout, (K, 2): row 0 = (n_discs, n_parts); then
+    the n_discs disc centres; then per part a header (n_vertices, 0), its vertices (CCW), its edge
+    outward unit normals and, per edge, the (min, max) of the part's projection on that normal.
+    ``parts=None`` packs no parts: the masks alone decide (the conservative checker)."""
+    rows = [np.array([[len(discs), 0 if parts is None else len(parts)]], dtype=float), discs]
+    for v in parts or []:
+        e = np.roll(v, -1, axis=0) - v
+        nrm = np.column_stack([e[:, 1], -e[:, 0]]) / np.hypot(e[:, 0], e[:, 1])[:, None]
+        proj = v @ nrm.T  # [vertex, edge]
+        rows += [np.array([[len(v), 0.0]]), v, nrm, np.column_stack([proj.min(axis=0), proj.max(axis=0)])]
+    return np.ascontiguousarray(np.vstack(rows), dtype=float)
+
+
+def grow_parts(parts: list[np.ndarray], margin_m: float) -> list[np.ndarray]:
+    """Each convex CCW part with every edge moved ``margin_m`` outwards (mitred corners): for the
+    rectangular parts the rectangle grown by ``margin_m`` on every side, as the masks grow them."""
+    if margin_m == 0:
+        return [np.asarray(v, dtype=float) for v in parts]
+    out = []
+    for v in parts:
+        v = np.asarray(v, dtype=float)
+        e = np.roll(v, -1, axis=0) - v
+        nrm = np.column_stack([e[:, 1], -e[:, 0]]) / np.hypot(e[:, 0], e[:, 1])[:, None]
+        prev = np.roll(nrm, 1, axis=0)  # normal of the edge ending at each vertex
+        bis = prev + nrm
+        out.append(v + margin_m * bis / (1.0 + (prev * nrm).sum(axis=1))[:, None])
+    return out
+
+
+_EPS = 1e-9  # metres: a gap this small still counts as contact (the exact test errs towards "hit")
+
+
+@njit(cache=True, nogil=True)
+def _cell_touches_parts(geom, first, n_parts, ex, ey, c, s, half):
+    """Separating-axis test of one lethal cell (centre (ex, ey) relative to base_link in the grid
+    frame, half side ``half``) against the convex parts at heading (c, s): True on any overlap."""
+    u = c * ex + s * ey  # the cell centre in base_link
+    v = -s * ex + c * ey
+    i = first
+    for _ in range(n_parts):
+        nv = int(geom[i, 0])
+        vi = i + 1
+        ni = vi + nv
+        pi = ni + nv
+        i = pi + nv
+        sep = False
+        for j in range(nv):  # the part's own edge normals, projections precomputed
+            nx = geom[ni + j, 0]
+            ny = geom[ni + j, 1]
+            hr = half * (abs(c * nx - s * ny) + abs(s * nx + c * ny))
+            q = u * nx + v * ny
+            if q - hr > geom[pi + j, 1] + _EPS or q + hr < geom[pi + j, 0] - _EPS:
+                sep = True
+                break
+        if sep:
+            continue
+        lox = 1e300
+        hix = -1e300
+        loy = 1e300
+        hiy = -1e300
+        for j in range(nv):  # the cell's axes: the part's extent in the grid frame
+            px = c * geom[vi + j, 0] - s * geom[vi + j, 1]
+            py = s * geom[vi + j, 0] + c * geom[vi + j, 1]
+            lox = min(lox, px)
+            hix = max(hix, px)
+            loy = min(loy, py)
+            hiy = max(hiy, py)
+        if (ex - half > hix + _EPS or ex + half < lox - _EPS
+                or ey - half > hiy + _EPS or ey + half < loy - _EPS):
+            continue
+        return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _parts_leave_map(geom, first, n_parts, gx, gy, c, s, width_m, height_m):
+    """True when a vertex of a convex part lies outside the map rectangle (or on its edge)."""
+    i = first
+    for _ in range(n_parts):
+        nv = int(geom[i, 0])
+        for j in range(nv):
+            px = gx + c * geom[i + 1 + j, 0] - s * geom[i + 1 + j, 1]
+            py = gy + s * geom[i + 1 + j, 0] + c * geom[i + 1 + j, 1]
+            if px < _EPS or py < _EPS or px > width_m - _EPS or py > height_m - _EPS:
+                return True
+        i += 1 + 3 * nv
+    return False
+
+
 @njit(cache=True, nogil=True)
 def pose_collides(prefix, dist, gx, gy, gyaw, inv_res, bins, subcell, runs, offsets,
-                  free_d, hit_d, outside_lethal, discs, disc_free_d):
-    """True when the footprint at grid-frame pose (gx, gy, gyaw) may touch a lethal cell."""
+                  free_d, hit_d, outside_lethal, geom, disc_free_d):
+    """True when the footprint at grid-frame pose (gx, gy, gyaw) touches a lethal cell.
+
+    With parts packed in ``geom`` (``pack_geometry``) the answer is exact for the parts as packed:
+    the masks only select the lethal cells that may touch, and each is decided by separating axes.
+    Without parts, any lethal cell in the conservative mask counts as a hit."""
     h = dist.shape[0]
     w = dist.shape[1]
     fx = gx * inv_res
@@ -227,15 +324,21 @@ def pose_collides(prefix, dist, gx, gy, gyaw, inv_res, bins, subcell, runs, offs
     # covering discs: all clear by more than the masks' worst-case reach -> the masks are clear too
     cy = math.cos(gyaw)
     sy_ = math.sin(gyaw)
+    n_discs = int(geom[0, 0])
+    n_parts = int(geom[0, 1])
     clear = True
-    for i in range(discs.shape[0]):
-        dcol = math.floor((gx + cy * discs[i, 0] - sy_ * discs[i, 1]) * inv_res)
-        drow = math.floor((gy + sy_ * discs[i, 0] + cy * discs[i, 1]) * inv_res)
+    for i in range(1, n_discs + 1):
+        dcol = math.floor((gx + cy * geom[i, 0] - sy_ * geom[i, 1]) * inv_res)
+        drow = math.floor((gy + sy_ * geom[i, 0] + cy * geom[i, 1]) * inv_res)
         if not (0 <= dcol < w and 0 <= drow < h) or dist[drow, dcol] <= disc_free_d:
             clear = False
             break
     if clear:
         return False
+    first = n_discs + 1
+    res = 1.0 / inv_res
+    half = 0.5 * res
+    leaves = -1  # exact "a part leaves the map", computed when first needed
     k = math.floor(gyaw * bins / (2.0 * math.pi) + 0.5) % bins
     sx = min(int((fx - col) * subcell), subcell - 1)
     sy = min(int((fy - row) * subcell), subcell - 1)
@@ -244,28 +347,35 @@ def pose_collides(prefix, dist, gx, gy, gyaw, inv_res, bins, subcell, runs, offs
         r = row + runs[i, 0]
         c0 = col + runs[i, 1]
         c1 = col + runs[i, 2]
-        if r < 0 or r >= h:
+        if r < 0 or r >= h or c0 < 0 or c1 >= w:
             if outside_lethal:
-                return True
-            continue
-        if c0 < 0:
-            if outside_lethal:
-                return True
-            c0 = 0
-        if c1 >= w:
-            if outside_lethal:
-                return True
-            c1 = w - 1
+                if n_parts == 0:
+                    return True
+                if leaves < 0:
+                    out = _parts_leave_map(geom, first, n_parts, gx, gy, cy, sy_, w * res, h * res)
+                    leaves = 1 if out else 0
+                if leaves == 1:
+                    return True
+            if r < 0 or r >= h:
+                continue
+            c0 = max(c0, 0)
+            c1 = min(c1, w - 1)
         if c0 > c1:
             continue
         if prefix[r, c1 + 1] - prefix[r, c0] > 0:
-            return True
+            if n_parts == 0:
+                return True
+            ey = (r + 0.5) * res - gy
+            for cc in range(c0, c1 + 1):
+                if prefix[r, cc + 1] != prefix[r, cc] and _cell_touches_parts(
+                        geom, first, n_parts, (cc + 0.5) * res - gx, ey, cy, sy_, half):
+                    return True
     return False
 
 
 @njit(cache=True, nogil=True)
 def _collides_many(prefix, dist, poses, ox, oy, oyaw, inv_res, bins, subcell, runs, offsets,
-                   free_d, hit_d, outside_lethal, discs, disc_free_d, stop_at_first):
+                   free_d, hit_d, outside_lethal, geom, disc_free_d, stop_at_first):
     n = poses.shape[0]
     out = np.zeros(n, dtype=np.bool_)
     c = math.cos(oyaw)
@@ -276,7 +386,7 @@ def _collides_many(prefix, dist, poses, ox, oy, oyaw, inv_res, bins, subcell, ru
         gx = c * dx + s * dy
         gy = -s * dx + c * dy
         if pose_collides(prefix, dist, gx, gy, poses[i, 2] - oyaw, inv_res, bins, subcell, runs, offsets,
-                         free_d, hit_d, outside_lethal, discs, disc_free_d):
+                         free_d, hit_d, outside_lethal, geom, disc_free_d):
             out[i] = True
             if stop_at_first:
                 return out
@@ -341,7 +451,8 @@ def lethal_from_grid(grid: OccupancyGrid, threshold: int = 65, unknown_is_lethal
 
 
 class FootprintChecker:
-    """Conservative, fast collision test of the forklift's real footprint against a lethal grid.
+    """Fast collision test of the forklift's real footprint (grown by ``margin_m``) against a
+    lethal grid: exact by default, the conservative masks alone with ``exact=False``.
 
     ``lethal[row, col]`` is True for cells the robot must not touch; ``origin`` is the map pose of
     cell (0, 0)'s outer corner, as in ``robot.grid.OccupancyGrid``. Poses are map-frame (x, y, yaw).
@@ -349,7 +460,7 @@ class FootprintChecker:
 
     def __init__(self, lethal: np.ndarray, resolution: float, origin: Pose2D | None = None,
                  params: RobotParams = DEFAULT_PARAMS, heading_bins: int = 360, subcell: int = 2,
-                 margin_m: float = 0.0, outside_is_lethal: bool = True) -> None:
+                 margin_m: float = 0.0, outside_is_lethal: bool = True, exact: bool = True) -> None:
         lethal = np.asarray(lethal)
         if lethal.ndim != 2 or lethal.size == 0:
             raise ValueError(f"lethal must be a non-empty 2-D array, got shape {lethal.shape}")
@@ -362,6 +473,7 @@ class FootprintChecker:
         self.origin = origin or Pose2D()
         self.params = params
         self.outside_is_lethal = bool(outside_is_lethal)
+        self.exact = bool(exact)
         self.masks = build_masks(params, self.resolution, heading_bins, subcell, float(margin_m))
         self.margin_m = float(margin_m)
         self.circumscribed_m = circumscribed_radius(params)
@@ -380,11 +492,18 @@ class FootprintChecker:
         # missing from any mask is in every mask.
         self._free_d = self.masks.outer_cells * res * (1.0 + 1e-9)
         self._hit_d = self.masks.inner_cells * res * (1.0 - 1e-9)
+        if self.exact:
+            # a sure hit only when a lethal cell centre is inside the inscribed disc (grown by the
+            # margin): base_link is within half a cell diagonal of its cell's centre
+            self._hit_d = max(0.0, self.inscribed_m + self.margin_m - math.sqrt(0.5) * res) * (1.0 - 1e-9)
         # Covering discs along the body (they cover the footprint's bounding box): when every disc
         # centre is farther from lethal cells than radius + the masks' worst-case over-approximation
         # + the cell quantisation, no mask cell can be lethal, so the full test would say free.
         self.discs, radius = covering_discs(self.params)
         self._disc_free_d = radius + self.masks.dilation_m + math.sqrt(2.0) * res + 1e-9
+        # the exact decision: the convex parts grown by the margin, as the masks grow them
+        parts = grow_parts(footprint_parts(self.params), self.margin_m) if self.exact else None
+        self._geom = pack_geometry(self.discs, parts)
 
     def with_margin(self, margin_m: float) -> FootprintChecker:
         """The same map with another margin, sharing the prefix sums and the distance field."""
@@ -431,7 +550,7 @@ class FootprintChecker:
         """Arguments after (gx, gy, gyaw) for ``pose_collides``, with prefix and dist first."""
         m = self.masks
         return (self.prefix, self.clearance, 1.0 / self.resolution, m.heading_bins, m.subcell, m.runs,
-                m.offsets, self._free_d, self._hit_d, self.outside_is_lethal, self.discs, self._disc_free_d)
+                m.offsets, self._free_d, self._hit_d, self.outside_is_lethal, self._geom, self._disc_free_d)
 
     def collides(self, x: float, y: float, yaw: float) -> bool:
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
@@ -463,7 +582,7 @@ class FootprintChecker:
         o = self.origin
         return _collides_many(self.prefix, self.clearance, p, o.x, o.y, o.yaw, 1.0 / self.resolution,
                               m.heading_bins, m.subcell, m.runs, m.offsets, self._free_d, self._hit_d,
-                              self.outside_is_lethal, self.discs, self._disc_free_d, stop)
+                              self.outside_is_lethal, self._geom, self._disc_free_d, stop)
 
     def clearance_at(self, x: float, y: float) -> float:
         """Metres from the point to the nearest lethal cell centre (0 outside the map if lethal)."""
