@@ -1,10 +1,13 @@
 """Benchmark: one footprint collision check (FootprintChecker), single and batched.
 
-Three kinds of poses on the institute floor map (5 cm cells) and the warehouse (3 cm cells):
+Four kinds of poses on the institute floor map (5 cm cells) and the warehouse (3 cm cells):
 "open" (far from walls: the distance-field early out), "near" (within a metre of walls: the
-covering discs or the full row-run test), "hit" (overlapping walls). Prints the median over
---runs repetitions of: the batched call per pose (``collides_many`` on N poses), the single call
-(``collides``, i.e. Python overhead included), and the raw kernel per pose (numba loop).
+covering discs or the full row-run test; free only), "edge" (base_link 0.5-1 m from walls, free or
+not: where the exact decision runs most), "hit" (overlapping walls). Prints the median over
+--runs repetitions of: the batched call per pose (``collides_many`` on N poses; wall and process
+CPU time, the latter is what counts on a shared machine) and the single call (``collides``, i.e.
+Python overhead included); and, on the same poses, the batched call of the conservative masks
+alone (``exact=False``, the checker before the exact decision) with its share of hits.
 
     python3 benchmarks/bench_footprint.py [--runs 7] [--n 20000]
 """
@@ -47,6 +50,8 @@ def sample_poses(checker: FootprintChecker, kind: str, n: int, rng: np.random.Ge
             sel = clr > checker.circumscribed_m + 0.3
         elif kind == "near":
             sel = (clr > 0.35) & (clr < 1.0)
+        elif kind == "edge":
+            sel = (clr > 0.5) & (clr < 1.0)
         else:
             sel = clr < 0.3
         cand = world[sel]
@@ -74,14 +79,22 @@ def main(argv: list[str] | None = None) -> int:
               f"{t_build * 1e3:.0f} ms (masks cached per resolution); {m.heading_bins} heading bins x "
               f"{m.subcell ** 2} sub-cells, {m.cells_per_mask.mean():.0f} cells / {runs_per_mask:.0f} "
               f"row runs per mask, over-approximation <= {m.dilation_m * 100:.1f} cm")
+        conservative = FootprintChecker(cm.lethal_mask(), cm.resolution, cm.origin, exact=False)
         checker.collides_many(sample_poses(checker, "open", 10, rng))
-        for kind in ("open", "near", "hit"):
+        for kind in ("open", "near", "edge", "hit"):
             poses = sample_poses(checker, kind, args.n, rng)
-            batch = []
+            batch, batch_cpu = [], []
             for _ in range(args.runs):
                 t = time.perf_counter()
+                c = time.process_time()
                 hits = checker.collides_many(poses)
                 batch.append((time.perf_counter() - t) / len(poses))
+                batch_cpu.append((time.process_time() - c) / len(poses))
+            cons_cpu = []
+            for _ in range(args.runs):
+                c = time.process_time()
+                cons_hits = conservative.collides_many(poses)
+                cons_cpu.append((time.process_time() - c) / len(poses))
             single = []
             few = poses[:2000]
             for _ in range(args.runs):
@@ -89,8 +102,11 @@ def main(argv: list[str] | None = None) -> int:
                 for p in few:
                     checker.collides(p[0], p[1], p[2])
                 single.append((time.perf_counter() - t) / len(few))
-            print(f"{kind:5s}: batched {statistics.median(batch) * 1e9:7.0f} ns/pose, single call "
-                  f"{statistics.median(single) * 1e6:6.2f} us (incl. Python), {hits.mean() * 100:5.1f}% hit")
+            print(f"{kind:5s}: batched {statistics.median(batch) * 1e9:7.0f} ns/pose "
+                  f"({statistics.median(batch_cpu) * 1e9:5.0f} CPU), single call "
+                  f"{statistics.median(single) * 1e6:6.2f} us (incl. Python), {hits.mean() * 100:5.1f}% hit"
+                  f" | masks alone {statistics.median(cons_cpu) * 1e9:5.0f} ns CPU, "
+                  f"{cons_hits.mean() * 100:5.1f}% hit")
     return 0
 
 
