@@ -1,7 +1,9 @@
 """Collision checks of the forklift's real footprint (chassis and both fork tines) on a lethal grid.
 
 Why this design: planners call the check millions of times, at any heading, and a false "free"
-means a crash, so the test must be fast and conservative over the footprint's full area.
+means a crash, so the test must be fast and never miss an overlap over the footprint's full area;
+and a refused free pose can mean no plan through a 90 cm door or a turning bay, so near walls the
+answer is exact.
 
 How it works
 - The footprint's three convex parts are rasterised once per heading bin (``heading_bins``, 360
@@ -19,8 +21,15 @@ How it works
 - A lethal cell is the full square of the cell. Cells outside the map count as lethal unless
   ``outside_is_lethal=False``.
 - Each run is tested in O(1) with per-row prefix sums of the lethal grid, and a distance field
-  gives two early outs: clearance beyond the circumscribed radius (plus slack) is free, clearance
-  inside the inscribed radius (minus slack) is a sure hit.
+  gives two early outs: clearance beyond the circumscribed radius (plus slack) is free, a lethal
+  cell centre inside the inscribed disc (within half a cell diagonal of base_link's cell centre)
+  is a sure hit.
+- Exact decision (default): the masks only pre-select. Every lethal cell in a mask run that has
+  any is tested by separating axes (the part's edge normals and the cell's two axes) against each
+  convex part grown by ``margin_m`` on every side (the same growth the masks use, so the margin
+  keeps its meaning for swept motion); the map's outside counts only if a part's vertex leaves
+  the map. Contact within 1 nm counts as a hit. So a pose is refused exactly when the grown
+  footprint touches a lethal cell. ``exact=False`` keeps the masks' conservative answer.
 The kernels are numba-compiled and callable from other numba code (the lattice planner's search
 loop uses ``pose_collides`` directly through ``FootprintChecker.kernel_args``).
 """
