@@ -65,7 +65,9 @@ def test_lattice_turns_round_in_a_dead_end_bay_from_any_start(bays, lattice, bay
         res = lattice.plan(start, goal, grid, time_budget_s=5.0)
         assert res.ok, f"{bay} bay from x = {start.x:.3f}: {res.reason}"
         p = check_lattice_path(res, goal, grid, start)
-        assert pivots_in_bay(p) > math.radians(170), f"{bay} bay from x = {start.x:.3f}: no turn in the bay"
+        # nearly all of the turn is pivots on the bay's centre (the exact collision decision lets the
+        # search finish the last degrees on an arc where the masks refused it)
+        assert pivots_in_bay(p) > math.radians(160), f"{bay} bay from x = {start.x:.3f}: no turn in the bay"
 
 
 @pytest.mark.parametrize("bay", ["round", "square"])
@@ -76,7 +78,7 @@ def test_scenario_plan_turns_in_the_bay_instead_of_backing_out(bays, lattice, ba
     res = lattice.plan(start, goal, bays.grid, time_budget_s=5.0)
     p = check_lattice_path(res, goal, bays.grid, start)
     assert not (p[1:, 3] < 0).any(), "the plan reverses"
-    assert pivots_in_bay(p) > math.radians(170)
+    assert pivots_in_bay(p) > math.radians(160)  # as above: the last degrees may be an arc
 
 
 def test_pivot_spots_leave_plans_in_open_space_alone():
