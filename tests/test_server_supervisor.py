@@ -151,8 +151,10 @@ def test_commands_while_down_are_refused_with_503(tmp_path):
         with pytest.raises(RobotUnavailable):
             st.supervisor.send(SetMap("x.yaml"))
         api = SyncASGIClient(create_app(st, manage_station=False), ADMIN)
-        r = api.post("/api/robot/estop")
+        r = api.post("/api/robot/reset")
         assert r.status_code == 503 and "not running" in r.json()["detail"]
+        r = api.post("/api/robot/estop")  # the e-stop is latched by the station instead (test_estop_latch)
+        assert r.status_code == 200 and r.json()["delivered"] is False
         h = api.get("/api/health").json()
         assert h["status"] == "degraded" and h["robot_alive"] is False
         api.close()
