@@ -147,9 +147,14 @@ class CollisionMonitor:
         poses = self._sweep_poses(v, w, t0, t1)
         # Cheap pre-filter: only points near the swept path can be inside.
         reach = self._rim + margin + self.config.sweep_step_m
-        d = np.hypot(points[:, None, 0] - poses[None, :, 0],
-                     points[:, None, 1] - poses[None, :, 1]).min(axis=1)
-        near = np.flatnonzero(d <= reach)
+        # a bounding box of the swept poses grown by ``reach`` drops most points first (a superset
+        # of the exact test's, which then runs on the few left: the same points pass)
+        px, py = points[:, 0], points[:, 1]
+        cand = np.flatnonzero((px >= poses[:, 0].min() - reach) & (px <= poses[:, 0].max() + reach)
+                              & (py >= poses[:, 1].min() - reach) & (py <= poses[:, 1].max() + reach))
+        d = np.hypot(points[cand, None, 0] - poses[None, :, 0],
+                     points[cand, None, 1] - poses[None, :, 1]).min(axis=1, initial=np.inf)
+        near = cand[d <= reach]
         inside = np.zeros(len(points), dtype=bool)
         if len(near) == 0:
             return inside

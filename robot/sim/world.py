@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.ndimage import distance_transform_edt
 
 from robot.footprint import circumscribed_radius, footprint_parts
@@ -92,6 +93,55 @@ def _squares_overlap_polygon(lo: np.ndarray, size: float, poly: np.ndarray) -> n
         half = size / 2.0 * (abs(nx) + abs(ny))
         ok &= (centre + half >= proj.min()) & (centre - half <= proj.max())
     return ok
+
+
+@njit(cache=True, nogil=True)
+def _any_square_overlaps(mask: np.ndarray, size: float, gx: np.ndarray,
+                         gy: np.ndarray) -> bool:  # pragma: no cover
+    """Does any occupied cell of ``mask`` (side ``size``) overlap the convex polygon (gx, gy)?
+
+    The same tests as ``_squares_overlap_polygon`` over the cells of the polygon's bounding box,
+    compiled and stopping at the first hit: the simulator asks this at every physics step.
+    """
+    n = gx.size
+    xmin, xmax, ymin, ymax = gx.min(), gx.max(), gy.min(), gy.max()
+    h, w = mask.shape
+    c0 = max(math.floor(xmin / size), 0)
+    c1 = min(math.floor(xmax / size) + 1, w)
+    r0 = max(math.floor(ymin / size), 0)
+    r1 = min(math.floor(ymax / size) + 1, h)
+    nxs = np.empty(n)
+    nys = np.empty(n)
+    pmin = np.empty(n)
+    pmax = np.empty(n)
+    for k in range(n):
+        j = (k + 1) % n
+        nx, ny = -(gy[j] - gy[k]), gx[j] - gx[k]
+        nxs[k], nys[k] = nx, ny
+        lo, hi = math.inf, -math.inf
+        for m in range(n):
+            p = gx[m] * nx + gy[m] * ny
+            lo, hi = min(lo, p), max(hi, p)
+        pmin[k], pmax[k] = lo, hi
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            if not mask[r, c]:
+                continue
+            lx, ly = float(c) * size, float(r) * size
+            hx, hy = lx + size, ly + size
+            if not (xmax >= lx and xmin <= hx and ymax >= ly and ymin <= hy):
+                continue
+            hit = True
+            for k in range(n):
+                nx, ny = nxs[k], nys[k]
+                centre = (lx + hx) / 2.0 * nx + (ly + hy) / 2.0 * ny
+                half = size / 2.0 * (abs(nx) + abs(ny))
+                if not (centre + half >= pmin[k] and centre - half <= pmax[k]):
+                    hit = False
+                    break
+            if hit:
+                return True
+    return False
 
 
 class World:
@@ -195,6 +245,12 @@ class World:
         hit = _squares_overlap_polygon(lo, g.resolution, np.column_stack([gx, gy]))
         return np.column_stack([cols[hit], rows[hit]])
 
+    def _any_cell_hit(self, part: np.ndarray) -> bool:
+        """``len(self._cell_hits(part)) > 0``, without listing the cells."""
+        gx, gy = self.grid.world_to_grid_frame(part[:, 0], part[:, 1])
+        return bool(_any_square_overlaps(self._wall_mask, float(self.grid.resolution),
+                                         np.ascontiguousarray(gx), np.ascontiguousarray(gy)))
+
     def colliding_obstacles(self, pose: Pose2D, params: RobotParams = DEFAULT_PARAMS) -> list[Obstacle]:
         """Obstacles the footprint at ``pose`` touches or overlaps (exact polygon tests)."""
         parts = self.footprint_polygons(pose, params)
@@ -210,8 +266,13 @@ class World:
 
         Outside the raster it is 0, which only means "do the exact test".
         """
-        col, row = self.truth.world_to_cell(x, y)
-        if not (0 <= col < self.truth.width and 0 <= row < self.truth.height):
+        t = self.truth
+        dx, dy = x - t.origin.x, y - t.origin.y
+        if t.origin.yaw != 0.0:  # as ``OccupancyGrid.world_to_grid_frame``, in scalars
+            c, s = math.cos(t.origin.yaw), math.sin(t.origin.yaw)
+            dx, dy = c * dx + s * dy, -s * dx + c * dy
+        col, row = math.floor(dx / t.resolution), math.floor(dy / t.resolution)
+        if not (0 <= col < t.width and 0 <= row < t.height):
             return 0.0
         return float(self._clearance[row, col])
 
@@ -242,7 +303,7 @@ class World:
             if self.clearance_at(wx, wy) > r + margin:
                 continue
             world_part = pose.transform_points(part)
-            if self._obstacle_hits(world_part) or len(self._cell_hits(world_part)) > 0:
+            if self._obstacle_hits(world_part) or self._any_cell_hit(world_part):
                 return True
         return False
 

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
 from robot.footprint import footprint_outline, sample_footprint_points
 from robot.geometry import Pose2D
@@ -124,6 +123,32 @@ def _clearance(poses: np.ndarray, pts: np.ndarray, offsets: np.ndarray, centres:
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _capped_field(lethal: np.ndarray, res: float, cap: float) -> np.ndarray:  # pragma: no cover
+    """``min(edt(~lethal, sampling=res) - res / 2, cap)``, computed only where it is below the cap.
+
+    Each lethal cell stamps its distance on the square of cells it can be the capped nearest of,
+    with the expression scipy's EDT uses (``sqrt((dr*res)**2 + (dc*res)**2)``): the values equal
+    scipy's but where cells at the same integer distance tie (scipy may pick the one a last bit
+    farther). The few lethal cells of a local crop cost far less than a full feature transform.
+    """
+    h, w = lethal.shape
+    out = np.full((h, w), cap)
+    reach = math.ceil(cap / res + 0.5) + 1
+    for r in range(h):
+        for c in range(w):
+            if not lethal[r, c]:
+                continue
+            for rr in range(max(r - reach, 0), min(r + reach + 1, h)):
+                dr = (rr - r) * res
+                for cc in range(max(c - reach, 0), min(c + reach + 1, w)):
+                    dc = (cc - c) * res
+                    d = math.sqrt(dr * dr + dc * dc) - 0.5 * res
+                    if d < out[rr, cc]:
+                        out[rr, cc] = d
+    return out
+
+
 @dataclass
 class LocalField:
     """A clearance field (metres, capped) on a crop of the grid; see ``ObstacleField.local``."""
@@ -202,11 +227,7 @@ class ObstacleField:
         if c0 >= c1 or r0 >= r1:
             return LocalField(np.full((1, 1), CLEARANCE_CAP_M), res, -(10**9), -(10**9), o)
         crop = self.lethal[r0:r1, c0:c1]
-        if not crop.any():
-            field = np.full(crop.shape, CLEARANCE_CAP_M)
-        else:
-            field = distance_transform_edt(~crop, sampling=res) - 0.5 * res
-            np.minimum(field, CLEARANCE_CAP_M, out=field)
+        field = _capped_field(np.ascontiguousarray(crop), res, CLEARANCE_CAP_M)
         return LocalField(np.ascontiguousarray(field, dtype=float), res, c0, r0, o)
 
     def footprint_collides(self, pose: Pose2D, params: RobotParams, spacing_m: float | None = None) -> bool:
