@@ -127,25 +127,60 @@ def _clearance(poses: np.ndarray, pts: np.ndarray, offsets: np.ndarray, centres:
 def _capped_field(lethal: np.ndarray, res: float, cap: float) -> np.ndarray:  # pragma: no cover
     """``min(edt(~lethal, sampling=res) - res / 2, cap)``, computed only where it is below the cap.
 
-    Each lethal cell stamps its distance on the square of cells it can be the capped nearest of,
-    with the expression scipy's EDT uses (``sqrt((dr*res)**2 + (dc*res)**2)``): the values equal
-    scipy's but where cells at the same integer distance tie (scipy may pick the one a last bit
-    farther). The few lethal cells of a local crop cost far less than a full feature transform.
+    Two passes: the row distance to the nearest lethal cell of each column (within reach of the
+    cap), then along each row the nearest of those (lower envelope of parabolas, exact in cells),
+    whose distance is scipy's own expression ``sqrt((dr*res)**2 + (dc*res)**2)``: the values equal
+    scipy's but where cells at the same integer distance tie (either may then be a last bit
+    larger). A local crop costs a fraction of scipy's full feature transform.
     """
     h, w = lethal.shape
-    out = np.full((h, w), cap)
     reach = math.ceil(cap / res + 0.5) + 1
+    far = reach + 1
+    up = np.empty((h, w), np.int64)  # |dr| to the nearest lethal cell in the column, capped at far
+    for c in range(w):
+        last = -(10**9)
+        for r in range(h):
+            if lethal[r, c]:
+                last = r
+            up[r, c] = min(r - last, far)
+        last = 10**9
+        for r in range(h - 1, -1, -1):
+            if lethal[r, c]:
+                last = r
+            up[r, c] = min(up[r, c], last - r)
+    out = np.full((h, w), cap)
+    v = np.empty(w, np.int64)  # lower envelope of the columns' parabolas (Felzenszwalb-Huttenlocher)
+    z = np.empty(w + 1)
     for r in range(h):
-        for c in range(w):
-            if not lethal[r, c]:
+        row = up[r]
+        k = -1
+        for q in range(w):
+            if row[q] >= far:  # nothing within reach in this column
                 continue
-            for rr in range(max(r - reach, 0), min(r + reach + 1, h)):
-                dr = (rr - r) * res
-                for cc in range(max(c - reach, 0), min(c + reach + 1, w)):
-                    dc = (cc - c) * res
-                    d = math.sqrt(dr * dr + dc * dc) - 0.5 * res
-                    if d < out[rr, cc]:
-                        out[rr, cc] = d
+            fq = row[q] * row[q] + q * q
+            while k >= 0:
+                u = v[k]
+                sq = (fq - (row[u] * row[u] + u * u)) / (2.0 * (q - u))
+                if sq <= z[k]:
+                    k -= 1
+                else:
+                    break
+            k += 1
+            v[k] = q
+            z[k] = -math.inf if k == 0 else sq
+            z[k + 1] = math.inf
+        if k < 0:
+            continue
+        j = 0
+        for c in range(w):
+            while z[j + 1] < c:
+                j += 1
+            q = v[j]
+            if abs(c - q) > reach:
+                continue
+            dr = row[q] * res
+            dc = (q - c) * res
+            out[r, c] = min(math.sqrt(dr * dr + dc * dc) - 0.5 * res, cap)
     return out
 
 
