@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from robot.footprint import footprint_parts
 from robot.messages import LaserScan
@@ -97,6 +98,41 @@ class CollisionMonitorConfig:
             raise ValueError("speed_candidates must be fractions in (0, 1)")
 
 
+@njit(cache=True, nogil=True)
+def _gap(px: float, py: float, x: float, y: float, c: float, s: float,
+         boxes: np.ndarray) -> float:  # pragma: no cover
+    """How far (px, py) lies outside the footprint at pose (x, y, cos, sin), per axis of the
+    nearest part (the larger of the x and y overhangs: the zone's grown boxes are square)."""
+    dx, dy = px - x, py - y
+    lx = c * dx + s * dy
+    ly = -s * dx + c * dy
+    gap = math.inf
+    for b in range(boxes.shape[0]):
+        out = max(max(boxes[b, 0] - lx, lx - boxes[b, 1]), max(boxes[b, 2] - ly, ly - boxes[b, 3]))
+        gap = min(gap, max(out, 0.0))
+    return gap
+
+
+@njit(cache=True, nogil=True)
+def _zone_hits(p: np.ndarray, poses: np.ndarray, cos: np.ndarray, sin: np.ndarray, boxes: np.ndarray,
+               margin: float, approaching_only: bool, travel: np.ndarray,
+               slope: float) -> np.ndarray:  # pragma: no cover
+    """Per point: does the footprint grown by ``margin`` cover it at any of ``poses`` (the tests of
+    ``CollisionMonitor.points_in_zone``, compiled, stopping at a point's first covering pose)."""
+    out = np.zeros(p.shape[0], dtype=np.bool_)
+    for i in range(p.shape[0]):
+        gap_now = _gap(p[i, 0], p[i, 1], 0.0, 0.0, 1.0, 0.0, boxes) if approaching_only else 0.0
+        for k in range(poses.shape[0]):
+            gap = _gap(p[i, 0], p[i, 1], poses[k, 0], poses[k, 1], cos[k], sin[k], boxes)
+            hit = gap <= margin
+            if approaching_only:
+                hit = hit and (gap_now > margin or gap < gap_now - slope * travel[k] - 1e-9)
+            if hit:
+                out[i] = True
+                break
+    return out
+
+
 class CollisionMonitor:
     """Limits a commanded twist from raw scans; see the module docstring."""
 
@@ -158,29 +194,11 @@ class CollisionMonitor:
         inside = np.zeros(len(points), dtype=bool)
         if len(near) == 0:
             return inside
-        p = points[near]
-        gap = self._box_gap(p, poses)  # (P, K)
-        hit = gap <= margin
-        if approaching_only:
-            gap_now = self._box_gap(p, np.zeros((1, 3)))  # (P, 1)
-            travel = np.hypot(poses[:, 0], poses[:, 1]) + np.abs(poses[:, 2]) * self._rim
-            hit &= (gap_now > margin) | (gap < gap_now - APPROACH_SLOPE * travel[None, :] - 1e-9)
-        inside[near] = hit.any(axis=1)
+        p = np.ascontiguousarray(points[near])
+        travel = np.hypot(poses[:, 0], poses[:, 1]) + np.abs(poses[:, 2]) * self._rim
+        inside[near] = _zone_hits(p, np.ascontiguousarray(poses), np.cos(poses[:, 2]), np.sin(poses[:, 2]),
+                                  self._boxes, margin, approaching_only, travel, APPROACH_SLOPE)
         return inside
-
-    def _box_gap(self, p: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        """(P, K): how far each point lies outside the footprint at each pose, per axis of the
-        nearest part (the larger of the x and y overhangs: the zone's grown boxes are square)."""
-        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        dx = p[:, None, 0] - poses[None, :, 0]
-        dy = p[:, None, 1] - poses[None, :, 1]
-        lx = c[None, :] * dx + s[None, :] * dy  # (P, K) in each sampled pose's frame
-        ly = -s[None, :] * dx + c[None, :] * dy
-        gap = np.full(lx.shape, np.inf)
-        for x0, x1, y0, y1 in self._boxes:
-            out = np.maximum(np.maximum(x0 - lx, lx - x1), np.maximum(y0 - ly, ly - y1))
-            gap = np.minimum(gap, np.maximum(out, 0.0))
-        return gap
 
     # --- the check -----------------------------------------------------------------------
     def limit(self, v: float, w: float, scan: LaserScan | Sequence[LaserScan] | None, now: float) -> Limit:
