@@ -230,3 +230,23 @@ def test_grouped_probe_equals_checking_every_outline_point() -> None:
     poses = np.column_stack([rng.uniform(-3.5, 3.5, 3000), rng.uniform(-3.5, 3.5, 3000),
                              rng.uniform(-math.pi, math.pi, 3000)])
     np.testing.assert_array_equal(f.clearance(poses, probe), f.clearance(poses, pts))
+
+
+def test_local_clearance_field_equals_scipy_distance_transform() -> None:
+    """The compiled capped field is scipy's EDT (less half a cell, capped) to the last bit or so."""
+    from scipy.ndimage import distance_transform_edt
+
+    from robot.nav.controllers.clearance import CLEARANCE_CAP_M
+
+    rng = np.random.default_rng(3)
+    for res in (0.05, 0.025, 0.1):
+        for density in (0.0, 0.002, 0.02, 0.2, 1.0):
+            lethal = rng.random((int(rng.integers(1, 90)), int(rng.integers(1, 90)))) < density
+            lethal[rng.integers(lethal.shape[0]), :] |= density > 0.01  # a wall across
+            got = ObstacleField(lethal, res).local(0.5 * lethal.shape[1] * res, 0.5 * lethal.shape[0] * res,
+                                                   10.0).field
+            want = np.full(lethal.shape, CLEARANCE_CAP_M)
+            if lethal.any():
+                want = np.minimum(distance_transform_edt(~lethal, sampling=res) - 0.5 * res, CLEARANCE_CAP_M)
+            assert got.shape == want.shape
+            assert np.abs(got - want).max() < 1e-15

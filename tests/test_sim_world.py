@@ -293,3 +293,20 @@ def test_run_realtime_thread_follows_the_clock():
     assert sim.now() == pytest.approx(clock.now(), abs=0.3)
     assert sim.now() > 0.8 and sim.ground_truth().x > 0.1
     assert sim.latest_scan("laser") is not None
+
+
+def test_fast_footprint_collision_agrees_with_the_cell_list() -> None:
+    """``in_collision`` (compiled, first hit) says yes exactly when ``colliding_cells`` lists a cell."""
+    rng = np.random.default_rng(5)
+    g = room(origin=Pose2D(-2.0, -4.0, 0.3))
+    data = g.data.copy()
+    data[rng.random(data.shape) < 0.01] = OCCUPIED  # scattered wall cells as well as the walls
+    w = World(OccupancyGrid(data, g.resolution, g.origin))
+    hits = 0
+    for _ in range(3000):
+        pose = Pose2D(*g.origin.transform_points(np.array([[rng.uniform(0, 10), rng.uniform(0, 8)]]))[0],
+                      rng.uniform(-math.pi, math.pi))
+        touching = len(w.colliding_cells(pose)) > 0
+        hits += touching
+        assert w.in_collision(pose) == touching
+    assert 100 < hits < 2900  # both answers were exercised
