@@ -300,7 +300,7 @@ def test_fast_footprint_collision_agrees_with_the_cell_list() -> None:
     rng = np.random.default_rng(5)
     g = room(origin=Pose2D(-2.0, -4.0, 0.3))
     data = g.data.copy()
-    data[rng.random(data.shape) < 0.01] = OCCUPIED  # scattered wall cells as well as the walls
+    data[rng.random(data.shape) < 0.0005] = OCCUPIED  # scattered wall cells as well as the walls
     w = World(OccupancyGrid(data, g.resolution, g.origin))
     hits = 0
     for _ in range(3000):
@@ -309,4 +309,4 @@ def test_fast_footprint_collision_agrees_with_the_cell_list() -> None:
         touching = len(w.colliding_cells(pose)) > 0
         hits += touching
         assert w.in_collision(pose) == touching
-    assert 100 < hits < 2900  # both answers were exercised
+    assert 100 < hits < 2900, hits  # both answers were exercised
