@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from robot.footprint import footprint_outline
@@ -102,6 +103,64 @@ def inflation_cost(distance_m: np.ndarray, inscribed_m: float, radius_m: float, 
     cost = np.where(d <= inscribed_m, INSCRIBED, cost)
     cost = np.where(d <= 0.0, LETHAL, cost)
     return np.clip(cost, 0, LETHAL).astype(np.uint8)
+
+
+@njit(cache=True, nogil=True)
+def capped_sq_distance(sources: np.ndarray, cap: int) -> np.ndarray:  # pragma: no cover
+    """``min(d2, cap)`` per cell, d2 the squared distance (in cells, an integer) to the nearest source.
+
+    Exact in integers, like ``distance_transform_edt(~sources) ** 2`` rounded: per column the row
+    distance to the nearest source (only within reach of the cap), then per row the lower
+    envelope of those parabolas (Felzenszwalb-Huttenlocher). Cheaper than scipy's full feature
+    transform, and only what the inflation's look-up table needs.
+    """
+    h, w = sources.shape
+    reach = 0
+    while reach * reach < cap:
+        reach += 1
+    far = reach + 1
+    up = np.empty((h, w), np.int64)
+    for c in range(w):
+        last = -(10**9)
+        for r in range(h):
+            if sources[r, c]:
+                last = r
+            up[r, c] = min(r - last, far)
+        last = 10**9
+        for r in range(h - 1, -1, -1):
+            if sources[r, c]:
+                last = r
+            up[r, c] = min(up[r, c], last - r)
+    out = np.full((h, w), cap, np.int64)
+    v = np.empty(w, np.int64)
+    z = np.empty(w + 1)
+    for r in range(h):
+        row = up[r]
+        k = -1
+        for q in range(w):
+            if row[q] >= far:
+                continue
+            fq = row[q] * row[q] + q * q
+            while k >= 0:
+                u = v[k]
+                sq = (fq - (row[u] * row[u] + u * u)) / (2.0 * (q - u))
+                if sq <= z[k]:
+                    k -= 1
+                else:
+                    break
+            k += 1
+            v[k] = q
+            z[k] = -math.inf if k == 0 else sq
+            z[k + 1] = math.inf
+        if k < 0:
+            continue
+        j = 0
+        for c in range(w):
+            while z[j + 1] < c:
+                j += 1
+            q = v[j]
+            out[r, c] = min(row[q] * row[q] + (c - q) * (c - q), cap)
+    return out
 
 
 def combine_with_unknown(base: np.ndarray, inflated: np.ndarray) -> np.ndarray:
@@ -455,9 +514,7 @@ class Costmap:
             return np.zeros(sources.shape, dtype=np.uint8)
         # Distances between cell centres are sqrt(integer) cells: look the cost up by the squared
         # distance (exact, as Nav2 caches it), beyond the inflation radius everything is 0.
-        d2 = ndimage.distance_transform_edt(~sources, return_distances=True) ** 2
-        np.minimum(d2, self._lut.size - 1, out=d2)
-        return self._lut[np.rint(d2).astype(np.intp)]
+        return self._lut[capped_sq_distance(np.ascontiguousarray(sources), self._lut.size - 1)]
 
     def _build_static_cost(self) -> np.ndarray:
         lethal = self._static_lethal | (self._keepout if self.config.inflate_keepout else False)
