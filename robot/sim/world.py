@@ -181,6 +181,10 @@ class World:
         for ob in self.obstacles:
             truth.fill_polygon(self._obstacle_polygon(ob, truth.resolution), OCCUPIED)
         self.truth = truth
+        # per obstacle: its polygon (boxes; None for circles) and a bounding circle (x, y, r)
+        self._obstacle_geometry = [
+            (ob, ob.polygon(), ob.x, ob.y, 0.5 * math.hypot(ob.length, ob.width)) if isinstance(ob, Box)
+            else (ob, None, ob.x, ob.y, ob.radius) for ob in self.obstacles]
         self.truth_mask = np.ascontiguousarray(truth.data >= OCCUPIED)
         # distance (m) from each raster cell to the nearest occupied one: a cheap "surely free" test
         self._clearance = distance_transform_edt(~self.truth_mask) * truth.resolution
@@ -216,11 +220,16 @@ class World:
     def footprint_polygons(self, pose: Pose2D, params: RobotParams = DEFAULT_PARAMS) -> list[np.ndarray]:
         return [pose.transform_points(p) for p in footprint_parts(params)]
 
-    def _obstacle_hits(self, part: np.ndarray) -> list[Obstacle]:
+    def _obstacle_hits(self, part: np.ndarray,
+                       bound: tuple[float, float, float] | None = None) -> list[Obstacle]:
+        """Obstacles overlapping one convex part (map frame). ``bound`` = (x, y, r), a circle holding
+        the part: obstacles whose own bounding circle does not meet it are skipped untested."""
         hits: list[Obstacle] = []
-        for ob in self.obstacles:
-            if isinstance(ob, Box):
-                if _polygons_overlap(part, ob.polygon()):
+        for ob, poly, ox, oy, orad in self._obstacle_geometry:
+            if bound is not None and math.hypot(ox - bound[0], oy - bound[1]) > orad + bound[2] + 1e-6:
+                continue
+            if poly is not None:
+                if _polygons_overlap(part, poly):
                     hits.append(ob)
             elif _polygon_circle_overlap(part, ob.x, ob.y, ob.radius):
                 hits.append(ob)
@@ -303,7 +312,7 @@ class World:
             if self.clearance_at(wx, wy) > r + margin:
                 continue
             world_part = pose.transform_points(part)
-            if self._obstacle_hits(world_part) or self._any_cell_hit(world_part):
+            if self._obstacle_hits(world_part, (wx, wy, r)) or self._any_cell_hit(world_part):
                 return True
         return False
 
