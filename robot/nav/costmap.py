@@ -180,6 +180,26 @@ def zone_mask(grid: OccupancyGrid, zones: list[Zone], kind: str = "keepout") -> 
     return probe.data == 1
 
 
+@njit(cache=True, nogil=True)
+def _ray_samples(ox: float, oy: float, c: np.ndarray, s: np.ndarray, k0: np.ndarray, counts: np.ndarray,
+                 own: np.ndarray, step: float, w: int, r0: int, r1: int, c0: int, c1: int,
+                 total: int) -> np.ndarray:  # pragma: no cover
+    """Flat cells of each beam's samples ``k0 .. k0 + count - 1`` (times ``step`` cells along it),
+    clipped to the box, without the beam's own return cell; beam by beam, in order."""
+    out = np.empty(total, np.int64)
+    n = 0
+    for b in range(c.size):
+        for k in range(k0[b], k0[b] + counts[b]):
+            t = k * step
+            col = min(max(math.floor(ox + t * c[b]), c0), c1 - 1)
+            row = min(max(math.floor(oy + t * s[b]), r0), r1 - 1)
+            lin = row * w + col
+            if lin != own[b]:
+                out[n] = lin
+                n += 1
+    return out[:n]
+
+
 def _slab(o: float, d: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
     """Ray parameter interval [t0, t1] where ``o + t d`` lies in [lo, hi] (per ray)."""
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -238,19 +258,12 @@ def beam_cells(grid: OccupancyGrid, scan: LaserScan, sensor_pose_map: Pose2D, co
     total = int(counts.sum())
     if total == 0:
         return np.zeros(0, dtype=np.int64), marks
-    beam = np.repeat(np.arange(len(r)), counts)
-    first = np.cumsum(counts) - counts
-    t = (np.arange(total) - np.repeat(first - k0.astype(np.int64), counts)) * step
-    col = np.floor(ox + t * c[beam]).astype(np.int64)
-    row = np.floor(oy + t * s[beam]).astype(np.int64)
-    np.clip(col, c0, c1 - 1, out=col)
-    np.clip(row, r0, r1 - 1, out=row)
-    lin = row * w + col
     # A beam never clears its own return's cell.
     hc = np.floor(ox + np.where(hit, r, 0.0) / res * c).astype(np.int64)
     hr = np.floor(oy + np.where(hit, r, 0.0) / res * s).astype(np.int64)
     own = np.where(hit, hr * w + hc, -1)
-    return lin[lin != own[beam]], marks
+    return _ray_samples(ox, oy, c, s, k0.astype(np.int64), counts, own, step, w, r0, r1, c0, c1,
+                        total), marks
 
 
 @dataclass
