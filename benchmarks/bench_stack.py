@@ -5,14 +5,28 @@
    stepping between cycles), while navigating to a goal on the institute floor with the laser.
    Reported: median and 95th percentile, over several runs; the budget at 20 Hz is 50 ms.
 2. Speed-up: a whole scenario (stack + simulator, headless, stepped clock) -- simulated seconds per
-   wall second, median over several runs.
+   wall second, and per CPU second of this process (what the code costs, whatever else the
+   machine runs), median over several runs. The first trial of a process also pays one-off
+   start-up (map, numba cache loads, the planner's tables); ``--warmup`` runs one trial first.
 
-Run: ``python3 benchmarks/bench_stack.py [--runs N] [--scenario FILE]``.
+Run: ``python3 benchmarks/bench_stack.py [--runs N] [--scenario FILE] [--warmup]``.
+
+Measured on the 2-core development machine, door challenge, lattice + rpp, laser, ``--warmup``,
+each figure the median of 3 runs; the machine was shared with other jobs (load average from
+``uptime`` in brackets), so the CPU-second figure is the steadier one. Two passes, alternating:
+
+- before (fe28b86): cycle median 1.89 / 1.66 ms; 9.7x / 11.0x wall; 19.4x / 20.3x per CPU second
+  (load 8.9 / 8.0)
+- after (fix-simspeed): cycle median 1.04 / 1.07 ms; 27.6x / 14.1x wall; 29.1x / 28.3x per CPU
+  second (load 8.7 / 7.4)
+
+The scenario results (outcome, final errors, path length, duration) are the same before and after.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -60,7 +74,9 @@ def main() -> int:
     ap.add_argument("--scenario", default=str(ROOT / "maps/scenarios/thesis_6_2_1_2_door_challenge.yaml"))
     ap.add_argument("--planner", default="lattice")
     ap.add_argument("--controller", default="rpp")
+    ap.add_argument("--warmup", action="store_true", help="run one untimed trial first (start-up costs)")
     args = ap.parse_args()
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     path = Path(args.scenario)
     cycle_runs = [cycle_times(path, args.cycles, args.planner, args.controller, seed)
                   for seed in range(args.runs)]
@@ -71,13 +87,20 @@ def main() -> int:
           f"p95 {np.percentile(all_t, 95):.2f} ms, max {all_t.max():.1f} ms over {len(all_t)} cycles; "
           f"budget at 20 Hz: 50 ms")
     sc = load_scenario(path)
-    speedups, outcomes = [], []
+    if args.warmup:
+        run_trial(sc, planner=args.planner, controller=args.controller, seed=args.runs)
+    speedups, cpu_speedups, outcomes = [], [], []
     for seed in range(args.runs):
+        cpu0 = time.process_time()
         rec = run_trial(sc, planner=args.planner, controller=args.controller, seed=seed)
+        cpu = time.process_time() - cpu0
         speedups.append(rec.result.duration_s / rec.result.wall_time_s)
+        cpu_speedups.append(rec.result.duration_s / cpu)
         outcomes.append(rec.result.outcome)
     print(f"scenario speed-up ({path.stem}): median {statistics.median(speedups):.1f}x real time "
-          f"(runs: {', '.join(f'{s:.1f}x' for s in speedups)}; outcomes {outcomes})")
+          f"(runs: {', '.join(f'{s:.1f}x' for s in speedups)}; outcomes {outcomes}); per CPU second: "
+          f"median {statistics.median(cpu_speedups):.1f}x "
+          f"(runs: {', '.join(f'{s:.1f}x' for s in cpu_speedups)})")
     return 0
 
 
