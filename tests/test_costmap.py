@@ -318,3 +318,20 @@ def test_the_door_stays_open_under_noise_and_a_pose_error():
     xs = np.arange(4.075, 4.95, 0.05)
     for y in (2.475, 2.525, 2.575):
         assert all(cm.cost_at(x, y) < LETHAL for x in xs), y
+
+
+def test_inflation_distances_equal_scipy_distance_transform() -> None:
+    """The compiled capped squared distances are scipy's EDT squared and rounded, capped: exact."""
+    from scipy import ndimage
+
+    from robot.nav.costmap import capped_sq_distance
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        sources = rng.random((int(rng.integers(1, 120)), int(rng.integers(1, 120)))) < rng.choice(
+            [0.001, 0.01, 0.1, 0.6, 1.0])
+        if not sources.any():
+            continue
+        cap = int(rng.integers(1, 300))
+        want = np.rint(np.minimum(ndimage.distance_transform_edt(~sources) ** 2, cap)).astype(np.int64)
+        assert np.array_equal(capped_sq_distance(sources, cap), want)
