@@ -322,8 +322,6 @@ def test_the_door_stays_open_under_noise_and_a_pose_error():
 
 def test_inflation_distances_equal_scipy_distance_transform() -> None:
     """The compiled capped squared distances are scipy's EDT squared and rounded, capped: exact."""
-    from scipy import ndimage
-
     from robot.nav.costmap import capped_sq_distance
 
     rng = np.random.default_rng(11)
