@@ -115,15 +115,27 @@ def _gap(px: float, py: float, x: float, y: float, c: float, s: float,
 
 @njit(cache=True, nogil=True)
 def _zone_hits(p: np.ndarray, poses: np.ndarray, cos: np.ndarray, sin: np.ndarray, boxes: np.ndarray,
-               margin: float, approaching_only: bool, travel: np.ndarray,
-               slope: float) -> np.ndarray:  # pragma: no cover
+               margin: float, approaching_only: bool, travel: np.ndarray, slope: float,
+               reach: float) -> np.ndarray:  # pragma: no cover
     """Per point: does the footprint grown by ``margin`` cover it at any of ``poses`` (the tests of
-    ``CollisionMonitor.points_in_zone``, compiled, stopping at a point's first covering pose)."""
+    ``CollisionMonitor.points_in_zone``, compiled). Points farther than ``reach`` from every pose
+    are out without the box test (first a bounding box of the poses, then the distances); a point
+    stops at its first covering pose."""
     out = np.zeros(p.shape[0], dtype=np.bool_)
+    x0, x1 = poses[:, 0].min() - reach, poses[:, 0].max() + reach
+    y0, y1 = poses[:, 1].min() - reach, poses[:, 1].max() + reach
     for i in range(p.shape[0]):
-        gap_now = _gap(p[i, 0], p[i, 1], 0.0, 0.0, 1.0, 0.0, boxes) if approaching_only else 0.0
+        px, py = p[i, 0], p[i, 1]
+        if not (x0 <= px <= x1 and y0 <= py <= y1):
+            continue
+        d = math.inf
         for k in range(poses.shape[0]):
-            gap = _gap(p[i, 0], p[i, 1], poses[k, 0], poses[k, 1], cos[k], sin[k], boxes)
+            d = min(d, math.hypot(px - poses[k, 0], py - poses[k, 1]))
+        if not d <= reach:
+            continue
+        gap_now = _gap(px, py, 0.0, 0.0, 1.0, 0.0, boxes) if approaching_only else 0.0
+        for k in range(poses.shape[0]):
+            gap = _gap(px, py, poses[k, 0], poses[k, 1], cos[k], sin[k], boxes)
             hit = gap <= margin
             if approaching_only:
                 hit = hit and (gap_now > margin or gap < gap_now - slope * travel[k] - 1e-9)
@@ -181,24 +193,12 @@ class CollisionMonitor:
         if len(points) == 0:
             return np.zeros(0, dtype=bool)
         poses = self._sweep_poses(v, w, t0, t1)
-        # Cheap pre-filter: only points near the swept path can be inside.
+        # Cheap pre-filter: only points within ``reach`` of a swept pose can be inside.
         reach = self._rim + margin + self.config.sweep_step_m
-        # a bounding box of the swept poses grown by ``reach`` drops most points first (a superset
-        # of the exact test's, which then runs on the few left: the same points pass)
-        px, py = points[:, 0], points[:, 1]
-        cand = np.flatnonzero((px >= poses[:, 0].min() - reach) & (px <= poses[:, 0].max() + reach)
-                              & (py >= poses[:, 1].min() - reach) & (py <= poses[:, 1].max() + reach))
-        d = np.hypot(points[cand, None, 0] - poses[None, :, 0],
-                     points[cand, None, 1] - poses[None, :, 1]).min(axis=1, initial=np.inf)
-        near = cand[d <= reach]
-        inside = np.zeros(len(points), dtype=bool)
-        if len(near) == 0:
-            return inside
-        p = np.ascontiguousarray(points[near])
         travel = np.hypot(poses[:, 0], poses[:, 1]) + np.abs(poses[:, 2]) * self._rim
-        inside[near] = _zone_hits(p, np.ascontiguousarray(poses), np.cos(poses[:, 2]), np.sin(poses[:, 2]),
-                                  self._boxes, margin, approaching_only, travel, APPROACH_SLOPE)
-        return inside
+        return _zone_hits(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(poses),
+                          np.cos(poses[:, 2]), np.sin(poses[:, 2]), self._boxes, margin, approaching_only,
+                          travel, APPROACH_SLOPE, reach)
 
     # --- the check -----------------------------------------------------------------------
     def limit(self, v: float, w: float, scan: LaserScan | Sequence[LaserScan] | None, now: float) -> Limit:
