@@ -13,14 +13,17 @@ Run: ``python3 benchmarks/bench_stack.py [--runs N] [--scenario FILE] [--warmup]
 
 Measured on the 2-core development machine, door challenge, lattice + rpp, laser, ``--warmup``,
 each figure the median of 3 runs; the machine was shared with other jobs (load average from
-``uptime`` in brackets), so the CPU-second figure is the steadier one. Two passes, alternating:
+``uptime`` in brackets), so the CPU-second figure is the steadier one. Before and after run
+alternately:
 
-- before (fe28b86): cycle median 1.89 / 1.66 ms; 9.7x / 11.0x wall; 19.4x / 20.3x per CPU second
-  (load 8.9 / 8.0)
-- after (fix-simspeed): cycle median 1.04 / 1.07 ms; 27.6x / 14.1x wall; 29.1x / 28.3x per CPU
-  second (load 8.7 / 7.4)
+- before (fe28b86): cycle median 1.72 ms; 12.6x wall; 20.0x per CPU second (load 5.3)
+- after (fix-simspeed): cycle median 0.98 ms; 19.9x wall; 30.0x per CPU second (load 5.1)
 
-The scenario results (outcome, final errors, path length, duration) are the same before and after.
+(Two earlier passes, under load 7.4 to 8.9, gave 19.4x / 20.3x before and 29.1x / 28.3x after per
+CPU second.) The scenario results (outcome, final errors, path length, duration) are the same.
+Where the CPU goes now, per 50 ms control cycle (about 1.7 ms in all): the controller 0.36 ms,
+AMCL 0.33 ms, the simulated laser 0.30 ms, the rest of the simulator 0.17 ms, the costmap update
+0.15 ms, the collision monitor 0.13 ms.
 """
 
 from __future__ import annotations
