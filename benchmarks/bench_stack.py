@@ -5,14 +5,31 @@
    stepping between cycles), while navigating to a goal on the institute floor with the laser.
    Reported: median and 95th percentile, over several runs; the budget at 20 Hz is 50 ms.
 2. Speed-up: a whole scenario (stack + simulator, headless, stepped clock) -- simulated seconds per
-   wall second, median over several runs.
+   wall second, and per CPU second of this process (what the code costs, whatever else the
+   machine runs), median over several runs. The first trial of a process also pays one-off
+   start-up (map, numba cache loads, the planner's tables); ``--warmup`` runs one trial first.
 
-Run: ``python3 benchmarks/bench_stack.py [--runs N] [--scenario FILE]``.
+Run: ``python3 benchmarks/bench_stack.py [--runs N] [--scenario FILE] [--warmup]``.
+
+Measured on the 2-core development machine, door challenge, lattice + rpp, laser, ``--warmup``,
+each figure the median of 3 runs; the machine was shared with other jobs (load average from
+``uptime`` in brackets), so the CPU-second figure is the steadier one. Before and after run
+alternately:
+
+- before (fe28b86): cycle median 1.72 ms; 12.6x wall; 20.0x per CPU second (load 5.3)
+- after (fix-simspeed): cycle median 0.98 ms; 19.9x wall; 30.0x per CPU second (load 5.1)
+
+(Two earlier passes, under load 7.4 to 8.9, gave 19.4x / 20.3x before and 29.1x / 28.3x after per
+CPU second.) The scenario results (outcome, final errors, path length, duration) are the same.
+Where the CPU goes now, per 50 ms control cycle (about 1.7 ms in all): the controller 0.36 ms,
+AMCL 0.33 ms, the simulated laser 0.30 ms, the rest of the simulator 0.17 ms, the costmap update
+0.15 ms, the collision monitor 0.13 ms.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -60,7 +77,9 @@ def main() -> int:
     ap.add_argument("--scenario", default=str(ROOT / "maps/scenarios/thesis_6_2_1_2_door_challenge.yaml"))
     ap.add_argument("--planner", default="lattice")
     ap.add_argument("--controller", default="rpp")
+    ap.add_argument("--warmup", action="store_true", help="run one untimed trial first (start-up costs)")
     args = ap.parse_args()
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     path = Path(args.scenario)
     cycle_runs = [cycle_times(path, args.cycles, args.planner, args.controller, seed)
                   for seed in range(args.runs)]
@@ -71,13 +90,20 @@ def main() -> int:
           f"p95 {np.percentile(all_t, 95):.2f} ms, max {all_t.max():.1f} ms over {len(all_t)} cycles; "
           f"budget at 20 Hz: 50 ms")
     sc = load_scenario(path)
-    speedups, outcomes = [], []
+    if args.warmup:
+        run_trial(sc, planner=args.planner, controller=args.controller, seed=args.runs)
+    speedups, cpu_speedups, outcomes = [], [], []
     for seed in range(args.runs):
+        cpu0 = time.process_time()
         rec = run_trial(sc, planner=args.planner, controller=args.controller, seed=seed)
+        cpu = time.process_time() - cpu0
         speedups.append(rec.result.duration_s / rec.result.wall_time_s)
+        cpu_speedups.append(rec.result.duration_s / cpu)
         outcomes.append(rec.result.outcome)
     print(f"scenario speed-up ({path.stem}): median {statistics.median(speedups):.1f}x real time "
-          f"(runs: {', '.join(f'{s:.1f}x' for s in speedups)}; outcomes {outcomes})")
+          f"(runs: {', '.join(f'{s:.1f}x' for s in speedups)}; outcomes {outcomes}); per CPU second: "
+          f"median {statistics.median(cpu_speedups):.1f}x "
+          f"(runs: {', '.join(f'{s:.1f}x' for s in cpu_speedups)})")
     return 0
 
 

@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from robot.footprint import footprint_outline
@@ -104,6 +105,64 @@ def inflation_cost(distance_m: np.ndarray, inscribed_m: float, radius_m: float, 
     return np.clip(cost, 0, LETHAL).astype(np.uint8)
 
 
+@njit(cache=True, nogil=True)
+def capped_sq_distance(sources: np.ndarray, cap: int) -> np.ndarray:  # pragma: no cover
+    """``min(d2, cap)`` per cell, d2 the squared distance (in cells, an integer) to the nearest source.
+
+    Exact in integers, like ``distance_transform_edt(~sources) ** 2`` rounded: per column the row
+    distance to the nearest source (only within reach of the cap), then per row the lower
+    envelope of those parabolas (Felzenszwalb-Huttenlocher). Cheaper than scipy's full feature
+    transform, and only what the inflation's look-up table needs.
+    """
+    h, w = sources.shape
+    reach = 0
+    while reach * reach < cap:
+        reach += 1
+    far = reach + 1
+    up = np.empty((h, w), np.int64)
+    for c in range(w):
+        last = -(10**9)
+        for r in range(h):
+            if sources[r, c]:
+                last = r
+            up[r, c] = min(r - last, far)
+        last = 10**9
+        for r in range(h - 1, -1, -1):
+            if sources[r, c]:
+                last = r
+            up[r, c] = min(up[r, c], last - r)
+    out = np.full((h, w), cap, np.int64)
+    v = np.empty(w, np.int64)
+    z = np.empty(w + 1)
+    for r in range(h):
+        row = up[r]
+        k = -1
+        for q in range(w):
+            if row[q] >= far:
+                continue
+            fq = row[q] * row[q] + q * q
+            while k >= 0:
+                u = v[k]
+                sq = (fq - (row[u] * row[u] + u * u)) / (2.0 * (q - u))
+                if sq <= z[k]:
+                    k -= 1
+                else:
+                    break
+            k += 1
+            v[k] = q
+            z[k] = -math.inf if k == 0 else sq
+            z[k + 1] = math.inf
+        if k < 0:
+            continue
+        j = 0
+        for c in range(w):
+            while z[j + 1] < c:
+                j += 1
+            q = v[j]
+            out[r, c] = min(row[q] * row[q] + (c - q) * (c - q), cap)
+    return out
+
+
 def combine_with_unknown(base: np.ndarray, inflated: np.ndarray) -> np.ndarray:
     """max(base, inflated), except unknown cells stay unknown unless inflated to inscribed or more."""
     out = np.maximum(base, inflated)
@@ -119,6 +178,26 @@ def zone_mask(grid: OccupancyGrid, zones: list[Zone], kind: str = "keepout") -> 
         if z.kind == kind:
             probe.fill_polygon(z.polygon, 1)
     return probe.data == 1
+
+
+@njit(cache=True, nogil=True)
+def _ray_samples(ox: float, oy: float, c: np.ndarray, s: np.ndarray, k0: np.ndarray, counts: np.ndarray,
+                 own: np.ndarray, step: float, w: int, r0: int, r1: int, c0: int, c1: int,
+                 total: int) -> np.ndarray:  # pragma: no cover
+    """Flat cells of each beam's samples ``k0 .. k0 + count - 1`` (times ``step`` cells along it),
+    clipped to the box, without the beam's own return cell; beam by beam, in order."""
+    out = np.empty(total, np.int64)
+    n = 0
+    for b in range(c.size):
+        for k in range(k0[b], k0[b] + counts[b]):
+            t = k * step
+            col = min(max(math.floor(ox + t * c[b]), c0), c1 - 1)
+            row = min(max(math.floor(oy + t * s[b]), r0), r1 - 1)
+            lin = row * w + col
+            if lin != own[b]:
+                out[n] = lin
+                n += 1
+    return out[:n]
 
 
 def _slab(o: float, d: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
@@ -179,19 +258,12 @@ def beam_cells(grid: OccupancyGrid, scan: LaserScan, sensor_pose_map: Pose2D, co
     total = int(counts.sum())
     if total == 0:
         return np.zeros(0, dtype=np.int64), marks
-    beam = np.repeat(np.arange(len(r)), counts)
-    first = np.cumsum(counts) - counts
-    t = (np.arange(total) - np.repeat(first - k0.astype(np.int64), counts)) * step
-    col = np.floor(ox + t * c[beam]).astype(np.int64)
-    row = np.floor(oy + t * s[beam]).astype(np.int64)
-    np.clip(col, c0, c1 - 1, out=col)
-    np.clip(row, r0, r1 - 1, out=row)
-    lin = row * w + col
     # A beam never clears its own return's cell.
     hc = np.floor(ox + np.where(hit, r, 0.0) / res * c).astype(np.int64)
     hr = np.floor(oy + np.where(hit, r, 0.0) / res * s).astype(np.int64)
     own = np.where(hit, hr * w + hc, -1)
-    return lin[lin != own[beam]], marks
+    return _ray_samples(ox, oy, c, s, k0.astype(np.int64), counts, own, step, w, r0, r1, c0, c1,
+                        total), marks
 
 
 @dataclass
@@ -455,9 +527,7 @@ class Costmap:
             return np.zeros(sources.shape, dtype=np.uint8)
         # Distances between cell centres are sqrt(integer) cells: look the cost up by the squared
         # distance (exact, as Nav2 caches it), beyond the inflation radius everything is 0.
-        d2 = ndimage.distance_transform_edt(~sources, return_distances=True) ** 2
-        np.minimum(d2, self._lut.size - 1, out=d2)
-        return self._lut[np.rint(d2).astype(np.intp)]
+        return self._lut[capped_sq_distance(np.ascontiguousarray(sources), self._lut.size - 1)]
 
     def _build_static_cost(self) -> np.ndarray:
         lethal = self._static_lethal | (self._keepout if self.config.inflate_keepout else False)

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
 from robot.footprint import footprint_outline, sample_footprint_points
 from robot.geometry import Pose2D
@@ -124,6 +123,67 @@ def _clearance(poses: np.ndarray, pts: np.ndarray, offsets: np.ndarray, centres:
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _capped_field(lethal: np.ndarray, res: float, cap: float) -> np.ndarray:  # pragma: no cover
+    """``min(edt(~lethal, sampling=res) - res / 2, cap)``, computed only where it is below the cap.
+
+    Two passes: the row distance to the nearest lethal cell of each column (within reach of the
+    cap), then along each row the nearest of those (lower envelope of parabolas, exact in cells),
+    whose distance is scipy's own expression ``sqrt((dr*res)**2 + (dc*res)**2)``: the values equal
+    scipy's but where cells at the same integer distance tie (either may then be a last bit
+    larger). A local crop costs a fraction of scipy's full feature transform.
+    """
+    h, w = lethal.shape
+    reach = math.ceil(cap / res + 0.5) + 1
+    far = reach + 1
+    up = np.empty((h, w), np.int64)  # |dr| to the nearest lethal cell in the column, capped at far
+    for c in range(w):
+        last = -(10**9)
+        for r in range(h):
+            if lethal[r, c]:
+                last = r
+            up[r, c] = min(r - last, far)
+        last = 10**9
+        for r in range(h - 1, -1, -1):
+            if lethal[r, c]:
+                last = r
+            up[r, c] = min(up[r, c], last - r)
+    out = np.full((h, w), cap)
+    v = np.empty(w, np.int64)  # lower envelope of the columns' parabolas (Felzenszwalb-Huttenlocher)
+    z = np.empty(w + 1)
+    for r in range(h):
+        row = up[r]
+        k = -1
+        for q in range(w):
+            if row[q] >= far:  # nothing within reach in this column
+                continue
+            fq = row[q] * row[q] + q * q
+            while k >= 0:
+                u = v[k]
+                sq = (fq - (row[u] * row[u] + u * u)) / (2.0 * (q - u))
+                if sq <= z[k]:
+                    k -= 1
+                else:
+                    break
+            k += 1
+            v[k] = q
+            z[k] = -math.inf if k == 0 else sq
+            z[k + 1] = math.inf
+        if k < 0:
+            continue
+        j = 0
+        for c in range(w):
+            while z[j + 1] < c:
+                j += 1
+            q = v[j]
+            if abs(c - q) > reach:
+                continue
+            dr = row[q] * res
+            dc = (q - c) * res
+            out[r, c] = min(math.sqrt(dr * dr + dc * dc) - 0.5 * res, cap)
+    return out
+
+
 @dataclass
 class LocalField:
     """A clearance field (metres, capped) on a crop of the grid; see ``ObstacleField.local``."""
@@ -202,11 +262,7 @@ class ObstacleField:
         if c0 >= c1 or r0 >= r1:
             return LocalField(np.full((1, 1), CLEARANCE_CAP_M), res, -(10**9), -(10**9), o)
         crop = self.lethal[r0:r1, c0:c1]
-        if not crop.any():
-            field = np.full(crop.shape, CLEARANCE_CAP_M)
-        else:
-            field = distance_transform_edt(~crop, sampling=res) - 0.5 * res
-            np.minimum(field, CLEARANCE_CAP_M, out=field)
+        field = _capped_field(np.ascontiguousarray(crop), res, CLEARANCE_CAP_M)
         return LocalField(np.ascontiguousarray(field, dtype=float), res, c0, r0, o)
 
     def footprint_collides(self, pose: Pose2D, params: RobotParams, spacing_m: float | None = None) -> bool:
