@@ -2,20 +2,22 @@
 loop's timing jitter with and without that load.
 
     python3 benchmarks/bench_api.py [--runs 3] [--seconds 10] [--rate 200] [--concurrency 8]
-                                    [--backend direct|can|auto] [--sim-speed 1]
+                                    [--backend direct|can|auto] [--sim-speed 1] [--hog N]
 
 Starts ``forklift serve`` as its own process (real uvicorn, real robot process, SQLite in a temp
 dir, the 3-D view on), drives the robot back and forth between two stations with a mission, then
 per run: measures the state arrival timing idle, then fires a fixed-rate mix of requests (robot
 state, full state with scan/paths, missions list, runs list, health) from ``--concurrency``
 workers and measures every request's latency and the arrival timing under load. Prints each
-run and the medians over the runs.
+run and the medians over the runs, overall and per path (``GET /api/robot/state`` is the one the
+console polls). ``--hog N`` keeps N extra processes spinning on the CPU meanwhile (a loaded host).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import multiprocessing as mp
 import os
 import random
 import socket
@@ -99,11 +101,21 @@ def keep_moving(client: httpx.Client) -> None:
         )
 
 
-async def load(base: str, seconds: float, rate: float, concurrency: int) -> tuple[list[float], int, int]:
-    """Open-loop schedule at ``rate`` req/s shared by ``concurrency`` workers; returns latencies (s)."""
+def hog(stop_at: float) -> None:
+    """Spin on one core until ``stop_at`` (time.time()): a CPU hog that competes with the station."""
+    x = 0
+    while time.time() < stop_at:
+        x += 1
+
+
+async def load(
+    base: str, seconds: float, rate: float, concurrency: int
+) -> tuple[list[tuple[str, float]], int, int]:
+    """Open-loop schedule at ``rate`` req/s shared by ``concurrency`` workers; returns (path,
+    latency in s) per request."""
     paths = [p for p, _ in MIX]
     weights = [w for _, w in MIX]
-    latencies: list[float] = []
+    latencies: list[tuple[str, float]] = []
     errors = 0
     sent = 0
     start = time.perf_counter()
@@ -131,7 +143,7 @@ async def load(base: str, seconds: float, rate: float, concurrency: int) -> tupl
                         errors += 1
                 except httpx.HTTPError:
                     errors += 1
-                latencies.append(time.perf_counter() - t0)
+                latencies.append((path, time.perf_counter() - t0))
                 sent += 1
                 k += 1
 
@@ -164,6 +176,7 @@ def main() -> int:
     ap.add_argument("--concurrency", type=int, default=8)
     ap.add_argument("--backend", default="auto", help="auto (CANopen) | direct | can")
     ap.add_argument("--sim-speed", type=float, default=1.0)
+    ap.add_argument("--hog", type=int, default=0, help="extra busy processes during the whole run")
     args = ap.parse_args()
 
     port, vport = free_port(), free_port()
@@ -171,11 +184,17 @@ def main() -> int:
         proc = start_server(port, vport, data, args.backend, args.sim_speed)
         base = f"http://127.0.0.1:{port}"
         client = httpx.Client(base_url=base, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=10.0)
+        hogs: list[mp.Process] = []
         try:
             wait_ready(client)
+            until = time.time() + 3.0 + args.runs * (2 * args.seconds + 5.0)
+            hogs = [mp.Process(target=hog, args=(until,), daemon=True) for _ in range(args.hog)]
+            for h in hogs:
+                h.start()
             keep_moving(client)
             time.sleep(3.0)
             rows = []
+            all_lat = []
             for run in range(args.runs):
                 keep_moving(client)
                 time.sleep(args.seconds)
@@ -185,16 +204,21 @@ def main() -> int:
                 t0 = time.perf_counter()
                 lat, sent, errors = asyncio.run(load(base, args.seconds, args.rate, args.concurrency))
                 elapsed = time.perf_counter() - t0
+                all_lat.append(lat)
                 timing = client.get(f"/api/robot/timing?window_s={args.seconds}").json()
                 busy = jitter(timing)
                 f1 = timing["view3d_frames"]
-                a = np.asarray(lat) * 1e3
+                a = np.asarray([t for _, t in lat]) * 1e3
+                st = np.asarray([t for p, t in lat if p == "/api/robot/state"]) * 1e3
                 row = {
                     "rate": sent / elapsed,
                     "errors": errors,
                     "p50": float(np.percentile(a, 50)),
                     "p99": float(np.percentile(a, 99)),
                     "max": float(a.max()),
+                    "state_p50": float(np.percentile(st, 50)),
+                    "state_p99": float(np.percentile(st, 99)),
+                    "state_max": float(st.max()),
                     "view_hz": (f1 - f0) / elapsed if f0 is not None else float("nan"),
                     "period": busy["expected_ms"],
                 }
@@ -203,7 +227,8 @@ def main() -> int:
                 rows.append(row)
                 print(
                     f"run {run + 1}: {row['rate']:.0f} req/s ({errors} errors), latency p50 {row['p50']:.1f} "
-                    f"p99 {row['p99']:.1f} max {row['max']:.1f} ms | loop cycle std idle "
+                    f"p99 {row['p99']:.1f} max {row['max']:.1f} ms (state p99 {row['state_p99']:.1f}) | "
+                    f"loop cycle std idle "
                     f"{row['idle_loop_std']:.1f} / load {row['load_loop_std']:.1f} ms, max "
                     f"{row['idle_loop_max']:.1f} / {row['load_loop_max']:.1f} ms | 3-D view "
                     f"{row['view_hz']:.1f} Hz",
@@ -212,12 +237,22 @@ def main() -> int:
             med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
             print(
                 f"\nmedian of {args.runs} runs of {args.seconds:.0f} s ({args.concurrency} workers, target "
-                f"{args.rate:.0f} req/s, backend {args.backend}, sim speed {args.sim_speed}):"
+                f"{args.rate:.0f} req/s, backend {args.backend}, sim speed {args.sim_speed}, "
+                f"{args.hog} CPU hogs, load average {os.getloadavg()[0]:.1f}):"
             )
             print(
                 f"  API latency: p50 {med['p50']:.1f} ms, p99 {med['p99']:.1f} ms, max {med['max']:.1f} ms "
                 f"at {med['rate']:.0f} req/s"
             )
+            print(
+                f"  GET /api/robot/state: p50 {med['state_p50']:.1f} ms, p99 {med['state_p99']:.1f} ms, "
+                f"max {med['state_max']:.1f} ms"
+            )
+            for path, _ in MIX:
+                a = np.asarray([t for r in all_lat for p, t in r if p == path]) * 1e3
+                if len(a):
+                    print(f"    {path:<28} n {len(a):5d}  p50 {np.percentile(a, 50):5.1f}  "
+                          f"p99 {np.percentile(a, 99):6.1f}  max {a.max():6.1f} ms")
             for label, key in (
                 ("control loop cycle (state stamps)", "loop"),
                 ("state arrival at the server", "arr"),
@@ -230,6 +265,8 @@ def main() -> int:
                 )
             print(f"  3-D view update rate under load: {med['view_hz']:.1f} Hz")
         finally:
+            for h in hogs:
+                h.terminate()
             client.close()
             proc.terminate()
             proc.wait(30)

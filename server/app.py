@@ -234,7 +234,7 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
                 if changed is None or changed:
                     missions = await asyncio.to_thread(_missions, changed)
                     await websocket.send_json({"type": "missions", "missions": missions})
-                await websocket.send_json({"type": "state", "state": station.state_dict(full=full)})
+                await websocket.send_text(f'{{"type":"state","state":{station.state_json(full=full)}}}')
                 await asyncio.sleep(WS_PERIOD_S)
         except (WebSocketDisconnect, RuntimeError):
             pass

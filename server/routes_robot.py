@@ -64,11 +64,15 @@ async def health(*, station: StationDep, response: Response) -> dict:
     }
 
 
-@router.get("/robot/state", tags=["robot"])
-async def robot_state(*, full: bool = False, station: StationDep, _: Viewer) -> dict:
+@router.get("/robot/state", tags=["robot"], response_class=Response,
+            responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}}})
+async def robot_state(*, full: bool = False, station: StationDep, _: Viewer) -> Response:
     """Pose and covariance, localization, velocity, drives, navigation, mission, errors, e-stop;
-    ``sim_truth`` in simulation; with ``full=true`` also scan, paths and particles."""
-    return station.state_dict(full=full)
+    ``sim_truth`` in simulation; with ``full=true`` also scan, paths and particles.
+
+    Serialised by the station (arrays once per snapshot), not by FastAPI's encoder, which walks
+    every number of a full state in Python: the console polls this at 10 Hz per client."""
+    return Response(station.state_json(full=full), media_type="application/json")
 
 
 @router.post("/robot/initial-pose", tags=["robot"])

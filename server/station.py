@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import json
 import logging
 import math
 import threading
@@ -34,6 +35,8 @@ from server.supervisor import DEFAULT_TARGET, RobotSupervisor, RobotUnavailable
 
 log = logging.getLogger("forklift.station")
 NAV_ACTIVE = ("planning", "following", "recovering", "paused")  # a global path is shown only in these
+# as Starlette's JSONResponse: compact, UTF-8, NaN refused (JSON has none)
+JSON_OPTIONS: dict[str, Any] = {"ensure_ascii": False, "allow_nan": False, "separators": (",", ":")}
 ROBOT_MAP_KEY = "robot_map_yaml"  # the map file the robot last said it runs on (its start fallback)
 
 
@@ -123,7 +126,7 @@ class Station:
         self.estop_latched = False  # pressed and not reset: re-applied to a restarted robot process
         self.view3d = None
         self._started = False
-        self._arrays_cache: tuple[RobotState, dict[str, Any]] | None = None
+        self._arrays_cache: tuple[RobotState, dict[str, Any], str] | None = None
         self._lock = threading.Lock()
 
     def _ensure_map(self) -> None:
@@ -211,7 +214,41 @@ class Station:
         A snapshot that does not describe the present (its process died, the restarted one has
         not reported yet, or the live one has been silent for STATE_STALE_S) is still shown, as
         the last thing known, but marked ``stale`` with its age and ``available: false``.
+        With ``full`` also the snapshot's arrays (scan, paths, particles).
         """
+        d, s = self._state_base()
+        if full and s is not None:
+            d.update(self._arrays(s)[0])
+        return d
+
+    def state_json(self, full: bool = False) -> str:
+        """``state_dict`` as JSON text, for the API and the WebSocket. The arrays are serialised once
+        per snapshot however many clients ask (they are most of a full state's bytes and of its
+        encoding time); the small rest (ages, mission, errors) per call."""
+        d, s = self._state_base()
+        text = json.dumps(d, **JSON_OPTIONS)
+        if full and s is not None:
+            arrays = self._arrays(s)[1]
+            text = f"{text[:-1]},{arrays[1:]}" if len(arrays) > 2 else text
+        return text
+
+    def _arrays(self, s: RobotState) -> tuple[dict[str, Any], str]:
+        """The arrays of snapshot ``s`` as lists and as JSON text, built once per snapshot."""
+        cached = self._arrays_cache
+        if cached is None or cached[0] is not s:
+            arrays = {
+                "scan_points": _arr(s.scan_points),
+                # a finished navigation's path is history, not a plan: shown only while navigating
+                "global_path": _arr(s.global_path) if s.nav_state in NAV_ACTIVE else None,
+                "local_path": _arr(s.local_path),
+                "particles": _arr(s.particles),
+            }
+            cached = (s, arrays, json.dumps(arrays, **JSON_OPTIONS))
+            self._arrays_cache = cached
+        return cached[1], cached[2]
+
+    def _state_base(self) -> tuple[dict[str, Any], RobotState | None]:
+        """The state without the arrays, and the snapshot it was built from (None: none yet)."""
         s: RobotState | None = self.supervisor.latest()
         sup = self.supervisor
         stale = sup.latest_is_stale()
@@ -239,7 +276,7 @@ class Station:
                 "errors": errors,
                 "acknowledged_errors": acked,
                 "battery_state": {"battery_charge": None, "charging": False},
-            }
+            }, None
         errors, acked = self.errors.annotate(
             "robot", [{"code": e.code, "message": e.message, "level": e.level} for e in s.errors]
         )
@@ -262,7 +299,9 @@ class Station:
             "drives_ok": bool(s.drives_ok),
             "homed": bool(s.homed),
             "estop": bool(s.estop),
-            "navigation": {"state": s.nav_state, "reason": s.nav_reason, "goal": _pose(s.goal)},
+            # warming_up: the (re)started robot still prepares its navigator; a goal waits for it
+            "navigation": {"state": s.nav_state, "reason": s.nav_reason, "goal": _pose(s.goal),
+                           "warming_up": bool(getattr(s, "warming_up", False))},
             "mission": mission,
             "queue_held": self.missions.hold_reason or None,
             "queue_resume_required": self.missions.resume_required,
@@ -299,19 +338,7 @@ class Station:
         d["acknowledged_errors"] += server_acked
         if s.sim_truth is not None:
             d["sim_truth"] = _pose(s.sim_truth)
-        if full:
-            cached = self._arrays_cache
-            if cached is None or cached[0] is not s:  # once per snapshot, however many clients ask
-                arrays = {
-                    "scan_points": _arr(s.scan_points),
-                    # a finished navigation's path is history, not a plan: shown only while navigating
-                    "global_path": _arr(s.global_path) if s.nav_state in NAV_ACTIVE else None,
-                    "local_path": _arr(s.local_path),
-                    "particles": _arr(s.particles),
-                }
-                self._arrays_cache = cached = (s, arrays)
-            d.update(cached[1])
-        return d
+        return d, s
 
     def stations(self) -> dict[str, Pose2D]:
         active = self.maps.active()

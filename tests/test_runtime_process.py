@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import queue
+import threading
 import time
 
 import pytest
@@ -245,3 +246,55 @@ def test_pacer_keeps_the_speed_up_a_maximum():
     assert wall[0] == pytest.approx(0.5 + 1.0 + 99 * 0.005, abs=1e-9)
     assert meter.speedup == pytest.approx(10.0 / 2.0, rel=0.01)  # 10 s simulated in ~2 s
     assert Pacer(None).wait(0.05) is None  # as fast as possible: no sleeping at all
+
+
+def test_the_robot_reports_before_its_navigator_is_warm_and_a_goal_waits_for_it(room, monkeypatch):
+    """The served loop publishes states, takes commands and stands still while the navigator still
+    warms up (held here until released); a goal sent meanwhile is ``planning`` and waits, then
+    runs to the end once the warm-up is done."""
+    from robot.nav.navigator import Navigator
+
+    release = threading.Event()
+    warm_up = Navigator.warm_up
+
+    def held(self, pose):
+        release.wait(60.0)
+        warm_up(self, pose)
+
+    monkeypatch.setattr(Navigator, "warm_up", held)
+    goal = Pose2D(4.0, 2.6, 0.3)
+    cfg = RuntimeConfig(str(room), sim=True, backend="direct", sim_speed=20.0, seed=5,
+                        publish_particles=0, publish_scan_points=0)
+    commands, states = queue.Queue(), queue.Queue()
+    seen: dict[str, ri.RobotState] = {}
+    failures: list[BaseException] = []
+
+    def drive() -> None:  # the server's side, while the loop runs in this test's main thread
+        try:
+            seen["first"] = states.get(timeout=30.0)  # bounded: the warm-up is held much longer
+            commands.put(ri.NavigateTo(goal, 0.05, 0.035))
+            seen["waiting"] = wait_for(states, lambda s: s.nav_state == "planning", timeout=10.0)
+            time.sleep(0.5)  # 10 s of robot time
+            seen["still"] = latest(states)
+            release.set()
+            seen["end"] = wait_for(states, lambda s: s.nav_state in ("succeeded", "aborted", "canceled"),
+                                   timeout=120.0)
+        except BaseException as exc:
+            failures.append(exc)
+        finally:
+            release.set()
+            commands.put(Shutdown())
+
+    driver = threading.Thread(target=drive, daemon=True)
+    driver.start()
+    run_robot_process(cfg, commands, states)
+    driver.join(10.0)
+    if failures:
+        raise failures[0]
+    first, waiting, still, end = seen["first"], seen["waiting"], seen["still"], seen["end"]
+    assert first.warming_up and first.nav_state == "idle"
+    assert waiting.warming_up and "warm-up" in waiting.nav_reason and waiting.global_path is None
+    assert still.nav_state == "planning" and still.stamp > waiting.stamp + 1.0
+    assert still.sim_truth.distance_to(first.sim_truth) < 0.01  # it stood while it waited
+    assert end.nav_state == "succeeded", end.nav_reason
+    assert not end.warming_up and end.sim_truth.distance_to(goal) < 0.06

@@ -226,3 +226,34 @@ def test_death_reason_carries_the_last_fatal_error():
         )
     finally:
         sup.stop()
+
+
+def test_a_respawned_robot_reports_before_its_navigator_is_warm(tmp_path):
+    """The real robot process, with a navigator warm-up that takes a minute (a cold cache): the
+    first process and its replacement after a kill -9 each publish a current state (health ok,
+    not stale, the new pid) well before their warm-up ends, and say they are warming up."""
+    from slow_warmup_robot import SLOW_WARM_UP_S
+
+    s = Settings(data_dir=tmp_path / "data", map=make_map(tmp_path), viser_port=0, admin_token=ADMIN,
+                 sim_speed=1.0, backend="direct", restart_delay_s=0.2)
+    st = Station(s, robot_target="slow_warmup_robot:run_slow_warmup_robot")
+    api = SyncASGIClient(create_app(st, manage_station=False), ADMIN)
+    bound = SLOW_WARM_UP_S / 2  # a bounded wait, shorter than the warm-up: no timing claim
+
+    def current(pid_not=None):
+        if api.get("/api/health").json()["status"] != "ok":
+            return None
+        x = api.get("/api/robot/state").json()
+        return not x["stale"] and x["process"]["pid"] not in (None, pid_not) and x
+
+    st.start()
+    try:
+        first = wait_until(current, timeout=bound, what="first state")
+        assert first["navigation"]["warming_up"] is True
+        old_pid = first["process"]["pid"]
+        os.kill(old_pid, signal.SIGKILL)
+        again = wait_until(lambda: current(old_pid), timeout=bound, what="a respawned state")
+        assert again["navigation"]["warming_up"] is True and st.supervisor.restarts == 1
+    finally:
+        api.close()
+        st.stop()

@@ -127,3 +127,5 @@ class RobotState:
     localization_reason: str = ""
     sim_speedup_actual: float | None = None  # simulated s per wall s over the last seconds; None: hardware
     sim_speedup_max: float | None = None  # the requested speed-up (a maximum); None: as fast as possible
+    # the navigator still warms up (kernels, map) after a start: a navigation asked for waits for it
+    warming_up: bool = False

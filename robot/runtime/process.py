@@ -115,7 +115,8 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
     """Run the robot until ``Shutdown``; meant as a ``multiprocessing`` target (spawn)."""
     from robot.runtime.stack import RobotStack
 
-    stack = RobotStack(config)
+    # the navigator warms up after the first state (a restarted robot reports within seconds)
+    stack = RobotStack(config, warm_up_in_background=True)
     _install_fault_hooks(stack)
     period = config.control_period_s
     max_speed = config.sim_speed if config.sim else 1.0

@@ -15,6 +15,7 @@ solely to fill ``RobotState.sim_truth``; the control path below never sees the s
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -88,6 +89,32 @@ def _scale_factor(v: float, w: float, v2: float, w2: float) -> float:
     return min(max((v * v2 + w * w2) / n2, 0.0), 1.0)
 
 
+WARM_UP_JOIN_S = 5.0  # how long close() waits for a background warm-up still running
+
+
+class _WarmUp:
+    """``Navigator.warm_up`` in a daemon thread; ``error`` is why it failed ("" : it did not)."""
+
+    def __init__(self, navigator: Any, pose: Pose2D) -> None:
+        self.error = ""
+        self._thread = threading.Thread(target=self._run, args=(navigator, pose), name="nav-warm-up",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self, navigator: Any, pose: Pose2D) -> None:
+        try:
+            navigator.warm_up(pose)
+        except Exception as exc:  # reported by the stack; navigation then compiles on its first plan
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def join(self, timeout: float) -> None:
+        self._thread.join(timeout)
+
+
 @dataclass
 class _Teleop:
     v: float
@@ -100,10 +127,19 @@ class RobotStack:
 
     ``config``: what to build. ``drivetrain``/``scan_source``/``clock`` may be injected (hardware
     drivers, tests); in simulation they are built from the config when omitted.
+
+    ``warm_up_in_background``: compile the navigator's kernels and prepare its map in a thread
+    started once the drives are up, instead of before them. The robot process uses it so that a
+    (re)started robot reports, takes e-stops and teleop within seconds instead of after the warm-up
+    (most of a start: numba's typed containers and the map preparation are per process, a cold
+    cache compiles everything); a navigation requested meanwhile waits in state ``planning``
+    until the warm-up is done, and ``warming_up`` says so. Simulation only: there the drives'
+    heartbeat runs in simulated time; on hardware the warm-up stays before the drives start.
     """
 
     def __init__(self, config: RuntimeConfig, *, drivetrain: DriveTrain | None = None,
-                 scan_source: ScanSource | None = None, clock: Clock | None = None) -> None:
+                 scan_source: ScanSource | None = None, clock: Clock | None = None,
+                 warm_up_in_background: bool = False) -> None:
         self.config = config
         self.params = config.params
         self.errors: list[ri.RobotError] = []
@@ -114,7 +150,10 @@ class RobotStack:
         # Navigation first: its JIT warm-up must not run while the drives watch the heartbeat.
         self._synchronous_planning = config.fast if clock is None else isinstance(clock, SteppedClock)
         self._build_algorithms()
-        if self.navigator is not None:
+        background = warm_up_in_background and config.sim
+        self._warm_up: _WarmUp | None = None
+        self._pending_goal: ri.NavigateTo | None = None  # asked for during the warm-up
+        if self.navigator is not None and not background:
             self.navigator.warm_up(config.start_pose or self.bundle.station("start"))
         if config.sim and drivetrain is None:
             from robot.runtime.simbuild import build_simulation
@@ -155,6 +194,8 @@ class RobotStack:
             sxy, syaw = max(config.initial_sigma_xy, 1e-3), max(config.initial_sigma_yaw, 1e-3)
             cov = np.diag([sxy**2, sxy**2, syaw**2])
             self.handle(ri.SetInitialPose(est, cov))
+        if self.navigator is not None and background:  # drives homed: now the navigator's turn
+            self._warm_up = _WarmUp(self.navigator, config.start_pose or self.bundle.station("start"))
 
     # --- construction ------------------------------------------------------------------
     def _load_start_map(self, config: RuntimeConfig) -> MapBundle:
@@ -272,6 +313,8 @@ class RobotStack:
             if now <= self._teleop.deadline:
                 return self._teleop_command(now, fb)
             self._teleop = None
+        if self._pending_goal is not None and not self._start_pending_goal(fb):
+            return WheelCommand(0.0, fb.steering_angle_rad)  # stands until the navigator is warm
         if self.navigator is not None and self._navigating and not fb.ok:
             # a drive that lost the host or faulted stops itself; the navigation it served ends
             # here, so the mission fails with the reason instead of waiting on a robot that stands
@@ -287,6 +330,44 @@ class RobotStack:
             self._nav_state, self._nav_reason = out.state, out.reason
             return WheelCommand(out.wheel_speed, out.steering_rad)
         return WheelCommand(0.0, fb.steering_angle_rad)
+
+    @property
+    def warming_up(self) -> bool:
+        """The navigator's background warm-up still runs (navigation waits for it)."""
+        w = self._warm_up
+        if w is None:
+            return False
+        if w.running:
+            return True
+        self._warm_up = None
+        if w.error:  # the first plan then compiles by itself (slow, but it works)
+            self.record_error("warm_up_failed", f"navigator warm-up failed: {w.error}")
+        return False
+
+    def _start_pending_goal(self, fb: DriveFeedback) -> bool:
+        """Hand the navigation asked for during the warm-up to the navigator once it is warm;
+        True when it was (or was ended: drive fault), False while it still waits."""
+        cmd = self._pending_goal
+        assert cmd is not None
+        if not fb.ok:
+            self._pending_goal = None
+            faults = "; ".join(fb.faults) or "drives not ready"
+            self._nav_state, self._nav_reason = "aborted", f"drive fault: {faults}"
+            return True
+        if self.warming_up or self._nav_state == "paused":
+            return False
+        self._pending_goal = None
+        self.navigator.set_goal(cmd.goal, cmd.xy_tolerance, cmd.yaw_tolerance, docking=cmd.docking)
+        self._nav_state, self._nav_reason = "planning", ""
+        return True
+
+    def _cancel_navigation(self) -> None:
+        """Cancel the navigator's goal, or the one still waiting for the warm-up (the navigator
+        belongs to the warm-up thread until it is done)."""
+        if self._pending_goal is not None:
+            self._pending_goal = None
+        elif self.navigator is not None and not self.warming_up:
+            self.navigator.cancel()
 
     def _teleop_command(self, now: float, fb: DriveFeedback) -> WheelCommand:
         """Operator twist -> robot limits -> collision monitor -> wheel, slowed while the wheel swings.
@@ -322,7 +403,7 @@ class RobotStack:
             self.drivetrain.quick_stop()
             if self.navigator is not None and self._nav_state not in ("idle", "succeeded", "aborted",
                                                                       "canceled"):
-                self.navigator.cancel()
+                self._cancel_navigation()
                 self._nav_state, self._nav_reason = "canceled", "e-stop"
         elif isinstance(command, ri.Reset):
             self.drivetrain.reset()
@@ -348,16 +429,18 @@ class RobotStack:
             self._navigate(command)
         elif isinstance(command, ri.CancelNavigation):
             if self.navigator is not None:
-                self.navigator.cancel()
+                self._cancel_navigation()
                 if self._navigating:
                     self._nav_state, self._nav_reason = "canceled", "canceled by operator"
         elif isinstance(command, ri.PauseNavigation):
             if self.navigator is not None and self._navigating:
-                self.navigator.pause()
+                if self._pending_goal is None:
+                    self.navigator.pause()
                 self._nav_state = "paused"
         elif isinstance(command, ri.ResumeNavigation):
             if self.navigator is not None and self._nav_state == "paused":
-                self.navigator.resume()
+                if self._pending_goal is None:
+                    self.navigator.resume()
                 self._nav_state = "planning"
         elif isinstance(command, ri.SetLift):
             lo, hi = self.params.lift_stroke_m
@@ -406,8 +489,13 @@ class RobotStack:
         if self._estop:
             raise ValueError("navigation refused: e-stop is active")
         self._teleop = None
-        self.navigator.set_goal(g, command.xy_tolerance, command.yaw_tolerance, docking=command.docking)
         self._goal = g
+        if self.warming_up:
+            self._pending_goal = command
+            self._nav_state, self._nav_reason = "planning", "waiting for the navigator's warm-up"
+            return
+        self._pending_goal = None
+        self.navigator.set_goal(g, command.xy_tolerance, command.yaw_tolerance, docking=command.docking)
         self._nav_state, self._nav_reason = "planning", ""
 
     def _set_map(self, yaml_path: str) -> None:
@@ -424,7 +512,10 @@ class RobotStack:
             self.bundle, self.amcl, self.navigator = old
             raise
         if self._nav_state in ("planning", "following", "recovering", "paused") and old[2] is not None:
-            old[2].cancel()
+            if self._pending_goal is not None:
+                self._pending_goal = None
+            elif not self.warming_up:  # a warming navigator is dropped with its thread
+                old[2].cancel()
             self._nav_state, self._nav_reason = "canceled", "map changed"
         self.map_yaml = yaml_path
         self._set_initial_pose(keep, self._covariance)
@@ -497,7 +588,8 @@ class RobotStack:
         # A quick stop the operator asked for (e-stop) is a state, not a fault: "estop" says it.
         errors += [ri.RobotError("drive_fault", f, "warning" if "quick stop" in f else "fatal")
                    for f in fb.faults]
-        nav = self.navigator
+        warming = self.warming_up
+        nav = None if warming else self.navigator  # its paths are the warm-up's while it runs
         scan_pts = None
         if self._last_scan is not None and self.config.publish_scan_points > 0:
             pts = self.pose.transform_points(self._last_scan.points_in_base())
@@ -523,6 +615,7 @@ class RobotStack:
             sim_truth=self._truth_of_estimate(),
             collision=bool(self._sim.in_collision()) if self._sim is not None else False,
             map_yaml=self.map_yaml, map_command_id=self._map_answer[0], map_refused=self._map_answer[1],
+            warming_up=warming,
         )
 
     def _truth_of_estimate(self) -> Pose2D | None:
@@ -532,6 +625,8 @@ class RobotStack:
 
     def close(self) -> None:
         """Stop simulation threads and release the bus."""
+        if self._warm_up is not None:
+            self._warm_up.join(WARM_UP_JOIN_S)
         if self.navigator is not None:
             self.navigator.close()
         close = getattr(self.drivetrain, "close", None)
