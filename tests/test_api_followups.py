@@ -216,3 +216,25 @@ def test_websocket_of_a_revoked_token_is_closed(srv):
             for _ in range(100):  # 10 s of state messages at 10 Hz at most
                 ws.recv(timeout=10)
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 4401
+
+
+# --- the state as served ------------------------------------------------------------------------
+def test_served_state_is_the_state_dict_with_the_arrays_encoded_once_per_snapshot(srv, monkeypatch):
+    """GET /api/robot/state is the station's own JSON (not FastAPI's encoder): the same content as
+    ``state_dict``, a JSON content type, and the arrays of one snapshot encoded once whoever asks."""
+    station, client, _ = srv
+    r = client.get("/api/robot/state?full=true")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/json"
+    served = r.json()
+    assert {"scan_points", "global_path", "local_path", "particles", "pose", "process"} <= served.keys()
+    s = station.supervisor.latest()
+    monkeypatch.setattr(station.supervisor, "latest", lambda: s)  # one snapshot for the comparison
+    assert station._arrays(s)[1] is station._arrays(s)[1]  # cached per snapshot, not re-encoded
+    for full in (False, True):
+        got = json.loads(station.state_json(full=full))
+        want = json.loads(json.dumps(station.state_dict(full=full)))
+        for d in (want, got):  # these change from one call to the next
+            d["process"].pop("state_age_s")
+            d.pop("stale_age_s", None)
+        assert got == want
+        assert ("scan_points" in got) is full and got["pose"]["x"] == s.pose.x
