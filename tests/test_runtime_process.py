@@ -250,8 +250,8 @@ def test_pacer_keeps_the_speed_up_a_maximum():
 
 def test_the_robot_reports_before_its_navigator_is_warm_and_a_goal_waits_for_it(room, monkeypatch):
     """The served loop publishes states, takes commands and stands still while the navigator still
-    warms up (held here until released); a goal sent meanwhile is ``planning`` and waits, then
-    runs to the end once the warm-up is done."""
+    warms up (held here until released); a goal sent meanwhile is ``planning`` and waits, with
+    simulated time, then runs to the end once the warm-up is done."""
     from robot.nav.navigator import Navigator
 
     release = threading.Event()
@@ -274,8 +274,12 @@ def test_the_robot_reports_before_its_navigator_is_warm_and_a_goal_waits_for_it(
             seen["first"] = states.get(timeout=30.0)  # bounded: the warm-up is held much longer
             commands.put(ri.NavigateTo(goal, 0.05, 0.035))
             seen["waiting"] = wait_for(states, lambda s: s.nav_state == "planning", timeout=10.0)
-            time.sleep(0.5)  # 10 s of robot time
-            seen["still"] = latest(states)
+            n = 0
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:  # the loop goes on publishing while the goal waits
+                seen["still"] = states.get(timeout=5.0)
+                n += 1
+            seen["published"] = n
             release.set()
             seen["end"] = wait_for(states, lambda s: s.nav_state in ("succeeded", "aborted", "canceled"),
                                    timeout=120.0)
@@ -294,7 +298,8 @@ def test_the_robot_reports_before_its_navigator_is_warm_and_a_goal_waits_for_it(
     first, waiting, still, end = seen["first"], seen["waiting"], seen["still"], seen["end"]
     assert first.warming_up and first.nav_state == "idle"
     assert waiting.warming_up and "warm-up" in waiting.nav_reason and waiting.global_path is None
-    assert still.nav_state == "planning" and still.stamp > waiting.stamp + 1.0
-    assert still.sim_truth.distance_to(first.sim_truth) < 0.01  # it stood while it waited
+    assert still.nav_state == "planning" and still.warming_up and seen["published"] >= 5
+    # it stood while it waited, and so did the simulated world (as for a plan in flight)
+    assert still.stamp == waiting.stamp and still.sim_truth.distance_to(first.sim_truth) < 0.01
     assert end.nav_state == "succeeded", end.nav_reason
     assert not end.warming_up and end.sim_truth.distance_to(goal) < 0.06

@@ -25,6 +25,11 @@ navigator's planning budget, which is counted in robot time (the planner's own s
 CPU time, in wall seconds, as on the robot). ``PLAN_HOLD_MAX_S`` bounds that wait in wall time for
 a planner that never returns; the robot-time budget then abandons the plan.
 
+Start-up. The first state goes out once the drives are up; the navigator's warm-up (numba
+kernels, the map's preparation) runs in a thread after that (``RobotStack``'s
+``warm_up_in_background``), so a restarted robot reports, and takes an e-stop, within seconds. A
+goal sent meanwhile waits for it, and simulated time waits with it, as for a plan in flight.
+
 The process never drives without its server: each cycle checks that the parent (the server that
 spawned it) still lives; when it is gone the drives are quick-stopped and released and the process
 exits, within a control period, so well inside the drives' heartbeat timeout. (On Linux the
@@ -157,6 +162,9 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                 hold = now_wall - hold_since < PLAN_HOLD_MAX_S
             else:
                 hold_since = None
+            # a goal waiting for the navigator's warm-up after a start: no robot-time budget runs
+            # yet, so the world just waits for it, however long the warm-up takes
+            hold = hold or (config.sim and stack.waiting_for_warm_up)
             if not hold:
                 stack.advance(period)
             pacer.wait(period)  # a held cycle costs its wall slot too, so the loop does not spin

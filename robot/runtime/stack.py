@@ -89,9 +89,6 @@ def _scale_factor(v: float, w: float, v2: float, w2: float) -> float:
     return min(max((v * v2 + w * w2) / n2, 0.0), 1.0)
 
 
-WARM_UP_JOIN_S = 5.0  # how long close() waits for a background warm-up still running
-
-
 class _WarmUp:
     """``Navigator.warm_up`` in a daemon thread; ``error`` is why it failed ("" : it did not)."""
 
@@ -110,9 +107,6 @@ class _WarmUp:
     @property
     def running(self) -> bool:
         return self._thread.is_alive()
-
-    def join(self, timeout: float) -> None:
-        self._thread.join(timeout)
 
 
 @dataclass
@@ -133,8 +127,9 @@ class RobotStack:
     (re)started robot reports, takes e-stops and teleop within seconds instead of after the warm-up
     (most of a start: numba's typed containers and the map preparation are per process, a cold
     cache compiles everything); a navigation requested meanwhile waits in state ``planning``
-    until the warm-up is done, and ``warming_up`` says so. Simulation only: there the drives'
-    heartbeat runs in simulated time; on hardware the warm-up stays before the drives start.
+    until the warm-up is done (``waiting_for_warm_up``), and ``warming_up`` says so. Simulation in
+    real time only: there the drives' heartbeat runs in simulated time; on hardware the warm-up
+    stays before the drives start, and so it does on a stepped clock that plans inline.
     """
 
     def __init__(self, config: RuntimeConfig, *, drivetrain: DriveTrain | None = None,
@@ -150,7 +145,9 @@ class RobotStack:
         # Navigation first: its JIT warm-up must not run while the drives watch the heartbeat.
         self._synchronous_planning = config.fast if clock is None else isinstance(clock, SteppedClock)
         self._build_algorithms()
-        background = warm_up_in_background and config.sim
+        # not on a stepped clock that plans inline (as fast as possible): there the warm-up's wall
+        # time must not decide how much simulated time passes before a goal starts
+        background = warm_up_in_background and config.sim and not self._synchronous_planning
         self._warm_up: _WarmUp | None = None
         self._pending_goal: ri.NavigateTo | None = None  # asked for during the warm-up
         if self.navigator is not None and not background:
@@ -284,6 +281,11 @@ class RobotStack:
         """A plan runs in the navigator's worker thread (the robot stands meanwhile); see process.py."""
         nav = self.navigator
         return nav is not None and not self._synchronous_planning and nav.plan_in_flight
+
+    @property
+    def waiting_for_warm_up(self) -> bool:
+        """A navigation was asked for and waits for the navigator's warm-up (it stands meanwhile)."""
+        return self._pending_goal is not None and self.warming_up
 
     def advance(self, dt: float) -> None:
         """Let ``dt`` of robot time pass: steps a stepped (simulated) clock; real time passes by itself."""
@@ -625,8 +627,6 @@ class RobotStack:
 
     def close(self) -> None:
         """Stop simulation threads and release the bus."""
-        if self._warm_up is not None:
-            self._warm_up.join(WARM_UP_JOIN_S)
         if self.navigator is not None:
             self.navigator.close()
         close = getattr(self.drivetrain, "close", None)
