@@ -110,3 +110,92 @@ def test_merge_combines_runs_without_double_counting(tmp_path):
     assert "Merged from" in (tmp_path / "doc.md").read_text()
     with pytest.raises(ValueError, match=r"results\.json"):
         merge_runs([tmp_path], out_dir=tmp_path / "x", doc_path=None)
+
+
+SHORT_SCENARIO = """\
+name: short_run
+description: a short straight run in the test room
+map: {map}
+sensor: laser
+start: {{station: start}}
+initial_estimate: {{sigma_xy: 0.03, sigma_yaw: 0.02}}
+goals:
+  - {{x: 1.2, y: 0.0, yaw: 0.0, xy_tolerance: 0.10, yaw_tolerance: 0.08}}
+time_limit_s: 40
+"""
+
+COMPARED = ("scenario", "sensor", "planner", "controller", "seed", "outcome", "reason", "final_error_xy_m",
+            "final_error_yaw_rad", "path_length_m", "duration_s", "localization_rmse_m", "reversals",
+            "goals_reached")
+
+
+@pytest.mark.slow
+def test_dask_cluster_writes_the_local_report(tmp_path):
+    """``forklift eval --dask``: the same trials on a Dask LocalCluster as in one local process, value for
+    value; the pictures come back to the caller's disk; a worker with other code is refused."""
+    from distributed import Client, LocalCluster
+
+    from robot.scenario.cluster import _check_workers
+    from robot.scenario.eval import run_eval
+
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(SHORT_SCENARIO.format(map=REPO_ROOT / "maps" / "test_room.yaml"))
+    common = {"trials": 2, "suite": scenario, "planners": ["lattice"], "controllers": ["rpp"],
+              "sensors": ["laser"], "doc_path": None, "progress": False}
+    local = run_eval(out_dir=tmp_path / "local", n_jobs=1, **common)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        remote = run_eval(out_dir=tmp_path / "dask", dask=cluster.scheduler_address, **common)
+        with Client(cluster) as client, pytest.raises(ValueError, match="another forklift-station"):
+            _check_workers(client, cluster.scheduler_address, "0.0.0+not-this-code")
+    assert [r["seed"] for r in local["trials"]] == [0, 1]
+    assert [[r[k] for k in COMPARED] for r in remote["trials"]] == [[r[k] for k in COMPARED]
+                                                                    for r in local["trials"]]
+    assert [r["outcome"] for r in local["trials"]] == ["succeeded", "succeeded"]
+    assert remote["rows"][0]["positive"] == local["rows"][0]["positive"] == 2
+    assert remote["meta"]["dask"] == cluster.scheduler_address
+    plot = Path(remote["rows"][0]["plot"])
+    assert plot.parent == tmp_path / "dask" / "images" and plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert all("plot_png" not in r and "code" not in r for r in remote["trials"])
+
+
+def test_a_worker_refuses_scenario_files_other_than_the_callers(tmp_path):
+    from robot.scenario.eval import _run_job, make_jobs
+
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(SHORT_SCENARIO.format(map=REPO_ROOT / "maps" / "test_room.yaml"))
+    (job,) = make_jobs(discover(scenario), ["lattice"], ["rpp"], ["laser"], 1, 0, None)
+    scenario.write_text(scenario.read_text().replace("x: 1.2", "x: 1.3"))  # the worker's copy differs
+    with pytest.raises(ValueError, match="differs from the caller's"):
+        _run_job(job)
+
+
+def test_jobs_name_shipped_scenarios_relative_to_the_installation():
+    from robot.scenario.eval import make_jobs, scenario_file
+
+    jobs = make_jobs(discover()[:1], ["lattice"], ["rpp"], ["laser"], 1, 0, None)
+    assert not Path(jobs[0].scenario_path).is_absolute()
+    assert scenario_file(jobs[0].scenario_path) == discover()[0][0].resolve()
+
+
+def test_longest_trials_are_scheduled_first_and_results_come_back_in_job_order(tmp_path):
+    import json
+
+    from robot.scenario.eval import make_jobs, schedule_order, sort_results
+
+    suite = discover()
+    jobs = make_jobs(suite[:3], ["lattice"], ["rpp"], ["laser"], 2, 0, None)
+    names = [sc.name for _, sc in suite[:3]]
+    previous = tmp_path / "results.json"
+    walls = {names[0]: 5.0, names[1]: 30.0, names[2]: 12.0}
+    previous.write_text(json.dumps({"rows": [
+        {"scenario": n, "sensor": "laser", "planner": "lattice", "controller": "rpp", "wall_time_s_median": w}
+        for n, w in walls.items()]}))
+    order = schedule_order(jobs, previous)
+    assert order == [2, 3, 4, 5, 0, 1]  # 30 s, 12 s, 5 s; seeds in order within a configuration
+    limits = [sc.time_limit_s for _, sc in suite[:3]]
+    no_history = schedule_order(jobs, tmp_path / "missing.json")
+    assert [limits[i // 2] for i in no_history] == sorted((limits[i // 2] for i in range(6)), reverse=True)
+    finished = [{"scenario": names[i // 2], "planner": "lattice", "controller": "rpp", "sensor": "laser",
+                 "seed": i % 2} for i in reversed(order)]
+    assert [(r["scenario"], r["seed"]) for r in sort_results(jobs, finished)] == [
+        (names[i // 2], i % 2) for i in range(6)]

@@ -76,6 +76,9 @@ def main_eval(argv: list[str]) -> int:
     ap.add_argument("--out", default="eval-results", help="directory for results.json, results.md, images")
     ap.add_argument("--jobs", type=_positive_int, default=max(1, (os.cpu_count() or 1)),
                     help="worker processes (default: CPU count)")
+    ap.add_argument("--dask", metavar="ADDRESS",
+                    help="run the trials on the Dask cluster of the scheduler at ADDRESS (tcp://host:port); "
+                         "every worker needs the same forklift-station installed (checked)")
     ap.add_argument("--suite", default=str(ev.DEFAULT_SUITE), help="scenario directory or file")
     ap.add_argument("--scenario", action="append", default=[], help="only this scenario (name or file stem)")
     ap.add_argument("--planners", default=",".join(ev.PLANNERS))
@@ -103,7 +106,7 @@ def main_eval(argv: list[str]) -> int:
                                suite=args.suite,
                                planners=split, controllers=controllers, sensors=sensors, seed0=args.seed,
                                doc_path=doc, command=command.strip(), progress=not args.no_progress,
-                               scenario_filter=args.scenario)
+                               scenario_filter=args.scenario, dask=args.dask)
     except ValueError as exc:
         print(f"forklift eval: {exc}", file=sys.stderr)
         return 2

@@ -19,6 +19,7 @@ import platform
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -44,40 +45,135 @@ def default_controllers() -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class Job:
+    """One trial. ``scenario_path`` is relative to the repository when the scenario ships with it, so
+    a worker on another machine finds it in its own installation; ``digest`` (of the scenario and its
+    map files) lets the worker prove it runs the same files."""
+
     scenario_path: str
     planner: str
     controller: str
     sensor: str
     seed: int
     plot_path: str | None = None
+    digest: str = ""
+
+
+def scenario_file(path: str | Path) -> Path:
+    """A job's scenario file on this machine (a relative path is inside this installation)."""
+    p = Path(path)
+    return p if p.is_absolute() else REPO_ROOT / p
+
+
+def _job_path(path: Path) -> str:
+    path = Path(path).resolve()
+    try:
+        return str(path.relative_to(REPO_ROOT.resolve()))
+    except ValueError:
+        return str(path)
+
+
+def scenario_digest(path: str | Path) -> str:
+    """sha256 over the scenario file and the map files it runs on (YAML, image, station side file)."""
+    import hashlib
+
+    import yaml
+
+    p = scenario_file(path)
+    sc = load_scenario(p)
+    files = [p, sc.map_path]
+    try:
+        image = yaml.safe_load(sc.map_path.read_text()).get("image")
+    except (OSError, yaml.YAMLError, AttributeError):
+        image = None
+    if isinstance(image, str):
+        files.append(sc.map_path.parent / image)
+    files.append(sc.map_path.with_suffix(".stations.yaml"))
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.name.encode() + b"\0")
+        h.update(f.read_bytes() if f.is_file() else b"<missing>")
+    return h.hexdigest()[:16]
+
+
+@lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """The installed forklift-station's version and a hash of the ``robot`` package's sources that
+    this process imports: workers must report the same one as the process that sends the trials."""
+    import hashlib
+    from importlib import metadata
+
+    import robot
+
+    try:
+        version = metadata.version("forklift-station")
+    except metadata.PackageNotFoundError:
+        version = "not-installed"
+    root = Path(robot.__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
+    return f"{version}+{h.hexdigest()[:12]}"
+
+
+@lru_cache(maxsize=64)
+def _cached_scenario(path: str, mtime_ns: int) -> Scenario:
+    return load_scenario(path)
+
+
+def _load_job_scenario(job: Job) -> Scenario:
+    """Parsed once per worker process (a scenario is immutable), re-read if the file changed."""
+    p = scenario_file(job.scenario_path)
+    return _cached_scenario(str(p), p.stat().st_mtime_ns)
 
 
 def _run_job(job: Job) -> dict[str, Any]:
-    """Worker: one trial (in a pool process); a crash of the stack is reported, not raised."""
+    """Worker: one trial (in a pool process or a Dask worker); a crash of the stack is reported, not
+    raised. A picture, if asked for, comes back as PNG bytes (``plot_png``): a remote worker's disk is
+    not the caller's. Files that differ from the caller's are refused (ValueError), never run."""
     from robot.scenario.runner import run_trial
 
-    scenario = load_scenario(job.scenario_path)
+    if job.digest and scenario_digest(job.scenario_path) != job.digest:
+        raise ValueError(f"{platform.node()}: the scenario {job.scenario_path} or its map differs from "
+                         "the caller's (install the same forklift-station version on every worker)")
+    scenario = _load_job_scenario(job)
     try:
         record = run_trial(scenario, planner=job.planner, controller=job.controller, sensor=job.sensor,
                            seed=job.seed)
     except Exception as exc:  # a bug in a part must show in the table, not kill the suite
         return {"scenario": scenario.name, "planner": job.planner, "controller": job.controller,
                 "sensor": job.sensor, "seed": job.seed, "outcome": "error",
-                "reason": f"{type(exc).__name__}: {exc}", "thesis": scenario.thesis}
+                "reason": f"{type(exc).__name__}: {exc}", "thesis": scenario.thesis,
+                "code": code_fingerprint()}
     out = record.result.to_json()
     out["thesis"] = scenario.thesis
+    out["code"] = code_fingerprint()
     if job.plot_path:
+        import tempfile
+
         from robot.scenario.plots import plot_trial
 
-        plot_trial(record, job.plot_path)
+        with tempfile.TemporaryDirectory() as tmp:
+            png = Path(tmp) / "trial.png"
+            plot_trial(record, png)
+            out["plot_png"] = png.read_bytes()
         out["plot"] = job.plot_path
     return out
+
+
+def _store_plot(result: dict[str, Any]) -> dict[str, Any]:
+    """Write a trial's returned picture where the caller asked for it; the bytes leave the record."""
+    png = result.pop("plot_png", None)
+    if png is not None and result.get("plot"):
+        Path(result["plot"]).parent.mkdir(parents=True, exist_ok=True)
+        Path(result["plot"]).write_bytes(png)
+    return result
 
 
 def make_jobs(scenarios: Sequence[tuple[Path, Scenario]], planners: Iterable[str], controllers: Iterable[str],
               sensors: Iterable[str], trials: int, seed0: int, plot_dir: Path | None) -> list[Job]:
     jobs = []
     for path, sc in scenarios:
+        ref, digest = _job_path(path), scenario_digest(path)
         for sensor in sensors:
             for planner in planners:
                 for controller in controllers:
@@ -85,35 +181,76 @@ def make_jobs(scenarios: Sequence[tuple[Path, Scenario]], planners: Iterable[str
                         plot = None
                         if plot_dir is not None and k == 0:
                             plot = str(plot_dir / f"{sc.name}__{sensor}_{planner}_{controller}.png")
-                        jobs.append(Job(str(path), planner, controller, sensor, seed0 + k, plot))
+                        jobs.append(Job(ref, planner, controller, sensor, seed0 + k, plot, digest))
     return jobs
 
 
-def run_jobs(jobs: list[Job], n_jobs: int = 1, progress: bool = True) -> list[dict[str, Any]]:
-    """Run every job (in ``n_jobs`` spawned worker processes when > 1) with a tqdm progress bar."""
+def _config_key(scenario: str, sensor: str, planner: str, controller: str) -> tuple[str, str, str, str]:
+    return (scenario, sensor, planner, controller)
+
+
+def schedule_order(jobs: Sequence[Job], previous: Path | None = None) -> list[int]:
+    """Indices of ``jobs``, the longest expected first, so no worker starts a long trial at the end
+    while the others stand idle. Expected cost: the median wall time of the configuration in an
+    earlier run's ``results.json`` (``previous``), else the scenario's time limit (the upper bound of
+    its simulated time). Only the order of work depends on it, never a result."""
+    known: dict[tuple[str, str, str, str], float] = {}
+    if previous is not None and previous.is_file():
+        try:
+            for row in json.loads(previous.read_text()).get("rows", []):
+                if row.get("wall_time_s_median"):
+                    known[_config_key(row["scenario"], row["sensor"], row["planner"], row["controller"])] = \
+                        float(row["wall_time_s_median"])
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            known = {}
+    scenarios = {j.scenario_path: _load_job_scenario(j) for j in jobs}
+    scale = float(np.median(list(known.values()))) if known else 1.0
+
+    def cost(i: int) -> float:
+        j = jobs[i]
+        sc = scenarios[j.scenario_path]
+        k = _config_key(sc.name, j.sensor, j.planner, j.controller)
+        return known[k] if k in known else scale * sc.time_limit_s / 180.0
+
+    return sorted(range(len(jobs)), key=lambda i: (-cost(i), i))
+
+
+def sort_results(jobs: Sequence[Job], results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The results in the order of ``jobs`` (whatever order they finished in), without the workers'
+    code fingerprints (checked by the caller)."""
+    for r in results:
+        r.pop("code", None)
+    names = {j.scenario_path: _load_job_scenario(j).name for j in jobs}
+    rank = {(names[j.scenario_path], j.planner, j.controller, j.sensor, j.seed): i
+            for i, j in enumerate(jobs)}
+    return sorted(results, key=lambda r: rank.get((r["scenario"], r["planner"], r["controller"], r["sensor"],
+                                                    r["seed"]), len(rank)))
+
+
+def run_jobs(jobs: list[Job], n_jobs: int = 1, progress: bool = True,
+             order: Sequence[int] | None = None) -> list[dict[str, Any]]:
+    """Run every job (in ``n_jobs`` spawned worker processes when > 1, each kept for all the trials it
+    takes, so the interpreter start and numba's cache load are paid once per worker), in ``order``
+    (indices; default: as given), with a tqdm progress bar; the results come back in job order."""
     from tqdm import tqdm
 
+    todo = [jobs[i] for i in (order if order is not None else range(len(jobs)))]
     bar = tqdm(total=len(jobs), unit="trial", disable=not progress, dynamic_ncols=True)
     results: list[dict[str, Any]] = []
     try:
         if n_jobs <= 1:
-            for job in jobs:
-                results.append(_run_job(job))
+            for job in todo:
+                results.append(_store_plot(_run_job(job)))
                 bar.set_postfix_str(f"{job.planner}+{job.controller} {results[-1]['outcome']}", refresh=False)
                 bar.update()
         else:
-            with mp.get_context("spawn").Pool(n_jobs) as pool:
-                for r in pool.imap_unordered(_run_job, jobs):
-                    results.append(r)
+            with mp.get_context("spawn").Pool(min(n_jobs, len(todo))) as pool:
+                for r in pool.imap_unordered(_run_job, todo):
+                    results.append(_store_plot(r))
                     bar.update()
     finally:
         bar.close()
-    key = {(j.scenario_path, j.planner, j.controller, j.sensor, j.seed): i for i, j in enumerate(jobs)}
-    names = {j.scenario_path: load_scenario(j.scenario_path).name for j in jobs}
-    inv = {(names[k[0]], *k[1:]): v for k, v in key.items()}
-    results.sort(key=lambda r: inv.get((r["scenario"], r["planner"], r["controller"], r["sensor"],
-                                        r["seed"]), 0))
-    return results
+    return sort_results(jobs, results)
 
 
 # --- aggregation ------------------------------------------------------------------------
@@ -244,7 +381,7 @@ def render_markdown(results: list[dict[str, Any]], rows: list[dict[str, Any]], s
         f"Generated by `{meta['command']}` on {meta['date']} ({meta['machine']}); "
         + (f"{meta['trials_total']} trials." if meta.get("merged_from") else
            f"{meta['trials_total']} trials in {meta['wall_time_s'] / 60:.1f} min wall time with "
-           f"{meta['jobs']} worker process(es).")
+           f"{_workers_text(meta)}.")
         + (" Merged from the runs " + "; ".join(meta["merged_from"]) + "."
            if meta.get("merged_from") else ""),
         "",
@@ -324,6 +461,12 @@ def render_markdown(results: list[dict[str, Any]], rows: list[dict[str, Any]], s
                          f"| {r['seed']} | {r['outcome']} | {reason} |")
     lines.append("")
     return "\n".join(lines)
+
+
+def _workers_text(meta: dict[str, Any]) -> str:
+    if meta.get("dask"):
+        return "on a Dask cluster"
+    return f"with {meta['jobs']} worker process(es)"
 
 
 def _rel(p: Path | str | None, base: Path) -> str:
@@ -413,7 +556,7 @@ def merge_runs(run_dirs: Sequence[Path | str], *, out_dir: Path, doc_path: Path 
             "trials_total": len(results), "trials_per_configuration": min(counts.values(), default=0),
             "wall_time_s": sum(m["wall_time_s"] for m in metas),
             "merged_from": [f"`{m['command']}` ({m['trials_total']} trials, {m['wall_time_s'] / 60:.1f} min "
-                            f"wall time with {m['jobs']} worker process(es))" for m in metas]}
+                            f"wall time {_workers_text(m)})" for m in metas]}
     scenarios = [sc for _, sc in discover(suite)]
     return write_reports(results, scenarios, meta, Path(out_dir), doc_path)
 
@@ -422,8 +565,9 @@ def run_eval(*, trials: int, out_dir: Path, n_jobs: int = 1, suite: Path | str =
              planners: Sequence[str] = PLANNERS, controllers: Sequence[str] | None = None,
              sensors: Sequence[str] = SENSORS, seed0: int = 0, doc_path: Path | None = DEFAULT_DOC,
              command: str = "forklift eval", progress: bool = True,
-             scenario_filter: Sequence[str] = ()) -> dict[str, Any]:
-    """Run the suite; write ``out_dir/results.json``, ``results.md`` and ``doc_path``; return the data."""
+             scenario_filter: Sequence[str] = (), dask: str | None = None) -> dict[str, Any]:
+    """Run the suite (locally in ``n_jobs`` processes, or on the Dask cluster at ``dask``); write
+    ``out_dir/results.json``, ``results.md`` and ``doc_path``; return the data."""
     if trials < 1:
         raise ValueError(f"--trials must be at least 1, got {trials}")
     controllers = tuple(controllers or default_controllers())
@@ -436,13 +580,20 @@ def run_eval(*, trials: int, out_dir: Path, n_jobs: int = 1, suite: Path | str =
     img_dir = out_dir / "images"
     img_dir.mkdir(parents=True, exist_ok=True)
     jobs = make_jobs(scenarios, planners, controllers, sensors, trials, seed0, img_dir)
+    order = schedule_order(jobs, out_dir / "results.json")
     t0 = time.perf_counter()
-    results = run_jobs(jobs, n_jobs, progress)
+    if dask:
+        from robot.scenario.cluster import run_jobs_dask
+
+        results = run_jobs_dask(jobs, dask, progress, order)
+    else:
+        results = run_jobs(jobs, n_jobs, progress, order)
     wall = time.perf_counter() - t0
     meta = {"command": command, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "machine": f"{platform.machine()}, {os.cpu_count()} CPU(s), Python {platform.python_version()}",
             "trials_total": len(results), "trials_per_configuration": trials, "wall_time_s": wall,
-            "jobs": n_jobs, "planners": list(planners), "controllers": list(controllers),
+            "jobs": n_jobs, "dask": dask, "code": code_fingerprint(), "planners": list(planners),
+            "controllers": list(controllers),
             "sensors": list(sensors)}
     data = write_reports(results, [s for _, s in scenarios], meta, out_dir, doc_path)
     return data
