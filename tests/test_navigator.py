@@ -362,6 +362,32 @@ def test_a_plan_over_budget_is_abandoned_with_a_reason() -> None:
     assert "longer than" in run.nav.reason
 
 
+class ClockRecordingPlanner:
+    """The lattice planner, noting which clock measures its time budget."""
+
+    def __init__(self) -> None:
+        self.inner = make_planner("lattice")
+        self.clocks: list = []
+
+    def plan(self, start, goal, world, **kw):
+        self.clocks.append(kw.get("clock"))
+        return self.inner.plan(start, goal, world, **kw)
+
+
+def test_synchronous_plans_are_budgeted_in_cpu_time_not_wall_time() -> None:
+    """On a stepped clock (simulation, evaluation) a loaded machine must not make a plan "take too
+    long": the budget counts the planning thread's CPU time, which a pause (the thread descheduled)
+    does not advance; the same seed then gives the same trial whatever else runs."""
+    planner = ClockRecordingPlanner()
+    run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), planner=planner, laser=False)
+    assert run.go(Pose2D(4.0, 0.0, 0.0), t_max=30.0) == SUCCEEDED
+    assert planner.clocks and all(c is not None for c in planner.clocks)
+    clock = planner.clocks[0]
+    t0 = clock()
+    time.sleep(0.3)
+    assert clock() - t0 < 0.1
+
+
 def test_bad_input_is_refused() -> None:
     with pytest.raises(ValueError, match="OccupancyGrid"):
         Navigator(DEFAULT_PARAMS, "map")

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -588,7 +588,9 @@ class Navigator:
         job = (self.planner, pose, self.goal, world, self.config.plan_budget_s, self.docking, steering_rad)
         self._plan_started = now
         if self.config.synchronous:
-            self._sync_result = _run_plan(*job)
+            # on a stepped clock the budget counts this thread's CPU time, not the wall: a loaded
+            # machine must not turn a plan into "took too long" (the same seed, the same result)
+            self._sync_result = _run_plan(*job, time.thread_time)
             return
         if self._pool is None:
             # one worker: a planner object is not shared between threads; an abandoned plan ends
@@ -766,9 +768,12 @@ class _Snapshot:
 
 
 def _run_plan(planner: Any, start: Pose2D, goal: Pose2D, world: _Snapshot, budget: float, docking: bool,
-              steering: float) -> tuple[Path | None, str, dict[str, Any], float]:
+              steering: float, budget_clock: Callable[[], float] | None = None,
+              ) -> tuple[Path | None, str, dict[str, Any], float]:
+    """One plan; ``budget_clock`` (default: the planner's, wall time) measures its time budget."""
     t0 = time.perf_counter()
-    res = planner.plan(start, goal, world, time_budget_s=budget, docking=docking, start_steering_rad=steering)
+    res = planner.plan(start, goal, world, time_budget_s=budget, docking=docking, start_steering_rad=steering,
+                       clock=budget_clock)
     wall = time.perf_counter() - t0
     path = getattr(res, "path", None)
     reason = getattr(res, "reason", "")
