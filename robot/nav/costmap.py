@@ -35,6 +35,7 @@ from robot.geometry import Pose2D
 from robot.grid import OccupancyGrid
 from robot.mapfile import MapBundle, Zone
 from robot.messages import LaserScan
+from robot.nav.distance import nearest_sources
 from robot.params import DEFAULT_PARAMS, RobotParams
 
 FREE_SPACE = 0
@@ -109,57 +110,20 @@ def inflation_cost(distance_m: np.ndarray, inscribed_m: float, radius_m: float, 
 def capped_sq_distance(sources: np.ndarray, cap: int) -> np.ndarray:  # pragma: no cover
     """``min(d2, cap)`` per cell, d2 the squared distance (in cells, an integer) to the nearest source.
 
-    Exact in integers, like ``distance_transform_edt(~sources) ** 2`` rounded: per column the row
-    distance to the nearest source (only within reach of the cap), then per row the lower
-    envelope of those parabolas (Felzenszwalb-Huttenlocher). Cheaper than scipy's full feature
-    transform, and only what the inflation's look-up table needs.
+    Exact in integers, like ``distance_transform_edt(~sources) ** 2`` rounded, computed only within
+    reach of the cap (``robot.nav.distance``): only what the inflation's look-up table needs.
     """
-    h, w = sources.shape
     reach = 0
     while reach * reach < cap:
         reach += 1
-    far = reach + 1
-    up = np.empty((h, w), np.int64)
-    for c in range(w):
-        last = -(10**9)
-        for r in range(h):
-            if sources[r, c]:
-                last = r
-            up[r, c] = min(r - last, far)
-        last = 10**9
-        for r in range(h - 1, -1, -1):
-            if sources[r, c]:
-                last = r
-            up[r, c] = min(up[r, c], last - r)
+    dr, col = nearest_sources(sources, reach)
+    h, w = sources.shape
     out = np.full((h, w), cap, np.int64)
-    v = np.empty(w, np.int64)
-    z = np.empty(w + 1)
     for r in range(h):
-        row = up[r]
-        k = -1
-        for q in range(w):
-            if row[q] >= far:
-                continue
-            fq = row[q] * row[q] + q * q
-            while k >= 0:
-                u = v[k]
-                sq = (fq - (row[u] * row[u] + u * u)) / (2.0 * (q - u))
-                if sq <= z[k]:
-                    k -= 1
-                else:
-                    break
-            k += 1
-            v[k] = q
-            z[k] = -math.inf if k == 0 else sq
-            z[k + 1] = math.inf
-        if k < 0:
-            continue
-        j = 0
         for c in range(w):
-            while z[j + 1] < c:
-                j += 1
-            q = v[j]
-            out[r, c] = min(row[q] * row[q] + (c - q) * (c - q), cap)
+            q = col[r, c]
+            if q >= 0:
+                out[r, c] = min(dr[r, c] * dr[r, c] + (c - q) * (c - q), cap)
     return out
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from robot.footprint import footprint_outline, sample_footprint_points
 from robot.geometry import Pose2D
 from robot.grid import OccupancyGrid
+from robot.nav.distance import nearest_sources
 from robot.params import RobotParams
 
 CLEARANCE_CAP_M = 0.45
@@ -127,60 +128,23 @@ def _clearance(poses: np.ndarray, pts: np.ndarray, offsets: np.ndarray, centres:
 def _capped_field(lethal: np.ndarray, res: float, cap: float) -> np.ndarray:  # pragma: no cover
     """``min(edt(~lethal, sampling=res) - res / 2, cap)``, computed only where it is below the cap.
 
-    Two passes: the row distance to the nearest lethal cell of each column (within reach of the
-    cap), then along each row the nearest of those (lower envelope of parabolas, exact in cells),
-    whose distance is scipy's own expression ``sqrt((dr*res)**2 + (dc*res)**2)``: the values equal
-    scipy's but where cells at the same integer distance tie (either may then be a last bit
-    larger). A local crop costs a fraction of scipy's full feature transform.
+    The nearest lethal cell within reach (``robot.nav.distance``), its distance in scipy's own
+    expression ``sqrt((dr*res)**2 + (dc*res)**2)``: the values equal scipy's but where cells at the
+    same integer distance tie (either may then be a last bit larger). A local crop costs a
+    fraction of scipy's full feature transform.
     """
     h, w = lethal.shape
     reach = math.ceil(cap / res + 0.5) + 1
-    far = reach + 1
-    up = np.empty((h, w), np.int64)  # |dr| to the nearest lethal cell in the column, capped at far
-    for c in range(w):
-        last = -(10**9)
-        for r in range(h):
-            if lethal[r, c]:
-                last = r
-            up[r, c] = min(r - last, far)
-        last = 10**9
-        for r in range(h - 1, -1, -1):
-            if lethal[r, c]:
-                last = r
-            up[r, c] = min(up[r, c], last - r)
+    dr, col = nearest_sources(lethal, reach)
     out = np.full((h, w), cap)
-    v = np.empty(w, np.int64)  # lower envelope of the columns' parabolas (Felzenszwalb-Huttenlocher)
-    z = np.empty(w + 1)
     for r in range(h):
-        row = up[r]
-        k = -1
-        for q in range(w):
-            if row[q] >= far:  # nothing within reach in this column
-                continue
-            fq = row[q] * row[q] + q * q
-            while k >= 0:
-                u = v[k]
-                sq = (fq - (row[u] * row[u] + u * u)) / (2.0 * (q - u))
-                if sq <= z[k]:
-                    k -= 1
-                else:
-                    break
-            k += 1
-            v[k] = q
-            z[k] = -math.inf if k == 0 else sq
-            z[k + 1] = math.inf
-        if k < 0:
-            continue
-        j = 0
         for c in range(w):
-            while z[j + 1] < c:
-                j += 1
-            q = v[j]
-            if abs(c - q) > reach:
+            q = col[r, c]
+            if q < 0 or abs(c - q) > reach:
                 continue
-            dr = row[q] * res
-            dc = (q - c) * res
-            out[r, c] = min(math.sqrt(dr * dr + dc * dc) - 0.5 * res, cap)
+            a = dr[r, c] * res
+            b = (q - c) * res
+            out[r, c] = min(math.sqrt(a * a + b * b) - 0.5 * res, cap)
     return out
 
 
