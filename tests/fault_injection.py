@@ -32,7 +32,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -42,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from server_support import free_port, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "fault-injection-admin-token-0123"
@@ -51,12 +51,6 @@ STILL_M = 0.002  # truth displacement below this over STILL_WINDOW_S: standing s
 STILL_WINDOW_S = 1.0
 LATER_S = 10.0  # the silent-bus case is looked at again this much later (what became of the mission)
 FAULTS = ("robot", "server", "can")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def pid_gone(pid: int) -> bool:
@@ -70,17 +64,6 @@ def pid_gone(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] == "Z"
     except FileNotFoundError:
         return True
-
-
-def wait_for(predicate, timeout: float, what: str, period: float = 0.05):
-    deadline = time.monotonic() + timeout
-    last = None
-    while time.monotonic() < deadline:
-        last = predicate()
-        if last:
-            return last
-        time.sleep(period)
-    raise TimeoutError(f"timed out after {timeout} s waiting for {what} (last: {last!r})")
 
 
 class ServeProcess:
@@ -139,7 +122,7 @@ class ServeProcess:
                 raise RuntimeError(f"server exited with {self.proc.returncode}:\n{tail}")
             h = self.health()
             return h is not None and h[0] == 200 and h[1]["status"] == "ok"
-        wait_for(ready, timeout, "server ready", period=0.2)
+        wait_until(ready, timeout, what="server ready", period=0.2)
 
     def wait_exit(self, timeout: float = 30.0) -> int:
         assert self.proc is not None
@@ -180,7 +163,7 @@ def _ensure_localized(c: httpx.Client) -> None:
     truth = s.get("sim_truth") or {"x": 3.0, "y": 7.5, "yaw": 0.0}
     r = c.post("/api/robot/initial-pose", json=truth)
     r.raise_for_status()
-    wait_for(lambda: c.get("/api/robot/state").json().get("localized"), 60, "localized")
+    wait_until(lambda: c.get("/api/robot/state").json().get("localized"), 60, what="localized")
 
 
 def _start_driving(c: httpx.Client) -> int:
@@ -201,7 +184,7 @@ def _start_driving(c: httpx.Client) -> int:
             last.update(p=p, t=now)
         return moving
 
-    wait_for(driving, 120, "the forklift driving", period=0.05)
+    wait_until(driving, 120, what="the forklift driving", period=0.05)
     time.sleep(1.0)  # well under way
     return mid
 
@@ -280,12 +263,12 @@ def fault_robot(serve: ServeProcess, c: httpx.Client) -> dict[str, Any]:
     pid = c.get("/api/robot/state").json()["process"]["pid"]
     t0 = time.monotonic()
     os.kill(pid, signal.SIGKILL)
-    wait_for(lambda: pid_gone(pid), 10, "robot process gone", period=0.005)
+    wait_until(lambda: pid_gone(pid), 10, what="robot process gone", period=0.005)
     gone = time.monotonic() - t0
-    said = wait_for(lambda: (a := _api_snapshot(serve, c, mid))["state"]["available"] is False and a, 10,
-                    "API reports the robot down")
+    said = wait_until(lambda: (a := _api_snapshot(serve, c, mid))["state"]["available"] is False and a, 10,
+                      what="API reports the robot down")
     said["after_s"] = round(time.monotonic() - t0, 3)
-    wait_for(lambda: c.get(f"/api/missions/{mid}").json()["status"] == "failed", 20, "mission failed")
+    wait_until(lambda: c.get(f"/api/missions/{mid}").json()["status"] == "failed", 20, what="mission failed")
     serve.wait_ready()
     recovered = round(time.monotonic() - t0, 3)
     after = _history(c)
@@ -302,7 +285,7 @@ def fault_server(serve: ServeProcess, c: httpx.Client) -> tuple[dict[str, Any], 
     pid = c.get("/api/robot/state").json()["process"]["pid"]
     t0 = time.monotonic()
     os.kill(serve.pid, signal.SIGKILL)
-    wait_for(lambda: pid_gone(pid), 10, "robot process gone with its server", period=0.005)
+    wait_until(lambda: pid_gone(pid), 10, what="robot process gone with its server", period=0.005)
     gone = time.monotonic() - t0
     serve.wait_exit()
     said = _api_snapshot(serve, c, mid)
@@ -327,8 +310,8 @@ def fault_can(serve: ServeProcess, c: httpx.Client) -> dict[str, Any]:
     t0 = time.monotonic()
     os.kill(pid, signal.SIGUSR1)  # the host's CAN transmissions stop (robot/sim/faults.py)
     still = _standstill_from_truth(c, t0, pid)
-    said = wait_for(lambda: (a := _api_snapshot(serve, c, mid))["state"]["drives_ok"] is False and a, 20,
-                    "API reports the drives' fault")
+    said = wait_until(lambda: (a := _api_snapshot(serve, c, mid))["state"]["drives_ok"] is False and a, 20,
+                      what="API reports the drives' fault")
     said["after_s"] = round(time.monotonic() - t0, 3)
     time.sleep(LATER_S)
     later = _api_snapshot(serve, c, mid)

@@ -57,8 +57,19 @@ def auth(token: str = ADMIN) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
 
 
-__all__ = ["ADMIN", "FAKE_TARGET", "SyncASGIClient", "auth", "fake_station_settings", "free_port", "make_map",
-           "np", "station_server", "wait_until"]
+__all__ = [
+    "ADMIN",
+    "FAKE_TARGET",
+    "SyncASGIClient",
+    "auth",
+    "fake_station",
+    "fake_station_settings",
+    "free_port",
+    "make_map",
+    "np",
+    "station_server",
+    "wait_until",
+]
 
 
 class SyncASGIClient:
@@ -98,6 +109,22 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+@contextmanager
+def fake_station(**settings_kw):
+    """A started ``Station`` on the fake robot process (``Settings(**settings_kw)``), stopped after;
+    yields it once the robot has sent its first state."""
+    from server.settings import Settings
+    from server.station import Station
+
+    station = Station(Settings(**settings_kw), robot_target=FAKE_TARGET)
+    station.start()
+    try:
+        station.supervisor.wait_for_state(timeout=60)
+        yield station
+    finally:
+        station.stop()
 
 
 @contextmanager

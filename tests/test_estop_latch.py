@@ -7,20 +7,15 @@ import os
 import signal
 
 import pytest
-from server_support import ADMIN, FAKE_TARGET, SyncASGIClient, fake_station_settings, wait_until
+from server_support import ADMIN, SyncASGIClient, fake_station, fake_station_settings, wait_until
 
 from server.app import create_app
-from server.settings import Settings
-from server.station import Station
 
 
 @pytest.fixture
 def station(tmp_path):
-    st = Station(Settings(**fake_station_settings(tmp_path)), robot_target=FAKE_TARGET)
-    st.start()
-    st.supervisor.wait_for_state(timeout=60)
-    yield st
-    st.stop()
+    with fake_station(**fake_station_settings(tmp_path)) as st:
+        yield st
 
 
 @pytest.fixture

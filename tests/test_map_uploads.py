@@ -20,7 +20,15 @@ from pathlib import Path
 
 import pytest
 from PIL import Image
-from server_support import ADMIN, FAKE_TARGET, SyncASGIClient, make_map, wait_until
+from server_support import (
+    ADMIN,
+    FAKE_TARGET,
+    SyncASGIClient,
+    fake_station,
+    fake_station_settings,
+    make_map,
+    wait_until,
+)
 
 from robot.geometry import Pose2D
 from robot.grid import OccupancyGrid
@@ -40,13 +48,8 @@ def root(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def station(root):
-    s = Settings(data_dir=root / "data", map=make_map(root), viser_port=0, admin_token=ADMIN, sim_speed=20.0,
-                 restart_delay_s=0.2)
-    st = Station(s, robot_target=FAKE_TARGET)
-    st.start()
-    st.supervisor.wait_for_state(timeout=60)
-    yield st
-    st.stop()
+    with fake_station(**fake_station_settings(root)) as st:
+        yield st
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from server_support import ADMIN, FAKE_TARGET, SyncASGIClient, wait_until
+from server_support import ADMIN, SyncASGIClient, fake_station, fake_station_settings, wait_until
 
 from robot.geometry import Pose2D
 from robot.grid import OCCUPIED, UNKNOWN, OccupancyGrid
@@ -21,8 +21,6 @@ from robot.mapfile import MapBundle, Zone, save_map
 from server import mission_service
 from server.app import create_app
 from server.auth import Principal
-from server.settings import Settings
-from server.station import Station
 
 CHARGER = [[7.0, 5.0], [9.0, 5.0], [9.0, 7.0], [7.0, 7.0]]  # keep-out zone 'charger'
 
@@ -53,19 +51,8 @@ def keepout_map(folder) -> str:
 @pytest.fixture(scope="module")
 def station(tmp_path_factory):
     d = tmp_path_factory.mktemp("submission")
-    s = Settings(
-        data_dir=d / "data",
-        map=keepout_map(d),
-        viser_port=0,
-        admin_token=ADMIN,
-        sim_speed=20.0,
-        restart_delay_s=0.2,
-    )
-    st = Station(s, robot_target=FAKE_TARGET)
-    st.start()
-    st.supervisor.wait_for_state(timeout=60)
-    yield st
-    st.stop()
+    with fake_station(**{**fake_station_settings(d), "map": keepout_map(d)}) as st:
+        yield st
 
 
 @pytest.fixture(scope="module")
