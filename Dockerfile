@@ -8,7 +8,7 @@ FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
-    NUMBA_CACHE_DIR=/tmp/numba \
+    NUMBA_CACHE_DIR=/data/numba-cache \
     MPLCONFIGDIR=/tmp/matplotlib \
     FORKLIFT_HOST=0.0.0.0 \
     FORKLIFT_PORT=8000 \
@@ -18,15 +18,20 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 RUN groupadd --gid 1000 forklift && useradd --uid 1000 --gid forklift --create-home forklift
 
 WORKDIR /app
-# Dependencies first (cached layer), then the code. Editable install: the server finds
-# migrations/, maps/ and web/ beside its package.
-COPY pyproject.toml README.md ./
+# Dependencies first, pinned to the versions CI passed with (constraints.txt, scripts/lock.py): this
+# layer is rebuilt only when pyproject.toml or constraints.txt change, not on every code change.
+COPY pyproject.toml constraints.txt ./
+RUN python -c "import tomllib; print('\\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
+        > /tmp/requirements.txt \
+    && pip install -c constraints.txt -r /tmp/requirements.txt && rm /tmp/requirements.txt
+# Then the code. Editable install: the server finds migrations/, maps/ and web/ beside its package.
+COPY README.md ./
 COPY robot ./robot
 COPY server ./server
 COPY migrations ./migrations
 COPY maps ./maps
 COPY web ./web
-RUN pip install -e . && mkdir -p /data && chown forklift:forklift /data
+RUN pip install --no-deps -e . && mkdir -p /data && chown forklift:forklift /data
 
 USER forklift
 VOLUME ["/data"]

@@ -11,7 +11,7 @@ if ! command -v chromium >/dev/null 2>&1; then
     echo "warning: chromium not found; browser tests will fail (apt-get install chromium)" >&2
   fi
 fi
-python3 -m pip install -q -e '.[test,bench]'
+python3 -m pip install -q -c constraints.txt -e '.[test,bench]'
 python3 -m ruff check .
 set +e
 python3 -m pytest "$@"
