@@ -31,11 +31,11 @@ def modules_under(package: str) -> list[Path]:
     return sorted((ROOT / package.replace(".", "/")).rglob("*.py"))
 
 
-def imported_names(path: Path) -> set[str]:
-    """Every module an ``import`` / ``from ... import`` in the file names (relative ones resolved)."""
+def imported_names(source: str, package: str) -> set[str]:
+    """Every module an ``import`` / ``from ... import`` in ``source`` names, relative ones resolved
+    against ``package`` (the package the file is in)."""
     names: set[str] = set()
-    package = module_name(path).rsplit(".", 1)[0] if path.name != "__init__.py" else module_name(path)
-    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+    for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -55,20 +55,17 @@ def test_no_import_statement_crosses_a_layer() -> None:
     offences = []
     for package, forbidden in FORBIDDEN.items():
         for path in modules_under(package):
-            offences += [f"{module_name(path)} imports {n}" for n in sorted(imported_names(path))
+            name = module_name(path)
+            package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+            offences += [f"{name} imports {n}" for n in sorted(imported_names(path.read_text(), package))
                          if violates(n, forbidden)]
     assert not offences, "\n".join(offences)
 
 
-def test_the_static_check_sees_relative_and_function_level_imports(tmp_path: Path) -> None:
-    source = "def f():\n    from ..sim import world\n    import server.app\n"
-    path = ROOT / "robot" / "nav" / "_probe_layering.py"
-    try:
-        path.write_text(source)
-        names = imported_names(path)
-    finally:
-        path.unlink()
-    assert "robot.sim" in names and "server.app" in names
+def test_the_static_check_sees_relative_and_function_level_imports() -> None:
+    source = "def f():\n    from ..sim import world\n    from . import costmap\n    import server.app\n"
+    names = imported_names(source, "robot.nav")
+    assert {"robot.sim", "robot.nav", "server.app"} <= names
 
 
 def test_importing_every_module_loads_no_forbidden_layer() -> None:
