@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 
 from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS, RobotParams
+from robot.vda5050.protocol import VdaConfig
 
 BACKENDS = ("auto", "direct", "can")
 SENSORS = ("laser", "depth")
@@ -80,6 +81,8 @@ class RuntimeConfig:
     sim_params: RobotParams | None = None  # the simulated forklift's true figures; None: params
     publish_particles: int = 200  # particles subsampled into each RobotState (0: none)
     publish_scan_points: int = 270  # scan points subsampled into each RobotState (0: none)
+    # the VDA 5050 vehicle side over MQTT (robot.vda5050.protocol.VdaConfig); None: off
+    vda5050: VdaConfig | None = None
 
     def __post_init__(self) -> None:
         if not self.map_yaml:

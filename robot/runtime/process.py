@@ -138,6 +138,11 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
     min_publish_gap = 1.0 / PUBLISH_MAX_HZ
     last_publish = -1e9
     hold_since: float | None = None
+    vehicle = None
+    if config.vda5050 is not None:  # the VDA 5050 vehicle side, beside the server's queue
+        from robot.vda5050.runner import VehicleRunner
+
+        vehicle = VehicleRunner(config.vda5050, config.params)
     try:
         if meter is not None:
             meter.sample(stack.now)
@@ -154,8 +159,11 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                 raise
             now_wall = time.monotonic()
             if now_wall - last_publish >= min_publish_gap:
-                _publish(states, snapshot())
+                s = snapshot()
+                _publish(states, s)
                 last_publish = now_wall
+                if vehicle is not None:  # its commands take the stack's one path, as the server's
+                    vehicle.cycle(s, stack.handle)
             hold = config.sim and stack.planning_in_flight
             if hold:
                 hold_since = now_wall if hold_since is None else hold_since
@@ -173,6 +181,9 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
         with contextlib.suppress(Exception):
             _publish(states, snapshot())
     finally:
+        if vehicle is not None:
+            with contextlib.suppress(Exception):
+                vehicle.close()
         stack.close()
 
 
