@@ -62,6 +62,8 @@ def start_server(port: int, viser_port: int, data: str, backend: str, sim_speed:
         data,
         "--viser-port",
         str(viser_port),
+        "--mqtt-port",
+        "0",
         "--sim-speed",
         str(sim_speed),
         "--log-level",

@@ -57,6 +57,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--respawns", type=int, default=2)
     ap.add_argument("--cold", action="store_true", help="delete numba's cache first")
+    ap.add_argument("--mqtt-port", type=int, default=None,
+                    help="embedded MQTT broker's port (default: a free one, the default start with its "
+                         "broker and VDA 5050 vehicle; 0: without them)")
     args = ap.parse_args()
     if args.cold:
         print(f"numba cache cleared ({clear_numba_cache()} files)")
@@ -67,7 +70,8 @@ def main() -> int:
         t0 = time.monotonic()
         proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "serve", "--data-dir", data, "--port", str(port),
-             "--viser-port", "0", "--log-level", "warning"],
+             "--viser-port", "0", "--mqtt-port",
+             str(free_port() if args.mqtt_port is None else args.mqtt_port), "--log-level", "warning"],
             cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )
         client = httpx.Client(base_url=f"http://127.0.0.1:{port}",

@@ -19,6 +19,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str, str]] = {
     ("calibrate",): ("robot.calibration", "main", "estimate wheel radius and steering offset"),
     ("eval",): ("robot.scenario.cli", "main_eval", "run the evaluation suite"),
     ("serve",): ("server.serve", "main", "start the station server with the robot"),
+    ("robot",): ("robot.vda5050.cli", "main", "only the robot, a VDA 5050 vehicle over MQTT"),
 }
 
 

@@ -34,6 +34,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viser-port", dest="viser_port", type=int, help="3-D view port (0: off)")
     p.add_argument("--calibration", help="calibration YAML from `forklift calibrate` "
                                          "(default: <data-dir>/robot_calibration.yaml if it exists)")
+    p.add_argument("--mqtt-url", dest="mqtt_url",
+                   help="external MQTT broker for VDA 5050, mqtt[s]://[user:password@]host[:port] "
+                        "(default: $FORKLIFT_MQTT_URL; unset: an embedded broker on 127.0.0.1)")
+    p.add_argument("--mqtt-port", dest="mqtt_port", type=int,
+                   help="port of the embedded MQTT broker (default 1883; 0: none, VDA 5050 off)")
+    p.add_argument("--vda5050-version", dest="vda5050_version", help="3.0.0 (default) or 2.0.0")
+    p.add_argument("--serial", dest="robot_serial", help="the forklift's VDA 5050 serialNumber (FL-1)")
     p.add_argument("--log-level", dest="log_level")
     return p
 
@@ -57,10 +64,13 @@ def main(argv: list[str]) -> int:
     from server.app import create_app
     from server.station import Station
 
+    broker, mqtt_url = start_broker(settings)
     try:
-        station = Station(settings)
+        station = Station(settings, mqtt_url=mqtt_url)
     except ValueError as exc:
         print(f"forklift serve: {exc}", file=sys.stderr)
+        if broker is not None:
+            broker.stop()
         return 2
     if station.generated_admin_token:
         print("=" * 72)
@@ -73,8 +83,38 @@ def main(argv: list[str]) -> int:
         flush=True,
     )
     app = create_app(station)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level.lower())
+    try:
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level.lower())
+    finally:
+        if broker is not None:
+            broker.stop()
     return 0
+
+
+def start_broker(settings) -> tuple[object | None, str]:
+    """The embedded MQTT broker, unless an external one is set or ``mqtt_port`` is 0. A port in use
+    does not stop the server: it says so and runs without VDA 5050 (the robot is still served)."""
+    from server.settings import redact_url
+
+    if settings.mqtt_url:
+        print(f"forklift serve: VDA 5050 {settings.vda5050_version} on the broker "
+              f"{redact_url(settings.mqtt_url)}", flush=True)
+        return None, ""
+    if not settings.mqtt_port:
+        return None, ""
+    from server.mqtt_broker import BrokerPortBusy, EmbeddedBroker
+
+    broker = EmbeddedBroker(settings.mqtt_port)
+    try:
+        broker.start()
+    except BrokerPortBusy as exc:
+        print(f"forklift serve: embedded MQTT broker not started: {exc}; VDA 5050 is off. Use another "
+              "port (--mqtt-port N, FORKLIFT_MQTT_PORT) or that broker (FORKLIFT_MQTT_URL=mqtt://...), "
+              "or --mqtt-port 0 to silence this.", file=sys.stderr, flush=True)
+        return None, ""
+    print(f"forklift serve: VDA 5050 {settings.vda5050_version} on the embedded MQTT broker {broker.url}",
+          flush=True)
+    return broker, broker.url
 
 
 if __name__ == "__main__":

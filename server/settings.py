@@ -73,6 +73,17 @@ class Settings(BaseSettings):
     # the file `forklift calibrate` writes (wheel radius); empty: <data_dir>/robot_calibration.yaml
     # when that exists, else the nominal figures
     calibration: Path | None = None
+    # VDA 5050 over MQTT: the robot process is a VDA 5050 vehicle. mqtt_url names an external
+    # broker (mqtt://[user:password@]host[:port], mqtts:// for TLS); empty: `forklift serve` starts
+    # an embedded broker on 127.0.0.1:mqtt_port (0: no broker, VDA 5050 off)
+    mqtt_url: str = ""
+    mqtt_port: int = Field(1883, ge=0, le=65535)
+    mqtt_tls_ca_file: str = ""  # CA bundle for mqtts:// ("" : the system's)
+    mqtt_tls_insecure: bool = False  # accept any broker certificate (testing only)
+    vda5050_version: str = Field("3.0.0", pattern=r"^(3\.0\.0|2\.0\.0)$")
+    vda5050_interface: str = ""  # topic's first level; "": vda5050 (3.0.0) or uagv (2.0.0)
+    vda5050_manufacturer: str = "forklift-station"
+    robot_serial: str = "FL-1"  # the forklift's serialNumber (topic level and header)
     # static console directory
     web_dir: Path = REPO_ROOT / "web"
     log_level: str = "info"
@@ -116,10 +127,23 @@ class Settings(BaseSettings):
         return default if default.is_file() else None
 
     def public_dict(self) -> dict[str, Any]:
-        """The settings without the secret (for logs and ``/api/health``)."""
+        """The settings without the secrets (for logs and ``/api/health``)."""
         d = self.model_dump(mode="json")
         d.pop("admin_token", None)
+        if d.get("mqtt_url"):
+            d["mqtt_url"] = redact_url(d["mqtt_url"])
         return d
+
+
+def redact_url(url: str) -> str:
+    """A URL with its password replaced by ``***`` (for logs)."""
+    from urllib.parse import urlsplit, urlunsplit
+
+    u = urlsplit(url)
+    if u.password is None:
+        return url
+    netloc = f"{u.username}:***@{u.hostname}" + (f":{u.port}" if u.port else "")
+    return urlunsplit((u.scheme, netloc, u.path, u.query, u.fragment))
 
 
 def load_settings(settings_file: str | None = None, **overrides: Any) -> Settings:

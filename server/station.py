@@ -23,6 +23,7 @@ from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.runtime.config import CanBusConfig, RuntimeConfig
 from robot.runtime.interface import EStop, RobotState
+from robot.vda5050.protocol import VdaConfig
 from server.auth import TokenStore
 from server.db import Store
 from server.errors import ErrorBook
@@ -69,12 +70,25 @@ def robot_figures(settings: Settings) -> dict[str, RobotParams]:
     return {"params": params, "sim_params": DEFAULT_PARAMS} if settings.sim else {"params": params}
 
 
+def vda_config(settings: Settings, mqtt_url: str = "") -> VdaConfig | None:
+    """The robot process' VDA 5050 vehicle side: on the broker ``mqtt_url`` (the embedded one that
+    ``forklift serve`` started) or ``settings.mqtt_url``; None (off) when neither is set."""
+    url = mqtt_url or settings.mqtt_url
+    if not url:
+        return None
+    return VdaConfig(mqtt_url=url, serial_number=settings.robot_serial,
+                     manufacturer=settings.vda5050_manufacturer, version=settings.vda5050_version,
+                     interface_name=settings.vda5050_interface, tls_ca_file=settings.mqtt_tls_ca_file,
+                     tls_insecure=settings.mqtt_tls_insecure)
+
+
 class Station:
     def __init__(
         self,
         settings: Settings,
         robot_target: Any = DEFAULT_TARGET,
         runtime_overrides: dict[str, Any] | None = None,
+        mqtt_url: str = "",
     ) -> None:
         self.settings = settings
         settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -106,6 +120,7 @@ class Station:
             **robot_figures(settings),
             can=CanBusConfig(settings.can_interface, settings.can_channel, settings.can_bitrate),
             sim_speed=settings.sim_speed,
+            vda5050=vda_config(settings, mqtt_url),
             **{**stack_choices(settings), **(runtime_overrides or {})},
         )
         self.supervisor = RobotSupervisor(

@@ -68,6 +68,8 @@ class ServerProcess:
             str(data_dir / "data"),
             "--viser-port",
             str(self.viser_port),
+            "--mqtt-port",
+            "0",
             "--sim-speed",
             str(sim_speed),
             "--backend",

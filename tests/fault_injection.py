@@ -83,8 +83,8 @@ class ServeProcess:
         env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
         env["FORKLIFT_ADMIN_TOKEN"] = TOKEN
         cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port),
-               "--data-dir", str(self.data_dir), "--viser-port", "0", "--sim-speed", str(self.sim_speed),
-               "--backend", self.backend, "--log-level", "info"]
+               "--data-dir", str(self.data_dir), "--viser-port", "0", "--mqtt-port", "0",
+               "--sim-speed", str(self.sim_speed), "--backend", self.backend, "--log-level", "info"]
         self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True)
         threading.Thread(target=self._read, daemon=True).start()

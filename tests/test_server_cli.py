@@ -38,6 +38,8 @@ def start(data_dir, port):
         str(data_dir),
         "--viser-port",
         "0",
+        "--mqtt-port",
+        "0",
         "--sim-speed",
         "5",
         "--log-level",

@@ -61,7 +61,7 @@ def test_kill_9_of_the_server_takes_its_robot_process_along_and_a_second_server_
         # a second server on the same data directory while the first lives: refused, naming it
         second = subprocess.run(
             [sys.executable, "-m", "server.cli", "serve", "--data-dir", str(tmp_path / "data"),
-             "--port", "0", "--viser-port", "0"],
+             "--port", "0", "--viser-port", "0", "--mqtt-port", "0"],
             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT), "FORKLIFT_ADMIN_TOKEN": TOKEN},
             capture_output=True, text=True, timeout=120,
         )
@@ -94,7 +94,7 @@ def test_a_server_refuses_to_start_beside_a_live_robot_process(tmp_path):
         assert not s.db_path.exists()  # refused before the database was opened
         # the same through `forklift serve`: exit code 2 and the message
         r = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--data-dir", str(s.data_dir),
-                            "--port", "0", "--viser-port", "0", "--map", str(s.map)],
+                            "--port", "0", "--viser-port", "0", "--mqtt-port", "0", "--map", str(s.map)],
                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and f"process {holder.pid} holds" in r.stderr, r.stderr

@@ -149,7 +149,8 @@ def test_stop_at_end_of_base_while_broker_down_then_reconnect_and_stitch(v3):
     broker.start()
     v3["broker"] = broker
     m = v3["master"] = Master(cfg, v3["port"])
-    wait_until(lambda: [c["connectionState"] for c in m.of("connection")][-1] == "ONLINE", 20.0)
+    wait_until(lambda: "ONLINE" in [c["connectionState"] for c in m.of("connection")], 20.0,
+               what="ONLINE after the reconnection")
     seen = [c["connectionState"] for c in m.of("connection")]
     assert seen[:2] == ["CONNECTION_BROKEN", "ONLINE"], seen
     s = m.wait_state(lambda s: s["orderId"] == "o2", 20.0, "state after reconnect")

@@ -268,8 +268,8 @@ class Vehicle:
             self.map_id = self.book.map_id = PurePath(s.map_yaml).stem
         cmds: list[ri.Command] = []
         self._step_instants(s)
-        self._step_actions(s, cmds)
         self._step_driving(s, now, cmds)
+        self._step_actions(s, cmds)
         self._publish_due(s, now)
         return cmds
 
