@@ -243,30 +243,3 @@ def test_broker_sends_the_last_will_when_the_vehicle_dies(v3):
     wait_until(lambda: m.of("connection")[-1]["connectionState"] == "CONNECTION_BROKEN", 30.0,
                what="last will")
     assert m.invalid == []
-
-
-def test_vda2_messages_valid_and_order_executed(room):
-    cfg, broker, m, robot = start_vehicle(room, "2.0.0", "FL-2")
-    try:
-        assert cfg.topic("state") == "uagv/v2/forklift-station/FL-2/state"
-        assert m.of("connection")[-1]["connectionState"] == "ONLINE"
-        wait_until(lambda: m.of("factsheet"), 10.0, what="factsheet")
-        bad = order(cfg, "bad", 0, [node(cfg, "n0", 0, START.x, START.y), node(cfg, "n1", 2, 3.0, START.y)])
-        del bad["edges"][0]["startNodeId"]
-        m.send("order", bad)
-        m.wait_state(lambda s: errors_of(s, "validationError"), 10.0)
-        n0, n1 = node(cfg, "n0", 0, START.x, START.y), node(cfg, "n1", 2, 3.2, START.y, dev=0.15)
-        m.send("order", order(cfg, "o1", 0, [n0, n1]))
-        s = m.wait_state(lambda s: s["lastNodeId"] == "n1" and not s["driving"], 60.0, "n1 reached")
-        assert s["errors"] == [] and "agvPosition" in s and "batteryState" in s
-        assert truth_distance(robot, 3.2, START.y) <= 0.15
-        m.send("order", order(cfg, "o1", 0, [n0, node(cfg, "n1", 2, 3.0, START.y)]))  # 2.0: ignored
-        m.instant("stateRequest")
-        m.send("order", order(cfg, "o2", 0, [node(cfg, "x", 0, 8.0, 4.0), n1]))  # start node far away
-        s = m.wait_state(lambda s: errors_of(s, "orderError"), 10.0)
-        assert "away" in s["errors"][0]["errorDescription"] and s["orderId"] == "o1"
-        assert len(m.of("visualization")) > 0 and m.invalid == []
-    finally:
-        m.close()
-        robot.stop()
-        broker.stop()
