@@ -3,9 +3,9 @@
 It runs in a thread of the server process with its own asyncio loop, bound to loopback only, so
 the robot process (and a master control on the same machine) reach it at
 ``mqtt://127.0.0.1:<mqtt_port>``. For deployment point everything at a real broker instead
-(Mosquitto: ``FORKLIFT_MQTT_URL``). Starting takes a few tens of milliseconds; a port already in
-use is reported as ``BrokerPortBusy`` (the caller decides: the server then runs without VDA 5050
-and says how to fix it).
+(Mosquitto: ``FORKLIFT_MQTT_URL``). Starting takes a few tens of milliseconds (``start_in_background``
+overlaps it with the server's start); a port already in use is reported as ``BrokerPortBusy``
+(the caller decides: the server then runs without VDA 5050 and says how to fix it).
 """
 
 from __future__ import annotations
@@ -85,6 +85,21 @@ class EmbeddedBroker:
             raise BrokerPortBusy(f"the embedded MQTT broker could not start on {self.host}:{self.port}: "
                                  f"{failure[0]}") from failure[0]
         log.info("embedded MQTT broker on %s", self.url)
+
+    def start_in_background(self) -> None:
+        """Check the port now, start the broker in a thread: amqtt's import and start (tens of ms
+        to half a second on a loaded host) then overlap the server's own start. The robot's MQTT
+        client retries until the broker listens. ``BrokerPortBusy`` at once for a taken port."""
+        if not port_free(self.host, self.port):
+            raise BrokerPortBusy(f"port {self.port} on {self.host} is already in use")
+
+        def run() -> None:
+            try:
+                self.start()
+            except Exception as exc:  # the port was taken in between, or amqtt failed
+                log.error("embedded MQTT broker failed: %s; VDA 5050 is unreachable", exc)
+
+        threading.Thread(target=run, name="mqtt-broker-start", daemon=True).start()
 
     def stop(self, timeout_s: float = 5.0) -> None:
         loop, broker = self._loop, self._broker

@@ -106,7 +106,7 @@ def start_broker(settings) -> tuple[object | None, str]:
 
     broker = EmbeddedBroker(settings.mqtt_port)
     try:
-        broker.start()
+        broker.start_in_background()
     except BrokerPortBusy as exc:
         print(f"forklift serve: embedded MQTT broker not started: {exc}; VDA 5050 is off. Use another "
               "port (--mqtt-port N, FORKLIFT_MQTT_PORT) or that broker (FORKLIFT_MQTT_URL=mqtt://...), "
