@@ -167,3 +167,20 @@ def test_malformed_json_is_a_validation_error():
     veh.step(_state(), 0.0)
     veh.receive("order", b"{not json", 0.1)
     assert veh.book.errors[0].error_type == "validationError" and veh.book.order_id == ""
+
+
+def test_state_goes_out_on_change_and_at_least_every_30_s():
+    veh = Vehicle(V3, DEFAULT_PARAMS)
+    s = _state()
+    veh.step(s, 0.0)
+    assert [m.topic for m in veh.take_outbox() if m.topic == "state"] == ["state"]
+    for t in (1.0, 10.0, 29.9):  # nothing changed: no state (visualization only)
+        veh.step(_state(stamp=t), t)
+        assert {m.topic for m in veh.take_outbox()} == {"visualization"}
+    veh.step(_state(stamp=30.0), 30.0)
+    assert "state" in {m.topic for m in veh.take_outbox()}
+    veh.step(_state(stamp=30.05, v=0.3), 30.05)  # driving changed, but within the minimum interval
+    assert "state" not in {m.topic for m in veh.take_outbox()}
+    veh.step(_state(stamp=30.2, v=0.3), 30.2)
+    out = [m.payload for m in veh.take_outbox() if m.topic == "state"]
+    assert len(out) == 1 and out[0]["driving"] is True and out[0]["headerId"] == 3
