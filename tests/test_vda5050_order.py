@@ -26,6 +26,17 @@ def chain(cfg, *xs, horizon_from=None, oid="o", uid=0, first_seq=0):
     return order(cfg, oid, uid, nodes, horizon_from=horizon_from)
 
 
+def test_topics_and_settings():
+    assert V3.topic("order") == "vda5050/v3/forklift-station/FL-1/order"
+    assert V2.topic("state") == "uagv/v2/forklift-station/FL-1/state"
+    assert VdaConfig(mqtt_url="mqtt://h", interface_name="fleet").topic("state") == \
+        "fleet/v3/forklift-station/FL-1/state"
+    for bad in ({"serial_number": "FL/1"}, {"version": "1.1.0"}, {"mqtt_url": "http://h"},
+                {"interface_name": "a+b"}):
+        with pytest.raises(ValueError):
+            VdaConfig(**{"mqtt_url": "mqtt://h", **bad})
+
+
 def book(cfg=V3):
     return OrderBook(cfg.dialect, "room")
 
@@ -184,3 +195,36 @@ def test_state_goes_out_on_change_and_at_least_every_30_s():
     veh.step(_state(stamp=30.2, v=0.3), 30.2)
     out = [m.payload for m in veh.take_outbox() if m.topic == "state"]
     assert len(out) == 1 and out[0]["driving"] is True and out[0]["headerId"] == 3
+
+
+def test_mqtt_urls():
+    from robot.vda5050.link import parse_url
+
+    assert parse_url("mqtts://fleet:p%40ss@broker.local:8884") == {
+        "host": "broker.local", "port": 8884, "username": "fleet", "password": "p@ss", "tls": True}
+    assert parse_url("mqtt://127.0.0.1")["port"] == 1883 and parse_url("mqtts://h")["port"] == 8883
+    for bad in ("mqtt://", "http://h:1883", "mqtt://h:99999"):
+        with pytest.raises(ValueError):
+            parse_url(bad)
+
+
+def test_a_node_pick_blocks_driving_and_cancel_holds_the_lift():
+    veh = Vehicle(V3, DEFAULT_PARAMS)
+    veh.step(_state(), 0.0)
+    o = chain(V3, 0.0, 2.0, 4.0)
+    o["nodes"][1]["actions"] = [{"actionId": "p1", "actionType": "pick", "blockingType": "HARD"}]
+    veh.receive("order", json.dumps({**_hdr(V3), **o}).encode(), 0.1)
+    goal = next(c for c in veh.step(_state(stamp=1.0), 0.2) if isinstance(c, ri.NavigateTo)).goal
+    at = Pose2D(2.0, 0.0, 0.0)
+    veh.step(_state(stamp=2.0, pose=at, nav_state="following", goal=goal), 0.3)
+    cmds = veh.step(_state(stamp=3.0, pose=at, nav_state="succeeded", goal=goal), 0.4)
+    assert cmds == [ri.SetLift(0.10)] and veh.book.action_states["p1"]["actionStatus"] == "RUNNING"
+    # HARD: no NavigateTo to the next node while the pick runs
+    cmds = veh.step(_state(stamp=3.5, pose=at, nav_state="succeeded", goal=goal, lift_height_m=0.05), 0.5)
+    assert not any(isinstance(c, ri.NavigateTo) for c in cmds)
+    cmds = veh.receive("instantActions", json.dumps({**_hdr(V3), "actions": [
+        {"actionId": "c", "actionType": "cancelOrder", "blockingType": "NONE"}]}).encode(), 0.6)
+    assert ri.CancelNavigation() in cmds and ri.SetLift(0.05) in cmds
+    assert veh.book.action_states["p1"]["actionStatus"] == "FAILED" and veh.book.nodes == []
+    veh.step(_state(stamp=3.6, pose=at, lift_height_m=0.05), 0.7)
+    assert [x["actionStatus"] for x in veh.instant_states] == ["FINISHED"]

@@ -168,8 +168,8 @@ def _action_spec(d: Dialect, action_type: str, description: str, scopes: list[st
     }
     if d.major >= 3:
         spec["blockingTypes"] = blocking
-        spec["pauseAllowed"] = action_type in ("pick", "drop")
-        spec["cancelAllowed"] = action_type in ("pick", "drop")
+        spec["pauseAllowed"] = False  # a running lift move is not paused (startPause stops driving)
+        spec["cancelAllowed"] = action_type in ("pick", "drop")  # the lift holds where it is
     # 2.0.0: the published schema puts the enum on the array itself, so no list validates;
     # blockingTypes (optional) is left out there
     return spec

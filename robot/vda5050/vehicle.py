@@ -42,6 +42,7 @@ LIFT_REACHED_M = 0.01
 LOAD_GRACE_S = 2.0  # robot time to sense the load (debounced) once the lift is at its height
 LIFT_TIMEOUT_S = 20.0  # robot time for the whole pick/drop
 NAV_ACTIVE = ("planning", "following", "recovering", "paused")
+MAX_INSTANT_STATES = 50  # the newest instant actions' states kept in the state message
 RETRY_REFUSED_S = 2.0  # wall time before a refused NavigateTo is tried again (e.g. after an e-stop)
 
 
@@ -89,9 +90,10 @@ class LiftAction:
         elif s.stamp - self.started_at > LIFT_TIMEOUT_S:
             self.status, self.result = "FAILED", f"lift did not reach {self.height:.2f} m"
 
-    def stop(self, s: ri.RobotState) -> list[ri.Command]:
+    def stop(self, s: ri.RobotState, lift_range: tuple[float, float]) -> list[ri.Command]:
+        """Canceled: the lift holds where it is."""
         self.status, self.result = "FAILED", "canceled"
-        return [ri.SetLift(min(max(s.lift_height_m, 0.0), self.height if self.kind == "pick" else 1e9))]
+        return [ri.SetLift(min(max(s.lift_height_m, lift_range[0]), lift_range[1]))]
 
 
 class Vehicle:
@@ -177,8 +179,8 @@ class Vehicle:
         cmds: list[ri.Command] = []
         for a in msg["actions"]:
             st = {"actionId": a["actionId"], "actionType": a["actionType"], "actionStatus": "RUNNING"}
-            self.instant_states = [x for x in self.instant_states if x["actionId"] != a["actionId"]]
-            self.instant_states.append(st)
+            keep = [x for x in self.instant_states if x["actionId"] != a["actionId"]]
+            self.instant_states = [*keep[-(MAX_INSTANT_STATES - 1):], st]
             cmds += self._instant(a, st)
         return cmds
 
@@ -200,7 +202,7 @@ class Vehicle:
             for job in [self._running, *self._queue]:
                 if isinstance(job, LiftAction):
                     if s is not None and job is self._running:
-                        cmds += job.stop(s)
+                        cmds += job.stop(s, self.params.lift_stroke_m)
                     self.book.set_action_status(job.action["actionId"], "FAILED", "order canceled")
             for aid in running:
                 self.book.set_action_status(aid, "FAILED", "order canceled")
