@@ -197,7 +197,7 @@ class OrderBook:
         pos = first["nodePosition"]
         reach = max(xy_deviation(first), START_NODE_MIN_RANGE_M)
         dist = math.hypot(pos["x"] - x, pos["y"] - y)
-        if dist > reach:
+        if not dist <= reach:  # also when the robot's position is not known (nan)
             return Problem(d.start_out_of_range, f"first node {first['nodeId']!r} is {dist:.2f} m away "
                                                  f"(allowed {reach:.2f} m)",
                            references=[("nodeId", first["nodeId"])]), ""
