@@ -214,7 +214,9 @@ def test_a_node_pick_blocks_driving_and_cancel_holds_the_lift():
     o = chain(V3, 0.0, 2.0, 4.0)
     o["nodes"][1]["actions"] = [{"actionId": "p1", "actionType": "pick", "blockingType": "HARD"}]
     veh.receive("order", json.dumps({**_hdr(V3), **o}).encode(), 0.1)
-    goal = next(c for c in veh.step(_state(stamp=1.0), 0.2) if isinstance(c, ri.NavigateTo)).goal
+    nav = next(c for c in veh.step(_state(stamp=1.0), 0.2) if isinstance(c, ri.NavigateTo))
+    goal = nav.goal
+    assert nav.docking  # a pick node is approached as a dock
     at = Pose2D(2.0, 0.0, 0.0)
     veh.step(_state(stamp=2.0, pose=at, nav_state="following", goal=goal), 0.3)
     cmds = veh.step(_state(stamp=3.0, pose=at, nav_state="succeeded", goal=goal), 0.4)

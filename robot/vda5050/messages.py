@@ -19,11 +19,12 @@ from robot.params import RobotParams
 from robot.runtime.interface import RobotState
 from robot.vda5050.protocol import Dialect, VdaConfig, timestamp
 
-# The pack the station's forklift carries (issue 13's contract; robot/payload.py on that branch)
-PACK_MASS_KG = 600.0
-PACK_LENGTH_M = 0.70
-PACK_WIDTH_M = 0.60
-PACK_CENTRE_X_M = 0.40  # on the forks, in base_link
+# The pack the station's forklift carries: robot/payload.py (issue 13) where it exists, else the
+# figures of issue 13's contract
+try:
+    from robot.payload import PACK_CENTRE_X_M, PACK_LENGTH_M, PACK_MASS_KG, PACK_WIDTH_M
+except ImportError:  # before the battery-exchange station's robot side is merged
+    PACK_MASS_KG, PACK_LENGTH_M, PACK_WIDTH_M, PACK_CENTRE_X_M = 600.0, 0.70, 0.60, 0.40
 MAX_LOAD_MASS_KG = 650.0  # the product's lift (DESIGN: 650 kg in the product)
 CHASSIS_HEIGHT_M = 0.50  # *assumed*: top of the chassis above the floor
 DRIVING_EPS = 0.01  # m/s and rad/s below which the robot counts as standing

@@ -9,7 +9,8 @@ action timeouts run on robot time (``RobotState.stamp``), so a loaded host canno
 Driving. The vehicle drives node by node along the released base: one ``NavigateTo`` per node,
 to the node's position with its ``theta`` (else the heading of the edge, any final heading
 accepted) and its ``allowedDeviationXY``/``allowedDeviationTheta`` as tolerances (never tighter
-than the robot can do); the robot's own planner plans each edge with its kinematics. It stops at
+than the robot can do); the robot's own planner plans each edge with its kinematics. A node with
+a ``pick`` or ``drop`` action is approached as a docking goal (``NavigateTo(docking=True)``). It stops at
 each node and, at the decision point, waits for an order update (``newBaseRequest`` is set once
 the last released node is the one it drives to and a horizon exists). Broker lost: nothing
 changes here; the vehicle finishes its base and waits there.
@@ -37,7 +38,10 @@ from robot.vda5050 import messages, schema
 from robot.vda5050.order import FINAL, OrderBook, Problem, xy_deviation
 from robot.vda5050.protocol import POSITION_ACTIONS, VdaConfig
 
-PICK_HEIGHT_M = 0.10  # issue 13's carry height (robot/payload.py CARRY_HEIGHT_M on that branch)
+try:  # the lift height that carries a pack clear of its stand (issue 13)
+    from robot.payload import CARRY_HEIGHT_M as PICK_HEIGHT_M
+except ImportError:  # before the battery-exchange station's robot side is merged
+    PICK_HEIGHT_M = 0.10
 LIFT_REACHED_M = 0.01
 LOAD_GRACE_S = 2.0  # robot time to sense the load (debounced) once the lift is at its height
 LIFT_TIMEOUT_S = 20.0  # robot time for the whole pick/drop
@@ -344,7 +348,10 @@ class Vehicle:
                 and not messages.driving(s):
             self._enqueue(self.book.traverse())  # already there (e.g. a stitching node in place)
             return
-        cmds.append(ri.NavigateTo(goal, xy_tol, yaw_tol))
+        # a node where the forks pick or drop is approached as a dock: straight, slow, the tines
+        # (only they) allowed into the pack's space
+        docking = any(a["actionType"] in ("pick", "drop") for a in node.get("actions", []))
+        cmds.append(ri.NavigateTo(goal, xy_tol, yaw_tol, docking=docking))
         self._nav = (node, goal, self._tick)
 
     def _goal(self, node: dict[str, Any], s: ri.RobotState) -> tuple[Pose2D, float, float]:
