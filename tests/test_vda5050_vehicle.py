@@ -236,6 +236,41 @@ def test_instant_actions(v3):
     assert m.invalid == []
 
 
+def test_pick_and_drop_node_actions_move_a_pack(v3):
+    """The battery-exchange job's pick and drop as VDA 5050 node actions: dock forks-first under a
+    pack, lift until the load is sensed; on the next node (the same place) lower until it is gone.
+    Needs the station's robot side (packs in the simulated world, load sensing: ``robot.payload``);
+    skipped without it."""
+    payload = pytest.importorskip("robot.payload")
+    from robot.geometry import Pose2D
+    from robot.runtime import interface as ri
+
+    m, robot, cfg = v3["master"], v3["robot"], v3["cfg"]
+    dock = Pose2D(3.5, START.y, math.pi)
+    robot.commands.put(ri.SimSpawnPack("P1", payload.pack_pose_for_dock(dock)))
+    robot.wait(lambda r: r.sim_packs, 10.0, "pack spawned")
+    here = robot.state().sim_truth
+    pick = {"actionId": "pk", "actionType": "pick", "blockingType": "HARD"}
+    drop = {"actionId": "dr", "actionType": "drop", "blockingType": "HARD"}
+    nodes = [node(cfg, "p0", 0, here.x, here.y, dev=0.3),
+             node(cfg, "dock", 2, dock.x, dock.y, dev=0.02, theta=dock.yaw, actions=[pick]),
+             node(cfg, "dock2", 4, dock.x, dock.y, dev=0.05, theta=dock.yaw, actions=[drop])]
+    m.send("order", order(cfg, "o4", 0, nodes))
+
+    def status(s, aid):
+        return next((a["actionStatus"] for a in s["actionStates"] if a["actionId"] == aid), None)
+
+    s = m.wait_state(lambda s: status(s, "pk") in ("FINISHED", "FAILED"), 120.0, "pick done")
+    assert status(s, "pk") == "FINISHED" and s["loads"] and s["loads"][0]["loadType"] == "battery_pack"
+    assert robot.state().sim_packs[0].on_forks
+    s = m.wait_state(lambda s: status(s, "dr") in ("FINISHED", "FAILED"), 120.0, "drop done")
+    assert status(s, "dr") == "FINISHED" and s["loads"] == []
+    assert [e for e in s["errors"] if e["errorType"] != "INVALID_INSTANT_ACTION"] == []  # that: the last test
+    pack = robot.state().sim_packs[0]
+    assert not pack.on_forks and pack.pose.distance_to(payload.pack_pose_for_dock(dock)) < 0.05
+    assert m.invalid == []
+
+
 def test_broker_sends_the_last_will_when_the_vehicle_dies(v3):
     m, robot = v3["master"], v3["robot"]
     os.kill(robot.proc.pid, signal.SIGKILL)
