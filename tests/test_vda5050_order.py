@@ -198,7 +198,7 @@ def test_state_goes_out_on_change_and_at_least_every_30_s():
 
 
 def test_mqtt_urls():
-    from robot.vda5050.link import parse_url
+    from robot.vda5050.protocol import parse_url
 
     assert parse_url("mqtts://fleet:p%40ss@broker.local:8884") == {
         "host": "broker.local", "port": 8884, "username": "fleet", "password": "p@ss", "tls": True}

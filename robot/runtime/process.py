@@ -139,6 +139,7 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
     last_publish = -1e9
     hold_since: float | None = None
     vehicle = None
+    clean_exit = False
     if config.vda5050 is not None:  # the VDA 5050 vehicle side, beside the server's queue
         from robot.vda5050.runner import VehicleRunner
 
@@ -163,7 +164,10 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                 _publish(states, s)
                 last_publish = now_wall
                 if vehicle is not None:  # its commands take the stack's one path, as the server's
-                    vehicle.cycle(s, stack.handle)
+                    try:
+                        vehicle.cycle(s, stack.handle)
+                    except Exception as exc:  # a fault of the fleet interface never stops the loop
+                        vehicle.fault(exc, stack.record_error)
             hold = config.sim and stack.planning_in_flight
             if hold:
                 hold_since = now_wall if hold_since is None else hold_since
@@ -180,10 +184,14 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                 meter.sample(stack.now)
         with contextlib.suppress(Exception):
             _publish(states, snapshot())
+        clean_exit = True
+    except KeyboardInterrupt:  # `forklift robot` stopped by Ctrl+C or SIGTERM
+        clean_exit = True
+        raise
     finally:
-        if vehicle is not None:
+        if vehicle is not None:  # OFFLINE after a clean stop; CONNECTION_BROKEN after a crash
             with contextlib.suppress(Exception):
-                vehicle.close()
+                vehicle.close(clean=clean_exit)
         stack.close()
 
 

@@ -61,14 +61,12 @@ def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     from robot.runtime.config import CanBusConfig, RuntimeConfig
     from robot.runtime.process import run_robot_process
-    from robot.vda5050.link import parse_url
     from robot.vda5050.protocol import VdaConfig
 
     if not args.mqtt_url:
         print("forklift robot: give --mqtt-url (or set FORKLIFT_MQTT_URL)", file=sys.stderr)
         return 2
     try:
-        parse_url(args.mqtt_url)
         vda = VdaConfig(mqtt_url=args.mqtt_url, serial_number=args.serial, manufacturer=args.manufacturer,
                         version=args.version, interface_name=args.interface, tls_ca_file=args.tls_ca_file,
                         tls_insecure=args.tls_insecure)

@@ -24,31 +24,14 @@ import ssl
 import threading
 import time
 from typing import Any
-from urllib.parse import unquote, urlsplit
 
 import paho.mqtt.client as mqtt
 
 from robot.vda5050 import messages
-from robot.vda5050.protocol import VdaConfig
+from robot.vda5050.protocol import VdaConfig, parse_url
 
 log = logging.getLogger("forklift.vda5050")
 SUBSCRIBED = ("order", "instantActions")
-
-
-def parse_url(url: str) -> dict[str, Any]:
-    """host, port, username, password and tls of an MQTT URL; ``ValueError`` naming what is wrong."""
-    u = urlsplit(url)
-    if u.scheme not in ("mqtt", "mqtts", "tcp", "ssl"):
-        raise ValueError(f"MQTT URL scheme must be mqtt or mqtts, got {url!r}")
-    if not u.hostname:
-        raise ValueError(f"MQTT URL has no host: {url!r}")
-    tls = u.scheme in ("mqtts", "ssl")
-    try:
-        port = u.port or (8883 if tls else 1883)
-    except ValueError as exc:
-        raise ValueError(f"MQTT URL has a bad port: {url!r}") from exc
-    return {"host": u.hostname, "port": port, "username": unquote(u.username) if u.username else None,
-            "password": unquote(u.password) if u.password else None, "tls": tls}
 
 
 class MqttLink:
@@ -132,12 +115,13 @@ class MqttLink:
         info = self.client.publish(self.cfg.topic(topic), json.dumps(payload), qos=qos, retain=retain)
         return info.rc == mqtt.MQTT_ERR_SUCCESS
 
-    def close(self, timeout_s: float = 2.0) -> None:
-        """Graceful: OFFLINE (retained), then DISCONNECT, so the broker does not send the will."""
+    def close(self, clean: bool = True, timeout_s: float = 2.0) -> None:
+        """``OFFLINE`` (retained) after a clean stop, the broken state after a crash, then DISCONNECT
+        (after which the broker does not send the will)."""
         self._closing = True
         if self.connected.is_set():
-            info = self.client.publish(self.cfg.topic("connection"), self._connection("OFFLINE"), qos=1,
-                                       retain=True)
+            info = self.client.publish(self.cfg.topic("connection"),
+                                       self._connection("OFFLINE" if clean else "broken"), qos=1, retain=True)
             with contextlib.suppress(RuntimeError, ValueError):
                 info.wait_for_publish(timeout=timeout_s)
         self.client.disconnect()

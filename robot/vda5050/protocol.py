@@ -14,6 +14,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from typing import Any
+from urllib.parse import unquote, urlsplit
 
 from robot.vda5050.schema import VERSIONS
 
@@ -49,8 +51,7 @@ class VdaConfig:
         if not (self.state_interval_s > 0 and self.min_state_interval_s >= 0
                 and self.visualization_interval_s > 0):
             raise ValueError("state and visualization intervals must be positive")
-        if not self.mqtt_url.startswith(("mqtt://", "mqtts://", "tcp://", "ssl://")):
-            raise ValueError(f"MQTT URL must start with mqtt:// or mqtts://, got {self.mqtt_url!r}")
+        parse_url(self.mqtt_url)  # ValueError naming what is wrong
 
     @property
     def dialect(self) -> Dialect:
@@ -63,6 +64,22 @@ class VdaConfig:
 
     def topic(self, name: str) -> str:
         return f"{self.topic_prefix}/{name}"
+
+
+def parse_url(url: str) -> dict[str, Any]:
+    """host, port, username, password and tls of an MQTT URL; ``ValueError`` naming what is wrong."""
+    u = urlsplit(url)
+    if u.scheme not in ("mqtt", "mqtts", "tcp", "ssl"):
+        raise ValueError(f"MQTT URL scheme must be mqtt or mqtts, got {url!r}")
+    if not u.hostname:
+        raise ValueError(f"MQTT URL has no host: {url!r}")
+    tls = u.scheme in ("mqtts", "ssl")
+    try:
+        port = u.port or (8883 if tls else 1883)
+    except ValueError as exc:
+        raise ValueError(f"MQTT URL has a bad port: {url!r}") from exc
+    return {"host": u.hostname, "port": port, "username": unquote(u.username) if u.username else None,
+            "password": unquote(u.password) if u.password else None, "tls": tls}
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ class VehicleRunner:
         self.vehicle = Vehicle(cfg, params)
         self.link = MqttLink(cfg)
         self.link.start()
+        self._faults: set[str] = set()
 
     def cycle(self, state: ri.RobotState, handle: Callable[[ri.Command], None]) -> None:
         now = time.time()
@@ -45,5 +46,13 @@ class VehicleRunner:
         for out in self.vehicle.take_outbox():
             self.link.publish(out.topic, out.payload, out.qos, out.retain)
 
-    def close(self) -> None:
-        self.link.close()
+    def fault(self, exc: Exception, record: Callable[[str, str], None]) -> None:
+        """A bug or bad input got through: report it once per kind, keep the robot running."""
+        kind = type(exc).__name__
+        if kind not in self._faults:
+            self._faults.add(kind)
+            log.exception("VDA 5050 vehicle fault")
+            record("vda5050_fault", f"{kind}: {exc}")
+
+    def close(self, clean: bool = True) -> None:
+        self.link.close(clean)
