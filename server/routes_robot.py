@@ -172,7 +172,7 @@ def timing(*, window_s: float = 10.0, station: StationDep, _: Viewer) -> dict:
 @router.get("/robot/info", tags=["robot"])
 def info(*, request: Request, station: StationDep, _: Viewer) -> dict:
     """What the console needs to draw the robot and link the 3-D view: footprint polygons (base_link),
-    key dimensions, the 3-D view's URL, simulation flags, the active map."""
+    key dimensions, the 3-D view's URL, simulation flags, the active map, the VDA 5050 topics."""
     from robot.footprint import footprint_parts
 
     params = getattr(station.supervisor.config, "params", DEFAULT_PARAMS)
@@ -192,7 +192,18 @@ def info(*, request: Request, station: StationDep, _: Viewer) -> dict:
         "sim": station.settings.sim,
         "sim_speed": station.settings.sim_speed,
         "map": {"name": active[0]["name"], "version": active[0]["version"]} if active else None,
+        "vda5050": _vda_info(getattr(station.supervisor.config, "vda5050", None)),
     }
+
+
+def _vda_info(vda) -> dict | None:
+    """Where the robot is reachable as a VDA 5050 vehicle (None: off); the broker's password hidden."""
+    if vda is None:
+        return None
+    from server.settings import redact_url
+
+    return {"version": vda.version, "manufacturer": vda.manufacturer, "serial_number": vda.serial_number,
+            "topic_prefix": vda.topic_prefix, "broker": redact_url(vda.mqtt_url)}
 
 
 @router.post("/view3d/link", tags=["robot"])

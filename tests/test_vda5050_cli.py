@@ -74,6 +74,9 @@ def test_serve_embeds_the_broker_and_forklift_robot_joins_it(tmp_path):
         with httpx.Client(base_url=f"http://127.0.0.1:{http_port}",
                           headers={"Authorization": f"Bearer {ADMIN}"}) as c:
             wait_until(lambda: c.get("/api/health").status_code == 200, 60.0, what="server healthy")
+            vda = c.get("/api/robot/info").json()["vda5050"]
+            assert vda == {"version": "3.0.0", "manufacturer": "forklift-station", "serial_number": "FL-1",
+                           "topic_prefix": "vda5050/v3/forklift-station/FL-1", "broker": fl1.mqtt_url}
         robot.send_signal(signal.SIGTERM)
         assert robot.wait(30) == 0
         wait_until(lambda: masters[1].of("connection")[-1]["connectionState"] == "OFFLINE", 10.0,

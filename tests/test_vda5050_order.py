@@ -197,6 +197,13 @@ def test_state_goes_out_on_change_and_at_least_every_30_s():
     assert len(out) == 1 and out[0]["driving"] is True and out[0]["headerId"] == 3
 
 
+def test_passwords_stay_out_of_logs():
+    from server.settings import redact_url
+
+    assert redact_url("mqtts://fleet:secret@broker:8883") == "mqtts://fleet:***@broker:8883"
+    assert redact_url("mqtt://broker") == "mqtt://broker"
+
+
 def test_mqtt_urls():
     from robot.vda5050.protocol import parse_url
 
