@@ -21,6 +21,8 @@ from pydantic_settings import (
     YamlConfigSettingsSource,
 )
 
+from robot.vda5050.protocol import redact_url
+
 SETTINGS_FILE_ENV = "FORKLIFT_SETTINGS_FILE"
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -133,17 +135,6 @@ class Settings(BaseSettings):
         if d.get("mqtt_url"):
             d["mqtt_url"] = redact_url(d["mqtt_url"])
         return d
-
-
-def redact_url(url: str) -> str:
-    """A URL with its password replaced by ``***`` (for logs)."""
-    from urllib.parse import urlsplit, urlunsplit
-
-    u = urlsplit(url)
-    if u.password is None:
-        return url
-    netloc = f"{u.username}:***@{u.hostname}" + (f":{u.port}" if u.port else "")
-    return urlunsplit((u.scheme, netloc, u.path, u.query, u.fragment))
 
 
 def load_settings(settings_file: str | None = None, **overrides: Any) -> Settings:

@@ -28,7 +28,7 @@ from typing import Any
 import paho.mqtt.client as mqtt
 
 from robot.vda5050 import messages
-from robot.vda5050.protocol import VdaConfig, parse_url
+from robot.vda5050.protocol import VdaConfig, parse_url, redact_url
 
 log = logging.getLogger("forklift.vda5050")
 SUBSCRIBED = ("order", "instantActions")
@@ -49,9 +49,10 @@ class MqttLink:
         if self._url["username"]:
             self.client.username_pw_set(self._url["username"], self._url["password"])
         if self._url["tls"]:
-            self.client.tls_set(ca_certs=cfg.tls_ca_file or None, cert_reqs=ssl.CERT_REQUIRED)
-            if cfg.tls_insecure:
-                self.client.tls_insecure_set(True)
+            insecure = cfg.tls_insecure  # testing only: any certificate, any host name
+            self.client.tls_set(ca_certs=cfg.tls_ca_file or None,
+                                cert_reqs=ssl.CERT_NONE if insecure else ssl.CERT_REQUIRED)
+            self.client.tls_insecure_set(insecure)
         self.client.reconnect_delay_set(min_delay=0.2, max_delay=2.0)
         self.client.on_connect = self._on_connect
         self.client.on_disconnect = self._on_disconnect
@@ -72,7 +73,7 @@ class MqttLink:
 
     def _on_connect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any, props: Any) -> None:
         if reason.is_failure:
-            log.warning("MQTT broker %s refused the vehicle: %s", self.cfg.mqtt_url, reason)
+            log.warning("MQTT broker %s refused the vehicle: %s", redact_url(self.cfg.mqtt_url), reason)
             return
         for name in SUBSCRIBED:
             client.subscribe(self.cfg.topic(name), qos=0)
@@ -82,7 +83,7 @@ class MqttLink:
             self._lost_at = None
         client.publish(topic, self._connection("ONLINE"), qos=1, retain=True)
         log.info("VDA 5050 %s vehicle %s online at %s", self.cfg.version, self.cfg.serial_number,
-                 self.cfg.mqtt_url)
+                 redact_url(self.cfg.mqtt_url))
         self.connected.set()
         self.inbox.put(("connected",))
 

@@ -15,7 +15,7 @@ import re
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
-from urllib.parse import unquote, urlsplit
+from urllib.parse import unquote, urlsplit, urlunsplit
 
 from robot.vda5050.schema import VERSIONS
 
@@ -80,6 +80,15 @@ def parse_url(url: str) -> dict[str, Any]:
         raise ValueError(f"MQTT URL has a bad port: {url!r}") from exc
     return {"host": u.hostname, "port": port, "username": unquote(u.username) if u.username else None,
             "password": unquote(u.password) if u.password else None, "tls": tls}
+
+
+def redact_url(url: str) -> str:
+    """A URL with its password replaced by ``***`` (for logs)."""
+    u = urlsplit(url)
+    if u.password is None:
+        return url
+    netloc = f"{u.username}:***@{u.hostname}" + (f":{u.port}" if u.port else "")
+    return urlunsplit((u.scheme, netloc, u.path, u.query, u.fragment))
 
 
 @dataclass(frozen=True)
