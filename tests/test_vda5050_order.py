@@ -237,3 +237,19 @@ def test_a_node_pick_blocks_driving_and_cancel_holds_the_lift():
     assert veh.book.action_states["p1"]["actionStatus"] == "FAILED" and veh.book.nodes == []
     veh.step(_state(stamp=3.6, pose=at, lift_height_m=0.05), 0.7)
     assert [x["actionStatus"] for x in veh.instant_states] == ["FINISHED"]
+
+
+def test_server_settings_make_the_vehicle_config():
+    from server.settings import Settings
+    from server.station import vda_config
+
+    assert vda_config(Settings()) is None  # no broker named: off (serve passes its embedded one)
+    cfg = vda_config(Settings(mqtt_url="mqtts://u:pw@broker:8883", robot_serial="FL-5",
+                              vda5050_version="2.0.0", vda5050_interface="fleet"))
+    assert cfg.topic("state") == "fleet/v2/forklift-station/FL-5/state" and cfg.version == "2.0.0"
+    assert vda_config(Settings(), "mqtt://127.0.0.1:1999").mqtt_url == "mqtt://127.0.0.1:1999"
+    assert Settings(mqtt_url="mqtt://u:pw@b").public_dict()["mqtt_url"] == "mqtt://u:***@b"
+    with pytest.raises(ValueError, match="serial_number"):
+        vda_config(Settings(mqtt_url="mqtt://b", robot_serial="FL/5"))
+    with pytest.raises(ValueError):
+        Settings(vda5050_version="1.1.0")
