@@ -138,6 +138,12 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
     min_publish_gap = 1.0 / PUBLISH_MAX_HZ
     last_publish = -1e9
     hold_since: float | None = None
+    vehicle = None
+    clean_exit = False
+    if config.vda5050 is not None:  # the VDA 5050 vehicle side, beside the server's queue
+        from robot.vda5050.runner import VehicleRunner
+
+        vehicle = VehicleRunner(config.vda5050, config.params)
     try:
         if meter is not None:
             meter.sample(stack.now)
@@ -154,8 +160,14 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                 raise
             now_wall = time.monotonic()
             if now_wall - last_publish >= min_publish_gap:
-                _publish(states, snapshot())
+                s = snapshot()
+                _publish(states, s)
                 last_publish = now_wall
+                if vehicle is not None:  # its commands take the stack's one path, as the server's
+                    try:
+                        vehicle.cycle(s, stack.handle)
+                    except Exception as exc:  # a fault of the fleet interface never stops the loop
+                        vehicle.fault(exc, stack.record_error)
             hold = config.sim and stack.planning_in_flight
             if hold:
                 hold_since = now_wall if hold_since is None else hold_since
@@ -172,7 +184,14 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                 meter.sample(stack.now)
         with contextlib.suppress(Exception):
             _publish(states, snapshot())
+        clean_exit = True
+    except KeyboardInterrupt:  # `forklift robot` stopped by Ctrl+C or SIGTERM
+        clean_exit = True
+        raise
     finally:
+        if vehicle is not None:  # OFFLINE after a clean stop; CONNECTION_BROKEN after a crash
+            with contextlib.suppress(Exception):
+                vehicle.close(clean=clean_exit)
         stack.close()
 
 
