@@ -1,4 +1,9 @@
-"""The forklift's footprint: chassis plus two fork tines, as polygons in base_link."""
+"""The forklift's footprint: chassis plus two fork tines, as polygons in base_link.
+
+Loaded (``params.payload_box_m`` set, see ``robot.payload``), the tines are replaced by one
+rectangle holding the pack and the tines under it: every user of these functions (planners,
+controllers, costmap, collision monitor, simulator) then works with the loaded footprint.
+"""
 
 from __future__ import annotations
 
@@ -12,10 +17,13 @@ def _rect(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
 
 
 def footprint_parts(params: RobotParams = DEFAULT_PARAMS) -> list[np.ndarray]:
-    """The footprint as convex parts: [chassis, left tine, right tine], each (4, 2), CCW."""
+    """The footprint as convex parts: [chassis, left tine, right tine], each (4, 2), CCW; loaded:
+    [chassis, load box]."""
     cx0, cx1 = params.chassis_x_m
     cy0, cy1 = params.chassis_y_m
     parts = [_rect(cx0, cx1, cy0, cy1)]
+    if params.payload_box_m is not None:
+        return [*parts, _rect(*params.payload_box_m)]
     tx0, tx1 = params.tine_x_m
     half = params.tine_width_m / 2.0
     for yc in sorted(params.tine_centres_y_m, reverse=True):
@@ -24,9 +32,16 @@ def footprint_parts(params: RobotParams = DEFAULT_PARAMS) -> list[np.ndarray]:
 
 
 def footprint_outline(params: RobotParams = DEFAULT_PARAMS) -> np.ndarray:
-    """One simple polygon (CCW, (N, 2)) tracing chassis and both tines, for drawing and ray tests."""
+    """One simple polygon (CCW, (N, 2)) tracing chassis and both tines (loaded: chassis and load
+    box), for drawing and ray tests."""
     cx0, cx1 = params.chassis_x_m
     cy0, cy1 = params.chassis_y_m
+    if params.payload_box_m is not None:
+        bx0, bx1, by0, by1 = params.payload_box_m
+        if not (bx0 == cx1 and bx1 > bx0 and by0 < by1):
+            raise ValueError(f"payload box {params.payload_box_m} must start at the chassis front x = {cx1}")
+        return np.array([[cx0, cy0], [cx1, cy0], [cx1, by0], [bx1, by0], [bx1, by1], [cx1, by1],
+                         [cx1, cy1], [cx0, cy1]], dtype=float)
     tx1 = params.tine_x_m[1]
     half = params.tine_width_m / 2.0
     yl, yr = max(params.tine_centres_y_m), min(params.tine_centres_y_m)

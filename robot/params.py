@@ -23,6 +23,9 @@ class RobotParams:
     tine_x_m: tuple[float, float] = (0.10, 0.70)
     tine_width_m: float = 0.10
     tine_centres_y_m: tuple[float, float] = (-0.20, 0.20)
+    # Loaded: (x0, x1, y0, y1) of one rectangle replacing the tines (pack and tines under it, from
+    # the chassis front); None: unloaded. ``robot.payload.loaded_params`` sets it.
+    payload_box_m: tuple[float, float, float, float] | None = None
     # Steering
     steering_limit_rad: float = math.radians(90.0)  # working range +-90 deg
     steering_mechanical_limit_rad: float = math.radians(105.0)
@@ -35,6 +38,9 @@ class RobotParams:
     nominal_speed_mps: float = 0.5  # navigation, *assumed*
     max_accel_mps2: float = 0.5  # *assumed*
     max_motor_current_a: float = 8.5
+    # Carrying a pack (``robot.payload``): speed cap and the braking the collision monitor may count on
+    loaded_max_speed_mps: float = 0.3  # *assumed*
+    loaded_decel_mps2: float = 0.3  # *assumed*: 0.5 m/s^2 unloaded, less with 600 kg on the forks
     # Lift
     lift_stroke_m: tuple[float, float] = (0.0, 0.30)
     lift_increments_per_m: float = 100000.0  # *assumed* linear axis resolution

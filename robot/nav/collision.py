@@ -115,7 +115,7 @@ def _parts_as_boxes(params: RobotParams) -> list[tuple[float, float, float, floa
 
 def _footprint_key(params: RobotParams) -> tuple:
     return (params.chassis_x_m, params.chassis_y_m, params.tine_x_m, params.tine_width_m,
-            params.tine_centres_y_m)
+            params.tine_centres_y_m, params.payload_box_m)
 
 
 def build_masks(params: RobotParams = DEFAULT_PARAMS, resolution: float = 0.05, heading_bins: int = 360,
@@ -128,8 +128,9 @@ def build_masks(params: RobotParams = DEFAULT_PARAMS, resolution: float = 0.05, 
 @lru_cache(maxsize=32)
 def _build_masks(key: tuple, resolution: float, heading_bins: int, subcell: int, margin_m: float,
                  yaw_samples: int) -> FootprintMasks:
-    cx, cy, tx, tw, tc = key
-    params = RobotParams(chassis_x_m=cx, chassis_y_m=cy, tine_x_m=tx, tine_width_m=tw, tine_centres_y_m=tc)
+    cx, cy, tx, tw, tc, pb = key
+    params = RobotParams(chassis_x_m=cx, chassis_y_m=cy, tine_x_m=tx, tine_width_m=tw, tine_centres_y_m=tc,
+                         payload_box_m=pb)
     if resolution <= 0:
         raise ValueError(f"resolution must be positive, got {resolution}")
     if heading_bins < 8:

@@ -80,8 +80,35 @@ class SetMap:
     command_id: int = 0
 
 
+@dataclass
+class SimSpawnPack:
+    """Simulation only: put a battery pack on its stand (at fork height) into the simulated world.
+
+    Refused (``CommandRefused``, code ``pack_refused``) if the id exists or the pack would overlap
+    another pack, the robot, a wall or an obstacle; on hardware code ``not_simulated``."""
+
+    pack_id: str
+    pose: Pose2D  # the pack's centre and yaw in the map frame (``robot.payload.pack_pose_for_dock``)
+
+
+@dataclass
+class SimRemovePack:
+    """Simulation only: take a pack out of the world (a van drives off with it). Unknown id:
+    ``pack_refused``; on hardware ``not_simulated``."""
+
+    pack_id: str
+
+
 Command = (SetInitialPose | GlobalLocalization | NavigateTo | CancelNavigation | PauseNavigation
-           | ResumeNavigation | Teleop | SetLift | EStop | Reset | SetMap)
+           | ResumeNavigation | Teleop | SetLift | EStop | Reset | SetMap | SimSpawnPack | SimRemovePack)
+
+
+class CommandRefused(ValueError):
+    """A command the robot will not carry out; ``code`` is the ``RobotError`` code it reports."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 # --- state ------------------------------------------------------------------------------
@@ -90,6 +117,16 @@ class RobotError:
     code: str
     message: str
     level: str = "warning"  # "warning" | "fatal" (VDA 5050 error levels)
+
+
+@dataclass(frozen=True)
+class SimPackState:
+    """Simulation truth of one pack: its true pose (centre, yaw; map frame) and whether it rides
+    on the forks."""
+
+    pack_id: str
+    pose: Pose2D
+    on_forks: bool
 
 
 @dataclass
@@ -129,3 +166,9 @@ class RobotState:
     sim_speedup_max: float | None = None  # the requested speed-up (a maximum); None: as fast as possible
     # the navigator still warms up (kernels, map) after a start: a navigation asked for waits for it
     warming_up: bool = False
+    # the load on the forks, as the robot senses it (never from simulator truth)
+    lift_current_a: float = 0.0  # the lift drive's current actual value (CiA 402 0x6078) over CANopen
+    load_detected: bool = False  # the forks bear a load: from that current, with hysteresis and debounce
+    loaded: bool = False  # loaded mode: loaded footprint, speed cap, loaded stopping distance
+    lift_homed: bool = False  # the lift found its lower end switch at start (its zero)
+    sim_packs: list[SimPackState] | None = None  # simulation only: every pack's true pose; None on hardware

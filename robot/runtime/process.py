@@ -113,7 +113,7 @@ def _drain(stack: Any, commands: Any) -> bool:
         try:
             stack.handle(cmd)
         except ValueError as exc:
-            stack.record_error("command_refused", f"{type(cmd).__name__}: {exc}")
+            stack.record_error(getattr(exc, "code", "command_refused"), f"{type(cmd).__name__}: {exc}")
 
 
 def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None:
