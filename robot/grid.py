@@ -120,3 +120,28 @@ def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         xint = x0 + (py - y0) * (x1 - x0) / (y1 - y0)
     return np.count_nonzero(crosses & (px < xint), axis=1) % 2 == 1
+
+
+def cells_near_polygon(grid: OccupancyGrid, polygon: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
+    """Mask (grid shape) of the cells that come within ``margin_m`` of ``polygon`` (map frame): their
+    centre inside it, or within ``margin_m`` plus half a cell diagonal of its outline."""
+    poly = np.asarray(polygon, dtype=float)
+    out = np.zeros((grid.height, grid.width), dtype=bool)
+    reach = margin_m + grid.resolution * math.sqrt(0.5)
+    col, row = grid.world_to_cell(np.concatenate([poly[:, 0] - reach, poly[:, 0] + reach]),
+                                  np.concatenate([poly[:, 1] - reach, poly[:, 1] + reach]))
+    c0, c1 = max(int(col.min()), 0), min(int(col.max()) + 1, grid.width)
+    r0, r1 = max(int(row.min()), 0), min(int(row.max()) + 1, grid.height)
+    if c0 >= c1 or r0 >= r1:
+        return out
+    cc, rr = np.meshgrid(np.arange(c0, c1), np.arange(r0, r1))
+    wx, wy = grid.cell_to_world(cc, rr)
+    pts = np.column_stack([np.ravel(wx), np.ravel(wy)])
+    near = points_in_polygon(pts, poly)
+    a, b = poly, np.roll(poly, -1, axis=0)
+    for (ax, ay), (bx, by) in zip(a, b, strict=True):
+        dx, dy = bx - ax, by - ay
+        t = np.clip(((pts[:, 0] - ax) * dx + (pts[:, 1] - ay) * dy) / max(dx * dx + dy * dy, 1e-18), 0.0, 1.0)
+        near |= np.hypot(pts[:, 0] - ax - t * dx, pts[:, 1] - ay - t * dy) <= reach
+    out[r0:r1, c0:c1] = near.reshape(cc.shape)
+    return out

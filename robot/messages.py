@@ -76,3 +76,5 @@ class DriveFeedback:
     ok: bool = True
     faults: list[str] = field(default_factory=list)
     homed: bool = False
+    lift_current_a: float = 0.0  # the lift motor's current (0x6078): the load sensor
+    lift_homed: bool = False  # the lift found its lower end switch

@@ -219,6 +219,9 @@ class SteeringDrive(Drive):
 
 
 class LiftDrive(Drive):
+    """The lift in position mode. Its motor current (0x6078, in every TPDO1) is the load sensor:
+    it rises with the weight on the forks (``robot.load.LoadDetector`` judges it)."""
+
     kind = "lift"
     default_mode = odx.MODE_POSITION
 
@@ -227,13 +230,24 @@ class LiftDrive(Drive):
         self.units = DriveUnits(params)
         self.target_increments = 0
         self.position_increments = 0
+        self.current_a = 0.0
+        self.homed = False
+        self.offset_increments = 0  # encoder reading at the stroke's bottom, found by homing
+
+    def set_homing_result(self, offset_increments: int) -> None:
+        self.offset_increments = int(offset_increments)
+        self.homed = True
+
+    def read_digital_inputs(self) -> int:
+        """0x60FD by SDO (bit 0: the lower end switch); only homing needs it."""
+        return int(self.node.sdo[odx.DIGITAL_INPUTS].raw)
 
     def set_height_m(self, height_m: float) -> None:
-        self.target_increments = self.units.height_to_increments(height_m)
+        self.target_increments = self.units.height_to_increments(height_m) + self.offset_increments
 
     @property
     def height_m(self) -> float:
-        return self.units.increments_to_height(self.position_increments)
+        return self.units.increments_to_height(self.position_increments - self.offset_increments)
 
     def rpdo_values(self) -> list[dict[int, int]]:
         return [{odx.CONTROLWORD: self.controlword, odx.TARGET_POSITION: self.target_increments}]
@@ -242,6 +256,8 @@ class LiftDrive(Drive):
         super().on_tpdo_value(index, value)
         if index == odx.POSITION_ACTUAL:
             self.position_increments = value
+        elif index == odx.CURRENT_ACTUAL:
+            self.current_a = value / 1000.0
 
 
 DRIVE_CLASSES: dict[str, type[Drive]] = {

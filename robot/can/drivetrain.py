@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import contextlib
 
-from robot.can.homing import HomingConfig, HomingResult, home_steering
+from robot.can.homing import HomingConfig, HomingResult, LiftHomingResult, home_lift, home_steering
 from robot.can.master import DriveError, DriveMaster, MasterConfig
 from robot.can.units import check_lift_command, check_wheel_command
 from robot.messages import DriveFeedback
@@ -28,6 +28,7 @@ class CanDriveTrain:
         self.master = master
         self.params = master.params
         self.homing: HomingResult | None = None
+        self.lift_homing: LiftHomingResult | None = None
         self._stopped = False
 
     @classmethod
@@ -47,11 +48,15 @@ class CanDriveTrain:
         return dt
 
     def home(self, config: HomingConfig | None = None) -> HomingResult:
-        """Run the steering homing; raises RuntimeError when it fails."""
+        """Home the steering on its end switches, then the lift on its lower end switch; raises
+        RuntimeError when either fails."""
         result = home_steering(self.master, config)
         self.homing = result
         if not result.ok:
             raise RuntimeError(f"steering homing failed: {result.error}")
+        self.lift_homing = home_lift(self.master)
+        if not self.lift_homing.ok:
+            raise RuntimeError(f"lift homing failed: {self.lift_homing.error}")
         return result
 
     # --- DriveTrain ------------------------------------------------------------------------
@@ -108,6 +113,8 @@ class CanDriveTrain:
             ok=not faults,
             faults=faults,
             homed=m.steering.homed,
+            lift_current_a=m.lift.current_a,
+            lift_homed=m.lift.homed,
         )
 
     def close(self) -> None:

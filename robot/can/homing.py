@@ -204,3 +204,75 @@ class _Homing:
 def home_steering(master: DriveMaster, config: HomingConfig | None = None) -> HomingResult:
     """Home the steering drive of a started master; on success the drive's units use the result."""
     return _Homing(master, config or HomingConfig()).run()
+
+
+@dataclass(frozen=True)
+class LiftHomingConfig:
+    step_m: float = 0.01  # the target is kept this far below the axis while it searches down
+    clear_m: float = 0.02  # starting on the switch: first up this far, then down onto it again
+    switch_height_m: float = 0.002  # the switch is made this far above the stroke's bottom *assumed*
+    poll_s: float = 0.01
+    timeout_s: float = 20.0  # the full 0.30 m stroke takes 6 s at 0.05 m/s
+
+    def __post_init__(self) -> None:
+        for name in ("step_m", "clear_m", "poll_s", "timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"lift homing {name} must be positive")
+
+
+@dataclass
+class LiftHomingResult:
+    ok: bool
+    offset_increments: int = 0
+    started_on_switch: bool = False
+    duration_s: float = 0.0
+    error: str = ""
+
+
+def home_lift(master: DriveMaster, config: LiftHomingConfig | None = None) -> LiftHomingResult:
+    """Home the lift on its lower end switch (0x60FD bit 0, read by SDO): its encoder is relative.
+
+    In position mode the target is kept ``step_m`` below the axis until the switch is made (from on
+    the switch: up ``clear_m`` first, so the switch is always met from above). The increments there,
+    less the switch's height, are the bottom of the stroke: lift height 0. The axis then goes to 0.
+    """
+    cfg = config or LiftHomingConfig()
+    lift = master.lift
+    if lift is None:
+        raise ValueError("the master has no lift drive (call start() first)")
+    k = master.params.lift_increments_per_m
+    t0 = master.clock.now()
+    r = LiftHomingResult(ok=False)
+
+    def poll() -> bool:
+        master.sleep(cfg.poll_s)
+        master.exchange()
+        if master.clock.now() - t0 > cfg.timeout_s:
+            raise HomingError(f"lift homing took longer than {cfg.timeout_s} s")
+        if "lift" in master.faulted():
+            raise HomingError(f"lift drive fault during homing: {master.active_faults()}")
+        return bool(lift.read_digital_inputs() & 1)
+
+    try:
+        master.exchange()
+        on = bool(lift.read_digital_inputs() & 1)
+        r.started_on_switch = on
+        if on:
+            start = lift.position_increments
+            lift.target_increments = start + round(cfg.clear_m * k)
+            while on or lift.position_increments < start + round(0.9 * cfg.clear_m * k):
+                on = poll()
+        while not on:
+            lift.target_increments = lift.position_increments - round(cfg.step_m * k)
+            on = poll()
+        r.offset_increments = lift.position_increments - round(cfg.switch_height_m * k)
+        lift.set_homing_result(r.offset_increments)
+        lift.set_height_m(0.0)
+        while abs(lift.position_increments - lift.target_increments) > 2:
+            poll()
+        r.ok = True
+    except HomingError as exc:
+        r.error = str(exc)
+        lift.target_increments = lift.position_increments
+    r.duration_s = master.clock.now() - t0
+    return r

@@ -174,8 +174,8 @@ PDO_LAYOUT: dict[str, dict[str, list[list[tuple[int, int, int]]]]] = {
         "tpdo": [[(STATUSWORD, 0, 16), (POSITION_ACTUAL, 0, 32)],
                  [(DIGITAL_INPUTS, 0, 32), (CURRENT_ACTUAL, 0, 16)]],
     },
-    "lift": {
+    "lift": {  # the current tells the load on the forks (robot.load), so it comes every cycle
         "rpdo": [[(CONTROLWORD, 0, 16), (TARGET_POSITION, 0, 32)]],
-        "tpdo": [[(STATUSWORD, 0, 16), (POSITION_ACTUAL, 0, 32)]],
+        "tpdo": [[(STATUSWORD, 0, 16), (POSITION_ACTUAL, 0, 32), (CURRENT_ACTUAL, 0, 16)]],
     },
 }

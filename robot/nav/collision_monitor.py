@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit
 
 from robot.footprint import footprint_parts
+from robot.grid import points_in_polygon
 from robot.messages import LaserScan
 from robot.params import DEFAULT_PARAMS, RobotParams
 
@@ -201,8 +202,10 @@ class CollisionMonitor:
                           travel, APPROACH_SLOPE, reach)
 
     # --- the check -----------------------------------------------------------------------
-    def limit(self, v: float, w: float, scan: LaserScan | Sequence[LaserScan] | None, now: float) -> Limit:
-        """The twist to send instead of (v, w), and why."""
+    def limit(self, v: float, w: float, scan: LaserScan | Sequence[LaserScan] | None, now: float,
+              ignore: Sequence[np.ndarray] | None = None) -> Limit:
+        """The twist to send instead of (v, w), and why. ``ignore``: polygons (base_link) whose scan
+        points do not count (pack spaces at a docking goal, ``Navigator.set_dock_exempt``)."""
         if not (math.isfinite(v) and math.isfinite(w) and math.isfinite(now)):
             raise ValueError("collision monitor needs finite v, w and now")
         c = self.config
@@ -220,6 +223,9 @@ class CollisionMonitor:
         if v == 0.0 and w == 0.0:
             return Limit(0.0, 0.0, MonitorAction(NONE, "standing"))
         points = np.vstack([sc.points_in_base() for sc in scans])
+        for poly in ignore or ():
+            if len(points):
+                points = points[~points_in_polygon(points, np.asarray(poly, dtype=float))]
 
         def stop_clear(sv: float, sw: float) -> tuple[bool, int]:
             n = int(self.points_in_zone(points, sv, sw, 0.0, self.stop_time(sv, sw), c.stop_margin_m,

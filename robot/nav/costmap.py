@@ -485,6 +485,24 @@ class Costmap:
         self._obs_bbox_all()
         self._refresh(None, full=True)
 
+    def set_params(self, params: RobotParams) -> None:
+        """Another footprint (loaded / unloaded): the inscribed radius and the inflation follow it;
+        the marked obstacles stay."""
+        if params == self.params:
+            return
+        cfg = self.config
+        inscribed = (cfg.inscribed_radius_m if cfg.inscribed_radius_m is not None
+                     else footprint_inscribed_radius(params))
+        if cfg.inflation_radius_m < inscribed:
+            raise ValueError(f"inflation_radius_m {cfg.inflation_radius_m} is below the inscribed radius "
+                             f"{inscribed:.3f}")
+        self.params, self.inscribed_radius_m = params, inscribed
+        d2 = np.arange((self._margin + 1) ** 2 + 1)
+        self._lut = inflation_cost(np.sqrt(d2) * self.resolution, inscribed, cfg.inflation_radius_m,
+                                   cfg.cost_scaling)
+        self._static_cost = self._build_static_cost()
+        self._refresh(None, full=True)
+
     # --- internals --------------------------------------------------------------------------
     def _inflate(self, sources: np.ndarray) -> np.ndarray:
         if not sources.any():

@@ -33,7 +33,7 @@ import numpy as np
 
 from robot.footprint import circumscribed_radius
 from robot.geometry import Pose2D, wrap_angle
-from robot.grid import OccupancyGrid
+from robot.grid import OccupancyGrid, cells_near_polygon
 from robot.messages import LaserScan
 from robot.nav.collision import FootprintChecker
 from robot.nav.controllers import Controller, ControlOutput, make_controller
@@ -159,6 +159,17 @@ class WallHaloFilter:
             self.halo = grown & ~static
         else:
             self.halo = np.zeros_like(static)
+        self._static = static
+        self._wall_halo = self.halo
+        self._grid = grid
+
+    def set_exempt(self, polygons: Sequence[np.ndarray] | None) -> None:
+        """Also drop the marks in the cells that touch ``polygons`` (map frame; None: none), except
+        the map's own walls: pack spaces at a docking goal (``Navigator.set_dock_exempt``)."""
+        halo = self._wall_halo
+        for poly in polygons or ():
+            halo = halo | (cells_near_polygon(self._grid, poly) & ~self._static)
+        self.halo = halo
 
     def lethal_mask(self, unknown_is_lethal: bool | None = None) -> np.ndarray:
         try:
@@ -199,6 +210,8 @@ class Navigator:
                  planner_cfg: dict[str, Any] | None = None,
                  controller_cfg: dict[str, float] | None = None) -> None:
         grid = getattr(bundle_or_grid, "grid", bundle_or_grid)
+        self._specs = (planner if isinstance(planner, str) else None, dict(planner_cfg or {}),
+                       controller if isinstance(controller, str) else None, dict(controller_cfg or {}))
         if not isinstance(grid, OccupancyGrid):
             raise ValueError("navigator needs an OccupancyGrid or a map bundle, "
                              f"got {type(bundle_or_grid).__name__}")
@@ -221,6 +234,11 @@ class Navigator:
         else:
             self.maneuver_controller = controller
         self._driver: Controller = controller  # the one driving the current path
+        # per footprint (payload_box_m): planner, controller, manoeuvre controller (see set_params)
+        self._by_footprint: dict[Any, tuple[Any, Controller, Controller]] = {
+            params.payload_box_m: (planner, controller, self.maneuver_controller)}
+        self.speed_cap_mps: float | None = None  # e.g. while loaded; None: no cap beyond the controller's
+        self._exempt_poly: list[np.ndarray] | None = None  # docking: marks in these map polygons are ignored
         self._ahead_checker: FootprintChecker | None = None
         if costmap is None:
             from robot.nav.costmap import Costmap
@@ -261,6 +279,61 @@ class Navigator:
         self._clear_paths()
         self._set_state(PLANNING, "")
         self._plan_wanted = True
+
+    def set_params(self, params: RobotParams) -> None:
+        """Another footprint (a pack taken up or set down, ``robot.payload``): planner, controllers
+        and the costmap's inflation use it from now on, and a plan made with the old one is made
+        again (a path that fit the empty forklift may not fit the loaded one)."""
+        if params == self.params:
+            return
+        self._footprint_set(params)
+        self.params = params
+        self.planner, self.controller, self.maneuver_controller = self._by_footprint[params.payload_box_m]
+        self._driver = self.controller
+        set_costmap = getattr(self.costmap, "set_params", None)
+        if callable(set_costmap):
+            set_costmap(params)
+        self._ahead_checker = None
+        if self._state in (PLANNING, FOLLOWING, RECOVERING):
+            self._request_replan(0.0)
+            self._set_state(PLANNING, "footprint changed: replanning")
+        elif self._state == PAUSED:
+            self._paused_from = PLANNING
+
+    def prepare_params(self, params: RobotParams) -> None:
+        """Build (and prepare on the map) the planner and controllers for another footprint now,
+        so that switching to it later does not stall a control cycle."""
+        planner = self._footprint_set(params)[0]
+        prepare = getattr(planner, "prepare", None)
+        if callable(prepare):
+            prepare(self._snapshot())
+
+    def _footprint_set(self, params: RobotParams) -> tuple[Any, Controller, Controller]:
+        key = params.payload_box_m
+        if key not in self._by_footprint:
+            pname, pcfg, cname, ccfg = self._specs
+            if pname is None or cname is None:
+                raise ValueError("a navigator built with planner or controller objects cannot change "
+                                 "its footprint; build it with their names")
+            from robot.nav.planners import make_planner
+
+            planner = make_planner(pname, params, **pcfg)
+            controller = make_controller(cname, params, **ccfg)
+            name = self.config.maneuver_controller
+            maneuver = make_controller(name, params) if name and name != cname else controller
+            self._by_footprint[key] = (planner, controller, maneuver)
+        return self._by_footprint[key]
+
+    def set_dock_exempt(self, polygons: Sequence[np.ndarray] | None) -> None:
+        """Docking under a pack: obstacle marks (not the map's walls) inside ``polygons`` (map frame)
+        are ignored by planner and controllers, and the collision monitor ignores scan points there.
+        The caller makes them the pack spaces the tines may be in: at a docking goal while the forks
+        are empty (they go under the pack; the chassis, outside the polygon, never touches it), and
+        where the robot stands when the goal is given (the tines under the pack it leaves, or the
+        pack it has just taken up)."""
+        polys = [np.asarray(p, dtype=float) for p in polygons or ()]
+        self._exempt_poly = polys or None
+        self.world.set_exempt(self._exempt_poly)
 
     def cancel(self) -> None:
         if self._state not in TERMINAL:
@@ -723,8 +796,18 @@ class Navigator:
                 f = max(vmax, 0.0) / abs(v)
                 wheel, v, w = wheel * f, v * f, w * f
                 info["speed_zone_mps"] = vmax
+        cap = self.speed_cap_mps
+        if cap is not None and abs(v) > cap:
+            f = max(cap, 0.0) / abs(v)
+            wheel, v, w = wheel * f, v * f, w * f
+            info["speed_cap_mps"] = cap
         if self.monitor is not None and (abs(v) > 1e-9 or abs(w) > 1e-9):
-            v2, w2, action = self.monitor.limit(v, w, self._last_scan, now)
+            ignore = None
+            if self._exempt_poly is not None and self._last_pose is not None:
+                inv = self._last_pose.inverse()
+                ignore = [inv.transform_points(p) for p in self._exempt_poly]
+            extra = {} if ignore is None else {"ignore": ignore}
+            v2, w2, action = self.monitor.limit(v, w, self._last_scan, now, **extra)
             scale = _scale_of(v, w, v2, w2)
             wheel *= scale
             v, w = v * scale, w * scale

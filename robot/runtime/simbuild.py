@@ -28,6 +28,7 @@ from robot.geometry import Pose2D
 from robot.mapfile import MapBundle
 from robot.messages import LaserScan
 from robot.runtime.config import BoxObstacle, CircleObstacle, RuntimeConfig
+from robot.runtime.interface import SimPackState
 from robot.sim.clock import Clock, SteppedClock
 from robot.sim.physics import DEFAULT_SLIP, IDEAL
 from robot.sim.simulator import ForkliftSimulator
@@ -72,6 +73,16 @@ class SimHandles:
 
     def ever_collided(self) -> bool:
         return self.simulator.ever_collided
+
+    def pack_states(self) -> list[SimPackState]:
+        return [SimPackState(pid, Pose2D(float(p.x), float(p.y), float(p.yaw)), bool(on))
+                for pid, p, on in self.simulator.pack_states()]
+
+    def take_pack_faults(self) -> list[str]:
+        """Faults of the packs (one that cannot be set down) not reported yet."""
+        faults = self.simulator.packs.faults
+        out, faults[:] = list(faults), []
+        return out
 
     def close(self) -> None:
         self.simulator.stop()

@@ -17,14 +17,16 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from robot.drivetrain import DriveTrain
 from robot.geometry import Pose2D
+from robot.grid import points_in_polygon
 from robot.kinematics import WheelCommand, limit_wheel_command, twist_to_limited_wheel, wheel_to_twist
+from robot.load import LoadDetector
 from robot.mapfile import MapBundle, MapFileError, load_map
 from robot.messages import DriveFeedback, LaserScan, Odometry
 from robot.nav.localization import (
@@ -34,6 +36,7 @@ from robot.nav.localization import (
     LocalizationJudgement,
     judge_localization,
 )
+from robot.payload import PACK_LENGTH_M, PACK_WIDTH_M, loaded_params, pack_polygon, pack_pose_for_dock
 from robot.runtime import interface as ri
 from robot.runtime.config import RuntimeConfig
 from robot.sim.clock import Clock, SteppedClock
@@ -52,6 +55,9 @@ returns on mapped walls from the planners is one 5 cm cell wide."""
 
 
 ALIGN_STOP_RAD = math.radians(30.0)
+DOCK_EXEMPT_GROWTH_M = 0.02
+"""The pack space the tines may enter at a docking goal is the nominal pack grown by this much on
+every side (a pack placed within 1 cm, scan noise), still 1 cm clear of the chassis front."""
 
 
 def _open_hardware(config: RuntimeConfig) -> tuple[DriveTrain, Clock]:
@@ -101,6 +107,7 @@ class _WarmUp:
     def _run(self, navigator: Any, pose: Pose2D) -> None:
         try:
             navigator.warm_up(pose)
+            navigator.prepare_params(loaded_params(navigator.params))
         except Exception as exc:  # reported by the stack; navigation then compiles on its first plan
             self.error = f"{type(exc).__name__}: {exc}"
 
@@ -152,6 +159,7 @@ class RobotStack:
         self._pending_goal: ri.NavigateTo | None = None  # asked for during the warm-up
         if self.navigator is not None and not background:
             self.navigator.warm_up(config.start_pose or self.bundle.station("start"))
+            self._prepare_loaded()
         if config.sim and drivetrain is None:
             from robot.runtime.simbuild import build_simulation
 
@@ -184,6 +192,10 @@ class RobotStack:
         self._nav_reason = ""
         self._goal: Pose2D | None = None
         self._lift_target = 0.0
+        self._load = LoadDetector()
+        self._pack_space_polys: list[np.ndarray] = []
+        self._docked_last = False  # the last navigation asked for was a docking one
+        self._loaded = False
         self.cycles = 0
         self._step_odometry()
         if self._sim is not None:  # a simulated robot starts localized where it stands
@@ -215,7 +227,8 @@ class RobotStack:
 
         self.odometry = WheelOdometry(self.params)
         self.amcl = self._make_amcl()
-        self.collision_monitor = self._make_collision_monitor()
+        self._monitors = {False: self._make_collision_monitor(), True: None}
+        self.collision_monitor = self._monitors[False]
         self.navigator = self._make_navigator()
 
     def _make_amcl(self) -> Any:
@@ -237,12 +250,76 @@ class RobotStack:
                          config=NavigatorConfig(synchronous=self._synchronous_planning),
                          collision_monitor=self.collision_monitor)
 
-    def _make_collision_monitor(self) -> Any:
+    def _make_collision_monitor(self, params: Any = None, loaded: bool = False) -> Any:
         try:
-            from robot.nav.collision_monitor import CollisionMonitor
+            from robot.nav.collision_monitor import CollisionMonitor, CollisionMonitorConfig
         except ImportError:
             return None
-        return CollisionMonitor(self.params)
+        config = CollisionMonitorConfig(decel_mps2=self.params.loaded_decel_mps2) if loaded else None
+        return CollisionMonitor(params or self.params, config)
+
+    def _prepare_loaded(self) -> None:
+        """Build the loaded footprint's planner and controllers now, not at the first pick."""
+        try:
+            self.navigator.prepare_params(loaded_params(self.params))
+        except ValueError as exc:  # a navigator that cannot change footprints: said, not fatal
+            self.record_error("loaded_footprint", str(exc))
+
+    # --- loaded mode ---------------------------------------------------------------------
+    @property
+    def loaded(self) -> bool:
+        """Loaded mode: the load sensor says the forks bear a pack."""
+        return self._loaded
+
+    @property
+    def active_params(self) -> Any:
+        """The figures the robot drives by now: loaded ones (footprint with the pack) or not."""
+        return loaded_params(self.params) if self._loaded else self.params
+
+    def _update_load(self, fb: DriveFeedback, now: float) -> None:
+        detected = self._load.update(fb.lift_current_a, now, valid=fb.ok)
+        if detected != self._loaded:
+            self._set_loaded(detected)
+
+    def _set_loaded(self, loaded: bool) -> None:
+        """Switch the footprint of planner, controllers, costmap and monitor, the speed cap and the
+        monitor's braking (loaded mass); a plan in progress is made again with the new footprint."""
+        self._loaded = loaded
+        params = self.active_params
+        if self._monitors[loaded] is None:
+            self._monitors[loaded] = self._make_collision_monitor(params, loaded=True)
+        self.collision_monitor = self._monitors[loaded]
+        if not self.warming_up:  # else when the warm navigator takes its first goal
+            self._sync_navigator()
+            if loaded and self.navigator is not None:  # the pack rides: no docking goal's space is free
+                self.navigator.set_dock_exempt(self._pack_spaces(None))
+
+    def _sync_navigator(self) -> None:
+        """Give the navigator the footprint, monitor and speed cap of the present load."""
+        nav = self.navigator
+        if nav is None:
+            return
+        nav.monitor = self.collision_monitor
+        try:
+            nav.set_params(self.active_params)
+        except ValueError as exc:
+            self.record_error("loaded_footprint", str(exc))
+        nav.speed_cap_mps = self.params.loaded_max_speed_mps if self._loaded else None
+
+    def _pack_spaces(self, docking_goal: Pose2D | None) -> list[np.ndarray]:
+        """Pack spaces the tines may be in (see ``Navigator.set_dock_exempt``): where the robot
+        stands, and at a docking goal while the forks are empty."""
+        def space(dock: Pose2D) -> np.ndarray:
+            g = 2.0 * DOCK_EXEMPT_GROWTH_M
+            return pack_polygon(pack_pose_for_dock(dock), PACK_LENGTH_M + g, PACK_WIDTH_M + g)
+
+        # where it stands only after a docking goal (tines under a pack, or the pack just taken up):
+        # elsewhere an obstacle before the forks is no pack and stays one
+        spaces = [space(self.pose)] if self._docked_last else []
+        if docking_goal is not None and not self._loaded:
+            spaces.append(space(docking_goal))
+        self._pack_space_polys = spaces
+        return spaces
 
     # --- one control cycle ---------------------------------------------------------------
     @property
@@ -267,6 +344,10 @@ class RobotStack:
         odom = self._step_odometry()
         fb = self._last_feedback
         assert fb is not None
+        self._update_load(fb, now)
+        if self._sim is not None:
+            for fault in self._sim.take_pack_faults():
+                self.record_error("pack_cannot_rest", fault, "fatal")
         scan = self.scan_source()
         if scan is not None:
             self._last_scan = scan
@@ -297,8 +378,26 @@ class RobotStack:
         self.step()
         self.advance(self.config.control_period_s)
 
+    def _without_pack_spaces(self, scan: LaserScan) -> LaserScan:
+        """The scan with the returns from the pack spaces the tines may be in dropped: a pack is not
+        on the map, and AMCL pulled by its face (the slot's end wall hidden behind it) put the robot
+        5 cm short of a docking pose under it."""
+        if not self._pack_space_polys:
+            return scan
+        r = scan.ranges
+        a = scan.angles
+        local = np.column_stack([r * np.cos(a), r * np.sin(a)])
+        local = np.nan_to_num(local, posinf=1e6, neginf=-1e6)
+        pts = self.pose.compose(scan.sensor_pose).transform_points(local)
+        inside = np.zeros(len(r), dtype=bool)
+        for poly in self._pack_space_polys:
+            inside |= points_in_polygon(pts, poly)
+        if not inside.any():
+            return scan
+        return replace(scan, ranges=np.where(inside, np.nan, r))
+
     def _update_amcl(self, odom: Odometry, scan: LaserScan, now: float) -> None:
-        est = self.amcl.update(odom, scan, now)
+        est = self.amcl.update(odom, self._without_pack_spaces(scan), now)
         if est is None:
             return
         self._map_to_odom = est.map_to_odom
@@ -359,6 +458,9 @@ class RobotStack:
         if self.warming_up or self._nav_state == "paused":
             return False
         self._pending_goal = None
+        self._sync_navigator()  # the warm navigator takes up the footprint of now
+        self.navigator.set_dock_exempt(self._pack_spaces(cmd.goal if cmd.docking else None))
+        self._docked_last = cmd.docking
         self.navigator.set_goal(cmd.goal, cmd.xy_tolerance, cmd.yaw_tolerance, docking=cmd.docking)
         self._nav_state, self._nav_reason = "planning", ""
         return True
@@ -378,7 +480,11 @@ class RobotStack:
         over-fast request is clamped, not refused.
         """
         assert self._teleop is not None
-        cmd = twist_to_limited_wheel(self._teleop.v, self._teleop.w, self.params, fb.steering_angle_rad)
+        v_in, w_in = self._teleop.v, self._teleop.w
+        cap = self.params.loaded_max_speed_mps if self._loaded else None
+        if cap is not None and abs(v_in) > cap:
+            v_in, w_in = v_in * cap / abs(v_in), w_in * cap / abs(v_in)
+        cmd = twist_to_limited_wheel(v_in, w_in, self.params, fb.steering_angle_rad)
         speed = cmd.speed_mps
         if self.collision_monitor is not None and speed != 0.0:
             v, w = wheel_to_twist(speed, cmd.steering_rad, self.params)
@@ -450,6 +556,8 @@ class RobotStack:
                 raise ValueError(f"lift height must be within [{lo}, {hi}] m, got {command.height_m}")
             self._lift_target = command.height_m
             self.drivetrain.command_lift(command.height_m)
+        elif isinstance(command, ri.SimSpawnPack | ri.SimRemovePack):
+            self._sim_pack_command(command)
         elif isinstance(command, ri.SetMap):
             try:
                 self._set_map(command.grid_yaml_path)
@@ -460,6 +568,22 @@ class RobotStack:
             self._map_answer = (command.command_id, "")
         else:
             raise ValueError(f"unknown command {type(command).__name__}")
+
+    def _sim_pack_command(self, command: ri.SimSpawnPack | ri.SimRemovePack) -> None:
+        if self._sim is None:
+            raise ri.CommandRefused("not_simulated", "packs can only be spawned or removed in simulation")
+        from robot.sim.packs import PackRefused
+
+        try:
+            if isinstance(command, ri.SimSpawnPack):
+                p = command.pose
+                if not isinstance(p, Pose2D):
+                    raise PackRefused(f"pack pose must be a Pose2D, got {type(p).__name__}")
+                self._sim.simulator.spawn_pack(command.pack_id, p)
+            else:
+                self._sim.simulator.remove_pack(command.pack_id)
+        except PackRefused as exc:
+            raise ri.CommandRefused("pack_refused", str(exc)) from exc
 
     @property
     def _navigating(self) -> bool:
@@ -497,6 +621,9 @@ class RobotStack:
             self._nav_state, self._nav_reason = "planning", "waiting for the navigator's warm-up"
             return
         self._pending_goal = None
+        self._sync_navigator()
+        self.navigator.set_dock_exempt(self._pack_spaces(g if command.docking else None))
+        self._docked_last = command.docking
         self.navigator.set_goal(g, command.xy_tolerance, command.yaw_tolerance, docking=command.docking)
         self._nav_state, self._nav_reason = "planning", ""
 
@@ -618,6 +745,9 @@ class RobotStack:
             collision=bool(self._sim.in_collision()) if self._sim is not None else False,
             map_yaml=self.map_yaml, map_command_id=self._map_answer[0], map_refused=self._map_answer[1],
             warming_up=warming,
+            lift_current_a=fb.lift_current_a, load_detected=self._load.detected, loaded=self._loaded,
+            lift_homed=fb.lift_homed,
+            sim_packs=self._sim.pack_states() if self._sim is not None else None,
         )
 
     def _truth_of_estimate(self) -> Pose2D | None:

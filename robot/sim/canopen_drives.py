@@ -292,7 +292,7 @@ class SimulatedController:
                              / self.params.steering_increments_per_motor_rev)
             return 0
         if index == odx.DIGITAL_INPUTS:
-            return m.digital_inputs if isinstance(m, SteeringDriveModel) else 0
+            return m.digital_inputs if isinstance(m, (SteeringDriveModel, LiftDriveModel)) else 0
         if index == odx.CURRENT_ACTUAL:
             return round(m.current_a * 1000.0)
         if index == odx.MODES_OF_OPERATION_DISPLAY:

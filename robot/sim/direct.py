@@ -26,7 +26,7 @@ class DirectDriveTrain:
     def __init__(self, traction: TractionDriveModel, steering: SteeringDriveModel, lift: LiftDriveModel,
                  params: RobotParams = DEFAULT_PARAMS, steering_offset_increments: int = 0,
                  clock: Clock | None = None, steering_increments_per_rad: float | None = None,
-                 homed: bool = True) -> None:
+                 homed: bool = True, lift_offset_increments: int | None = None) -> None:
         self.traction = traction
         self.steering = steering
         self.lift = lift
@@ -34,6 +34,9 @@ class DirectDriveTrain:
         self.clock = clock
         self.units = DriveUnits(params, int(steering_offset_increments), steering_increments_per_rad)
         self.homed = homed
+        # the lift's encoder reading at the stroke's bottom: a perfect homing unless given
+        self.lift_offset = (lift.offset_increments_true if lift_offset_increments is None
+                            else int(lift_offset_increments))
         self._stopped = False
         steering.mode = "position"
         steering.set_target_increments(self.units.angle_to_increments(0.0))
@@ -55,7 +58,7 @@ class DirectDriveTrain:
         height = check_lift_command(self.params, height_m)
         if self._stopped:
             return
-        self.lift.set_target_increments(self.units.height_to_increments(height))
+        self.lift.set_target_increments(self.units.height_to_increments(height) + self.lift_offset)
 
     def quick_stop(self) -> None:
         self._stopped = True
@@ -78,8 +81,10 @@ class DirectDriveTrain:
             stamp=self.clock.now() if self.clock is not None else 0.0,
             steering_angle_rad=self.units.increments_to_angle(self.steering.position_increments),
             wheel_speed_mps=self.units.rpm_to_speed(self.traction.measured_rpm),
-            lift_height_m=self.units.increments_to_height(self.lift.position_increments),
+            lift_height_m=self.units.increments_to_height(self.lift.position_increments - self.lift_offset),
             ok=ok,
             faults=faults,
             homed=self.homed,
+            lift_current_a=round(self.lift.current_a * 1000.0) / 1000.0,  # mA, as 0x6078 reports it
+            lift_homed=self.homed,
         )

@@ -34,6 +34,15 @@ SWITCH_JITTER_MIN_INC = 10.0  # half-width of the switch's detection jitter when
 SWITCH_JITTER_MAX_INC = 75.0  # ... and at full steering rate (150 increments total, as the thesis)
 SWITCH_FLEX_S = 0.004  # the switch blade lags behind the encoder by rate * this (lack of stiffness)
 SWITCH_PLATE_DEG = 4.0  # the metal plate is this wide: beyond 97.2 + 4 deg the switch is dark again
+# Lift (*assumed*): a screw axis whose motor current holds the load. 600 kg (5.9 kN) on the forks
+# through the screw and gearbox take 5.0 A of holding current, on top of the 1.0 A the enabled
+# axis draws empty; moving adds 2.0 A of friction and acceleration. Loaded and moving: 8.0 A,
+# within the 8.5 A limit.
+LIFT_IDLE_A = 1.0
+LIFT_MOVING_A = 2.0
+LIFT_A_PER_KG = 5.0 / 600.0
+LIFT_NOISE_A = 0.05  # std of the measured current
+LIFT_SWITCH_M = 0.002  # the lower end switch is made within 2 mm of the stroke's bottom
 
 
 def _check_dt(dt: float) -> None:
@@ -296,7 +305,14 @@ class SteeringDriveModel(_DriveState):
 
 
 class LiftDriveModel(_DriveState):
-    """Linear lift axis in position mode: increments from the bottom of the stroke, speed-limited."""
+    """Linear lift axis in position mode: increments from the bottom of the stroke, speed-limited.
+
+    ``load_kg`` is the weight the forks bear (the simulator sets it while a pack rides); the
+    motor current the controller measures (0x6078) follows it (``LIFT_A_PER_KG``). ``floor_m``:
+    something under the load stops the axis going lower (a pack that cannot be set down). The lower
+    end switch (0x60FD bit 0) is made at the bottom of the stroke. The encoder is relative: it
+    counts 0 at the height the axis had at power-up, so the host homes on the switch.
+    """
 
     def __init__(self, params: RobotParams = DEFAULT_PARAMS, rng: np.random.Generator | None = None,
                  start_height_m: float = 0.0) -> None:
@@ -307,10 +323,13 @@ class LiftDriveModel(_DriveState):
         self.params = params
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self._h = start_height_m
-        self._target_inc = round(start_height_m * params.lift_increments_per_m)
+        self._zero_h = start_height_m  # the encoder's 0
+        self._target_inc = 0
         self._enabled = False
         self._quick_stopped = False
         self._current = 0.0
+        self.load_kg = 0.0
+        self.floor_m = lo
 
     @property
     def target_increments(self) -> int:
@@ -324,9 +343,17 @@ class LiftDriveModel(_DriveState):
         before = self._h
         if self._enabled and not self._quick_stopped:
             lo, hi = self.params.lift_stroke_m
-            target = min(max(self._target_inc / self.params.lift_increments_per_m, lo), hi)
+            target = self._zero_h + self._target_inc / self.params.lift_increments_per_m
+            target = min(max(target, lo, self.floor_m), hi)
             self._h = _approach(self._h, target, self.params.lift_speed_mps * dt)
-        self._current = 3.0 if self._h != before else (1.0 if self._enabled else 0.0)
+        if self._enabled:
+            current = LIFT_IDLE_A + LIFT_A_PER_KG * max(self.load_kg, 0.0)
+            if self._h != before:
+                current += LIFT_MOVING_A
+            current += float(self.rng.normal(0.0, LIFT_NOISE_A))
+            self._current = min(max(current, 0.0), self.params.max_motor_current_a)
+        else:
+            self._current = 0.0
 
     @property
     def height_m_true(self) -> float:
@@ -334,7 +361,17 @@ class LiftDriveModel(_DriveState):
 
     @property
     def position_increments(self) -> int:
-        return round(self._h * self.params.lift_increments_per_m)
+        return round((self._h - self._zero_h) * self.params.lift_increments_per_m)
+
+    @property
+    def offset_increments_true(self) -> int:
+        """What the encoder reads at the bottom of the stroke (what homing must find)."""
+        return round((self.params.lift_stroke_m[0] - self._zero_h) * self.params.lift_increments_per_m)
+
+    @property
+    def digital_inputs(self) -> int:
+        """Bit 0: the lower end switch."""
+        return 1 if self._h - self.params.lift_stroke_m[0] <= LIFT_SWITCH_M else 0
 
     @property
     def current_a(self) -> float:

@@ -26,6 +26,7 @@ from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.sim.clock import Clock, SteppedClock
 from robot.sim.direct import DirectDriveTrain
 from robot.sim.drives import LiftDriveModel, SteeringDriveModel, TractionDriveModel
+from robot.sim.packs import PackWorld
 from robot.sim.physics import DEFAULT_SLIP, ForkliftBody, SlipModel
 from robot.sim.sensors import SimDepthSensor, SimLaser
 from robot.sim.world import World
@@ -64,6 +65,7 @@ class ForkliftSimulator:
         if depth:
             self.sensors["depth"] = SimDepthSensor(world, params, rngs[5])
         self.check_collisions = check_collisions
+        self.packs = PackWorld(world, params, self.lift)  # battery packs (robot.sim.packs)
         self.lock = threading.RLock()
         self._time = 0.0
         self._scans: dict[str, LaserScan | None] = dict.fromkeys(SCAN_KINDS)
@@ -74,6 +76,7 @@ class ForkliftSimulator:
         self.ever_collided = self._in_collision
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._packs_changed = False
         self._truth_t: deque[float] = deque([0.0])
         self._truth: deque[Pose2D] = deque([self.start_pose])
 
@@ -92,12 +95,16 @@ class ForkliftSimulator:
             raise ValueError(f"dt must be finite and non-negative, got {dt!r}")
         with self.lock:
             s0, a0 = self.traction.wheel_speed_mps_true, self.steering.angle_rad_true
+            h0 = self.lift.height_m_true
             self.traction.step(dt)
             self.steering.step(dt)
             self.lift.step(dt)
             s1, a1 = self.traction.wheel_speed_mps_true, self.steering.angle_rad_true
-            moved = s0 != 0.0 or s1 != 0.0
+            moved = s0 != 0.0 or s1 != 0.0 or self.lift.height_m_true != h0 or self._packs_changed
+            self._packs_changed = False
             self.body.step(dt, 0.5 * (s0 + s1), 0.5 * (a0 + a1))
+            if self.packs.packs:
+                self.packs.step(self.body.pose)
             self._time = t + dt
             self._truth_t.append(self._time)
             self._truth.append(self.body.pose)
@@ -105,7 +112,8 @@ class ForkliftSimulator:
                 self._truth_t.popleft()
                 self._truth.popleft()
             if self.check_collisions and moved:
-                self._in_collision = self.world.in_collision(self.body.pose, self.params)
+                self._in_collision = (self.world.in_collision(self.body.pose, self.params)
+                                      or (bool(self.packs.packs) and self.packs.colliding(self.body.pose)))
             if self._in_collision:
                 self.collision_count += 1
                 self.ever_collided = True
@@ -166,6 +174,23 @@ class ForkliftSimulator:
         f = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
         dyaw = math.remainder(b.yaw - a.yaw, 2 * math.pi)
         return Pose2D(a.x + f * (b.x - a.x), a.y + f * (b.y - a.y), a.yaw + f * dyaw)
+
+    # --- battery packs (simulation commands; robot.sim.packs) ----------------------------------
+    def spawn_pack(self, pack_id: str, pose: Pose2D) -> None:
+        """Put a pack on its stand at ``pose``; ``PackRefused`` if the id exists or there is no room."""
+        with self.lock:
+            self.packs.spawn(pack_id, pose, self.body.pose)
+            self._packs_changed = True
+
+    def remove_pack(self, pack_id: str) -> None:
+        with self.lock:
+            self.packs.remove(pack_id)
+            self._packs_changed = True
+
+    def pack_states(self) -> list[tuple[str, Pose2D, bool]]:
+        """(id, true pose, on the forks) of every pack: truth, for tests and evaluation."""
+        with self.lock:
+            return self.packs.states()
 
     @property
     def in_collision(self) -> bool:

@@ -166,6 +166,7 @@ class World:
         self.occupied_threshold = occupied_threshold
         self.unknown_is_occupied = unknown_is_occupied
         self._wall_mask = grid.occupied_mask(occupied_threshold, unknown_is_occupied)
+        self.visible_packs: list[np.ndarray] = []  # pack outlines the sensors see (robot.sim.packs)
         self._parts_params: RobotParams | None = None
         self._parts: list[np.ndarray] = []
         self._circles: list[tuple[float, float, float]] = []
@@ -180,6 +181,8 @@ class World:
                               self.grid.resolution / k, self.grid.origin)
         for ob in self.obstacles:
             truth.fill_polygon(self._obstacle_polygon(ob, truth.resolution), OCCUPIED)
+        for poly in self.visible_packs:
+            truth.fill_polygon(poly, OCCUPIED)
         self.truth = truth
         # per obstacle: its polygon (boxes; None for circles) and a bounding circle (x, y, r)
         self._obstacle_geometry = [
@@ -204,6 +207,20 @@ class World:
             raise ValueError(f"obstacle must be a Box or Circle, got {type(ob).__name__}")
         self.obstacles.append(ob)
         self._rebuild_truth()
+
+    def set_visible_packs(self, polygons: list[np.ndarray]) -> None:
+        """The packs the sensors see (outlines, map frame); they are no obstacles of the footprint
+        tests here (``robot.sim.packs`` judges contact with packs by its own rules)."""
+        self.visible_packs = [np.asarray(p, dtype=float) for p in polygons]
+        self._rebuild_truth()
+
+    def polygon_hits(self, poly: np.ndarray) -> bool:
+        """Does a convex polygon (map frame) touch a wall cell or an obstacle?"""
+        cx, cy = poly.mean(axis=0)
+        r = float(np.hypot(poly[:, 0] - cx, poly[:, 1] - cy).max())
+        if self.clearance_at(float(cx), float(cy)) > r + 2.0 * self.grid.resolution:
+            return False  # (the clearance counts visible packs too: only ever smaller, still safe)
+        return bool(self._obstacle_hits(poly, (float(cx), float(cy), r)) or self._any_cell_hit(poly))
 
     def clear_obstacles(self) -> None:
         self.obstacles.clear()
