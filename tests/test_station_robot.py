@@ -19,10 +19,12 @@ from robot.can.drivetrain import CanDriveTrain
 from robot.can.master import DriveMaster, MasterConfig
 from robot.footprint import footprint_parts
 from robot.geometry import Pose2D
+from robot.grid import OccupancyGrid
 from robot.load import LoadDetector
 from robot.mapfile import load_map
 from robot.messages import LaserScan
 from robot.nav.collision_monitor import CollisionMonitor, CollisionMonitorConfig
+from robot.nav.navigator import Navigator, NavigatorConfig
 from robot.params import DEFAULT_PARAMS
 from robot.payload import (
     CARRY_HEIGHT_M,
@@ -260,7 +262,9 @@ def scan_with_points(points: np.ndarray, stamp: float = 0.0) -> LaserScan:
     ranges = np.full(n, np.inf)
     for x, y in points:
         ang = math.atan2(y, x - p.laser_x_m)
-        ranges[round((ang - a0) / p.laser_step_rad)] = math.hypot(x - p.laser_x_m, y)
+        i = round((ang - a0) / p.laser_step_rad)
+        assert math.isinf(ranges[i]), "two points on one beam"
+        ranges[i] = math.hypot(x - p.laser_x_m, y)
     return LaserScan(stamp, a0, p.laser_step_rad, ranges, 0.2, 8.0, Pose2D(p.laser_x_m, 0.0, 0.0))
 
 
@@ -279,6 +283,40 @@ def test_the_loaded_footprint_stops_where_the_empty_forks_pass():
     assert loaded.stop_time(0.3, 0.0) > empty.stop_time(0.3, 0.0)
     ahead = scan_with_points(np.array([[1.05, 0.19], [1.05, 0.20], [1.05, 0.21]]))  # 35 cm before the tines
     assert empty.limit(0.3, 0.0, ahead, 0.0).v > loaded.limit(0.3, 0.0, ahead, 0.0).v
+
+
+def test_docking_ignores_the_pack_space_only_and_never_before_the_chassis():
+    """The pack's space at a docking goal (given as ``ignore``) does not stop the empty forks going
+    under the pack; a point just before the chassis front, outside that space, still does."""
+    monitor = CollisionMonitor(DEFAULT_PARAMS)
+    space = pack_polygon(Pose2D(PACK_CENTRE_X_M, 0.0, 0.0), 0.54 + 0.04, 0.60 + 0.04)  # as the stack grows it
+    # the corner of the pack's back face, 5 to 9 cm before the chassis (the laser, 1 to 7 cm from the
+    # face, sees only its corners beyond its 0.2 m minimum range)
+    face = scan_with_points(np.array([[0.15, 0.26], [0.17, 0.28], [0.19, 0.30]]))
+    assert monitor.limit(0.12, 0.0, face, 0.0).v < 0.12, "seen as an obstacle without the exemption"
+    assert monitor.limit(0.12, 0.0, face, 0.0, ignore=[space]).v == pytest.approx(0.12)
+    # a few mm before the chassis front, beside the tine: outside the pack space
+    close = scan_with_points(np.array([[0.103, 0.27], [0.105, 0.285], [0.108, 0.30]]))
+    assert monitor.limit(0.12, 0.0, close, 0.0, ignore=[space]).v == 0.0
+
+
+def test_the_navigator_takes_the_loaded_footprint_and_replans():
+    grid = OccupancyGrid.empty(8.0, 4.0, 0.05)
+    nav = Navigator(DEFAULT_PARAMS, grid, planner="navfn",
+                    config=NavigatorConfig(synchronous=True, first_scan_wait_s=0.0))
+    assert nav.costmap.inscribed_radius_m == pytest.approx(0.10)
+    nav.set_goal(Pose2D(6.0, 2.0, 0.0))
+    start = Pose2D(2.0, 2.0, 0.0)
+    nav.update(0.0, start, 0.0, 0.0, 0.0)
+    nav.update(0.05, start, 0.0, 0.0, 0.0)
+    assert nav.state == "following"
+    nav.set_params(loaded_params())
+    assert nav.state == "planning" and "footprint" in nav.reason
+    assert nav.costmap.inscribed_radius_m == pytest.approx(0.31), "inflation by the loaded footprint"
+    assert nav.planner.params.payload_box_m is not None and nav.controller.params.payload_box_m is not None
+    nav.update(0.1, start, 0.0, 0.0, 0.0)
+    assert nav.state == "following"
+    nav.close()
 
 
 # --- the full stack: pick from a rack slot, carry, place in another ------------------------------
@@ -305,7 +343,6 @@ def test_pick_and_place_in_rack_slots_on_the_canopen_stack():
     entry2, dock2 = BUNDLE.station("rack_2_entry"), BUNDLE.station("rack_2")
     stack = RobotStack(RuntimeConfig(MAP, sim=True, sim_speed=None, backend="can", seed=3, start_pose=entry1))
     assert isinstance(stack.drivetrain, CanDriveTrain)
-    body = stack._sim.simulator.body  # truth of the speed
     try:
         stack.handle(ri.SimSpawnPack("A", pack_pose_for_dock(dock1)))
         with pytest.raises(ri.CommandRefused) as exc:
@@ -313,6 +350,7 @@ def test_pick_and_place_in_rack_slots_on_the_canopen_stack():
         assert exc.value.code == "pack_refused"
         assert stack.state().lift_homed
         top = {"loaded": 0.0}
+        trail: list[tuple[float, Pose2D]] = []  # (t, true pose) while loaded: speed over 0.5 s windows
 
         def go(goal: Pose2D, docking: bool) -> ri.RobotState:
             xy, yaw = (0.01, math.radians(0.5)) if docking else (0.05, 0.035)
@@ -321,7 +359,13 @@ def test_pick_and_place_in_rack_slots_on_the_canopen_stack():
                 stack.tick()
                 s = stack.state()
                 if s.loaded:
-                    top["loaded"] = max(top["loaded"], abs(body.v))
+                    trail.append((s.stamp, s.sim_truth))
+                    while trail[-1][0] - trail[0][0] > 0.5 + 1e-6:
+                        trail.pop(0)
+                    if trail[-1][0] - trail[0][0] > 0.5 - 1e-6:
+                        top["loaded"] = max(top["loaded"], trail[-1][1].distance_to(trail[0][1]) / 0.5)
+                else:
+                    trail.clear()
                 if s.nav_state in ("succeeded", "aborted", "canceled"):
                     break
             assert s.nav_state == "succeeded", (goal, s.nav_reason)
