@@ -19,7 +19,7 @@ from robot.can.drivetrain import CanDriveTrain
 from robot.can.master import DriveMaster, MasterConfig
 from robot.footprint import footprint_parts
 from robot.geometry import Pose2D
-from robot.grid import OccupancyGrid
+from robot.grid import OccupancyGrid, points_in_polygon
 from robot.load import LoadDetector
 from robot.mapfile import load_map
 from robot.messages import LaserScan
@@ -195,6 +195,9 @@ def test_lowering_a_pack_onto_another_is_a_fault_and_it_stays_on_the_forks(sim_a
     assert a.on_forks and sim.lift.load_kg == 600.0, "the pack stays on the forks"
     assert sim.lift.height_m_true == pytest.approx(ENGAGE_HEIGHT_M, abs=1e-5), "the lift sits on the load"
     assert h.take_pack_faults() == [], "reported once"
+    del sim.packs.packs["B"]  # the way clears: now it goes down
+    advance(h, 1.0)
+    assert not h.pack_states()[0].on_forks and sim.lift.height_m_true == pytest.approx(0.0, abs=1e-6)
 
 
 # --- load sensing and lift homing over CANopen -------------------------------------------------
@@ -324,8 +327,9 @@ def test_commands_refused_on_hardware_and_for_bad_packs(tmp_path):
     handles = build_simulation(RuntimeConfig(MAP, sim=True, sim_speed=None, backend="direct"), BUNDLE)
     try:
         # a stack given its drives (as on hardware) has no simulated world to put packs into
-        stack = RobotStack(RuntimeConfig(MAP, sim=True, sim_speed=None), drivetrain=handles.drivetrain,
-                           scan_source=handles.scan_source, clock=handles.clock)
+        stack = RobotStack(RuntimeConfig(MAP, sim=True, sim_speed=None, planner="navfn"),
+                           drivetrain=handles.drivetrain, scan_source=handles.scan_source,
+                           clock=handles.clock)
         with pytest.raises(ri.CommandRefused) as exc:
             stack.handle(ri.SimSpawnPack("A", Pose2D(3.0, 5.0, 0.0)))
         assert exc.value.code == "not_simulated"
@@ -385,6 +389,10 @@ def test_pick_and_place_in_rack_slots_on_the_canopen_stack():
         assert s.sim_packs[0].on_forks
         go(entry1, docking=False)
         go(entry2, docking=False)
+        # loaded, a docking goal's pack space is no exemption: a pack there stops the robot
+        centre = pack_pose_for_dock(dock2)
+        assert not any(points_in_polygon(np.array([[centre.x, centre.y]]), p)[0]
+                       for p in stack._pack_spaces(dock2))
         go(dock2, docking=True)
         s = lift(0.0)
         assert not s.load_detected and not s.loaded and not s.sim_packs[0].on_forks

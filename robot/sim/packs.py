@@ -107,7 +107,7 @@ class PackWorld:
         riding = self.on_forks()
         if riding is not None:
             riding.pose = robot_pose.compose(riding.offset)
-            if h <= ENGAGE_HEIGHT_M + 1e-9:
+            if h <= ENGAGE_HEIGHT_M + 1e-5:  # (held just above it while it cannot rest: tried again)
                 self._set_down(riding)
         elif h > ENGAGE_HEIGHT_M:
             for pack in self.packs.values():
