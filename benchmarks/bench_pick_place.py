@@ -7,13 +7,18 @@ backs out, carries the pack to the place station, docks, lowers and backs out. R
 distance and yaw of the placed pack from ``pack_pose_for_dock(place station)``, the true top speed
 while loaded (over 0.5 s windows), collisions, robot time; median and max over the runs.
 
-Run: ``python3 benchmarks/bench_pick_place.py [--seeds 1 2 3] [--backend direct|can] [--json]``.
+Run: ``python3 benchmarks/bench_pick_place.py [--seeds 1 2 3] [--backend direct|can]
+[--dock-xy M] [--dock-yaw DEG] [--routes ...] [--json]``.
 Routes: rack_1 -> rack_2 and bay_2_dock (a van) -> shelf_2.
 
 Measured on the shared 2-core development machine (``--seeds 1 2 3``, direct backend): all six
 runs succeed without collision; place error median 2.6 mm, max 5.7 mm; yaw median 0.16 deg, max
 0.23 deg; top loaded speed 0.302 to 0.304 m/s over 0.5 s (cap 0.3 m/s); 96 to 107 s of robot time
-per pick-carry-place.
+per pick-carry-place. ``--backend can`` (CANopen on the virtual bus, same seeds): place error
+median 3.5 mm, max 8.0 mm; yaw max 0.24 deg; no collision. Most of the error is the pick's: inside
+a slot with a pack, the end wall is hidden behind the pack (its returns are kept from AMCL), so the
+position along the slot comes from odometry since the entry (about 5 mm); ``--dock-xy 0.005`` does
+not change that.
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ ROUTES = {"rack_1->rack_2": ("rack_1_entry", "rack_1", "rack_2_entry", "rack_2")
           "bay_2->shelf_2": ("bay_2", "bay_2_dock", "shelf_2_entry", "shelf_2")}
 
 
-def run(route: str, seed: int, backend: str) -> dict:
+def run(route: str, seed: int, backend: str, dock_xy_m: float = 0.01, dock_yaw_deg: float = 0.5) -> dict:
     b = load_map(MAP)
     e1, d1, e2, d2 = (b.station(n) for n in ROUTES[route])
     cfg = RuntimeConfig(MAP, sim=True, sim_speed=None, seed=seed, backend=backend, start_pose=e1)
@@ -53,7 +58,7 @@ def run(route: str, seed: int, backend: str) -> dict:
 
         def go(goal: Pose2D, docking: bool) -> bool:
             nonlocal top
-            xy, yaw = (0.01, math.radians(0.5)) if docking else (0.05, 0.035)
+            xy, yaw = (dock_xy_m, math.radians(dock_yaw_deg)) if docking else (0.05, 0.035)
             stack.handle(ri.NavigateTo(goal, xy, yaw, docking=docking))
             for _ in range(180 * 20):
                 stack.tick()
@@ -98,9 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--backend", choices=("direct", "can"), default="direct")
+    ap.add_argument("--dock-xy", type=float, default=0.01, help="docking xy tolerance, m (default 0.01)")
+    ap.add_argument("--dock-yaw", type=float, default=0.5, help="docking yaw tolerance, deg (default 0.5)")
+    ap.add_argument("--routes", nargs="+", choices=sorted(ROUTES), default=sorted(ROUTES))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    rows = [run(r, s, args.backend) for r in ROUTES for s in args.seeds]
+    rows = [run(r, s, args.backend, args.dock_xy, args.dock_yaw) for r in args.routes for s in args.seeds]
     errs = [r["place_error_m"] for r in rows]
     yaws = [r["place_error_deg"] for r in rows]
     summary = {"runs": rows, "backend": args.backend,
