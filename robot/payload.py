@@ -74,3 +74,27 @@ def loaded_params(params: RobotParams = DEFAULT_PARAMS) -> RobotParams:
 def loaded_footprint_parts(params: RobotParams = DEFAULT_PARAMS) -> list[np.ndarray]:
     """The loaded footprint as convex parts: [chassis, load box], each (4, 2), CCW, base_link."""
     return footprint_parts(loaded_params(params))
+
+
+FACE_HALF_WIDTH_M = 0.20  # the part of the back face used: between the packs' corners, *assumed*
+FACE_WINDOW_M = 0.06  # returns this far before or behind the expected face count as the face
+FACE_MIN_POINTS = 8
+
+
+def pack_face_offset(points_map: np.ndarray, dock_pose: Pose2D,
+                     centre_x_m: float = PACK_CENTRE_X_M) -> float | None:
+    """How far the back face of the pack expected under ``dock_pose`` is seen beyond where it
+    should be, along the dock's heading (m; None: fewer than ``FACE_MIN_POINTS`` returns on it).
+
+    ``points_map``: scan returns (N, 2) placed in the map by the robot's pose estimate. The offset
+    is the pack's own misplacement plus the estimate's error along the docking axis: moving the
+    estimate back by it makes the robot dock where the pack really is (``RobotStack``)."""
+    pts = np.asarray(points_map, dtype=float)
+    if len(pts) == 0:
+        return None
+    local = dock_pose.inverse().transform_points(pts)
+    face = centre_x_m - PACK_LENGTH_M / 2.0
+    sel = (np.abs(local[:, 1]) <= FACE_HALF_WIDTH_M) & (np.abs(local[:, 0] - face) <= FACE_WINDOW_M)
+    if np.count_nonzero(sel) < FACE_MIN_POINTS:
+        return None
+    return float(np.median(local[sel, 0]) - face)

@@ -107,10 +107,14 @@ def test_spawn_and_remove_refusals(sim_at_rack):
         sim.remove_pack("nope")
     sim.spawn_pack("B", free)
     assert {s.pack_id for s in sim_at_rack.pack_states()} == {"A", "B"}
-    assert sim.world.occupied_at(3.0, 5.0), "the laser's world must hold the pack"
+    laser = sim.sensors["laser"]
+    seen = Pose2D(3.0 - 1.0 - PACK_CENTRE_X_M, 5.0, 0.0)  # base_link 1 m before the pack, facing it
+    ahead = len(laser.beam_angles) // 2
+    assert laser.true_ranges(seen)[ahead] == pytest.approx(1.0 - 0.27 + PACK_CENTRE_X_M - 0.12), \
+        "the laser sees the pack's face exactly"
     sim.remove_pack("B")
     assert [s.pack_id for s in sim_at_rack.pack_states()] == ["A"]
-    assert not sim.world.occupied_at(3.0, 5.0)
+    assert laser.true_ranges(seen)[ahead] > 2.0
 
 
 def test_a_pack_rides_with_its_offset_and_stays_where_it_is_set_down(sim_at_rack):

@@ -36,7 +36,14 @@ from robot.nav.localization import (
     LocalizationJudgement,
     judge_localization,
 )
-from robot.payload import PACK_LENGTH_M, PACK_WIDTH_M, loaded_params, pack_polygon, pack_pose_for_dock
+from robot.payload import (
+    PACK_LENGTH_M,
+    PACK_WIDTH_M,
+    loaded_params,
+    pack_face_offset,
+    pack_polygon,
+    pack_pose_for_dock,
+)
 from robot.runtime import interface as ri
 from robot.runtime.config import RuntimeConfig
 from robot.sim.clock import Clock, SteppedClock
@@ -55,6 +62,13 @@ returns on mapped walls from the planners is one 5 cm cell wide."""
 
 
 ALIGN_STOP_RAD = math.radians(30.0)
+DOCK_ODOMETRY_M = 0.5
+"""The last this much of a docking approach under a pack runs on odometry alone (AMCL paused): with
+the slot's end wall hidden behind the pack the scan says little about the position along the slot,
+and AMCL's estimate wandered by 4 mm over the last 35 cm, more than the wheels drift (0.2 %). Into
+an empty slot AMCL keeps running: there the end wall pins it down."""
+FACE_SAMPLE_RANGE_M = (0.2, 1.6)  # the pack's back face is measured from this far from the dock...
+FACE_MAX_OFFSET_M = 0.03  # ...a larger offset is no pack face (something else, or no pack)
 DOCK_EXEMPT_GROWTH_M = 0.02
 """The pack space the tines may enter at a docking goal is the nominal pack grown by this much on
 every side (a pack placed within 1 cm, scan noise), still 1 cm clear of the chassis front."""
@@ -195,6 +209,9 @@ class RobotStack:
         self._load = LoadDetector()
         self._pack_space_polys: list[np.ndarray] = []
         self._docked_last = False  # the last navigation asked for was a docking one
+        self._face_dock: Pose2D | None = None  # docking under a pack: its face still to be measured
+        self._dock_goal: Pose2D | None = None  # the goal of a docking navigation under a pack
+        self._face_samples: list[float] = []
         self._loaded = False
         self.cycles = 0
         self._step_odometry()
@@ -351,8 +368,9 @@ class RobotStack:
         scan = self.scan_source()
         if scan is not None:
             self._last_scan = scan
-            if self.amcl is not None:
+            if self.amcl is not None and not self._final_docking():
                 self._update_amcl(odom, scan, now)
+            self._pack_face_correction(scan)
         cmd = self._decide(now, scan, fb)
         self._command(cmd, fb)
         self.cycles += 1
@@ -395,6 +413,40 @@ class RobotStack:
         if not inside.any():
             return scan
         return replace(scan, ranges=np.where(inside, np.nan, r))
+
+    def _final_docking(self) -> bool:
+        g = self._dock_goal
+        return g is not None and self._navigating and self.pose.distance_to(g) < DOCK_ODOMETRY_M
+
+    def _pack_face_correction(self, scan: LaserScan) -> None:
+        """Docking forks-first under a pack: measure its back face on the way in and, once, move the
+        pose estimate along the docking axis so the face is where it must be for the pack to sit in
+        the middle of the tines. Inside a slot the end wall is hidden behind the pack, so AMCL alone
+        knows the position along the slot only from odometry; the face is the landmark there (as a
+        pallet's front is for a real forklift). Measured between ``FACE_SAMPLE_RANGE_M`` from the
+        dock (the laser's 0.2 m minimum range hides the face closer in), applied when the robot
+        comes nearer, from the median of the last samples (AMCL is paused there, ``DOCK_ODOMETRY_M``)."""
+        dock = self._face_dock
+        if dock is None or not self._navigating or not self.localized:
+            return
+        d = self.pose.distance_to(dock)
+        if d > FACE_SAMPLE_RANGE_M[1]:
+            return
+        if d >= FACE_SAMPLE_RANGE_M[0]:
+            pts = self.pose.transform_points(scan.points_in_base())
+            du = pack_face_offset(pts, dock)
+            if du is not None and abs(du) <= FACE_MAX_OFFSET_M:
+                self._face_samples = [*self._face_samples[-4:], du]
+            return
+        self._face_dock = None
+        if len(self._face_samples) < 3:
+            return
+        du = float(np.median(self._face_samples))
+        shift = np.array([-du * math.cos(dock.yaw), -du * math.sin(dock.yaw)])
+        m = self._map_to_odom
+        self._map_to_odom = Pose2D(m.x + shift[0], m.y + shift[1], m.yaw)
+        if self.amcl is not None and len(getattr(self.amcl, "particles", ())):
+            self.amcl.particles[:, :2] += shift
 
     def _update_amcl(self, odom: Odometry, scan: LaserScan, now: float) -> None:
         est = self.amcl.update(odom, self._without_pack_spaces(scan), now)
@@ -461,6 +513,9 @@ class RobotStack:
         self._sync_navigator()  # the warm navigator takes up the footprint of now
         self.navigator.set_dock_exempt(self._pack_spaces(cmd.goal if cmd.docking else None))
         self._docked_last = cmd.docking
+        self._face_dock = cmd.goal if cmd.docking and not self._loaded else None
+        self._dock_goal = self._face_dock
+        self._face_samples = []
         self.navigator.set_goal(cmd.goal, cmd.xy_tolerance, cmd.yaw_tolerance, docking=cmd.docking)
         self._nav_state, self._nav_reason = "planning", ""
         return True
@@ -624,6 +679,9 @@ class RobotStack:
         self._sync_navigator()
         self.navigator.set_dock_exempt(self._pack_spaces(g if command.docking else None))
         self._docked_last = command.docking
+        self._face_dock = g if command.docking and not self._loaded else None
+        self._dock_goal = self._face_dock
+        self._face_samples = []
         self.navigator.set_goal(g, command.xy_tolerance, command.yaw_tolerance, docking=command.docking)
         self._nav_state, self._nav_reason = "planning", ""
 

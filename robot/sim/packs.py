@@ -8,8 +8,8 @@ Rules (heights from ``robot.payload``):
 - When the lift goes down to the engage height again the pack is set down exactly where it is.
   If it cannot rest there (it overlaps another pack, a wall or an obstacle) it stays on the forks,
   the lift stops at the engage height (something is under the load) and a fault is reported.
-- The sensors see a pack whose bottom is at or below the laser's scan plane: packs on stands, and a
-  riding pack until it is lifted above the plane.
+- The sensors see (the exact outline of) a pack whose bottom is at or below the laser's scan plane:
+  packs on stands, and a riding pack until it is lifted above the plane.
 - Contact (ground truth, ``colliding``): the chassis touching any pack that is not on the forks; a
   tine inside a pack on its stand while the lift is above the engage height (below it the tines pass
   under the pack); a pack on the forks touching a wall, an obstacle or another pack.
@@ -38,7 +38,6 @@ from robot.sim.world import World, _polygons_overlap
 
 PICK_MAX_YAW_RAD = math.radians(10.0)
 PACK_RADIUS_M = 0.5 * math.hypot(PACK_LENGTH_M, PACK_WIDTH_M)
-VISIBLE_MOVE_M = 0.002  # a visible riding pack that moved this far is burnt into the truth raster anew
 
 
 class PackRefused(ValueError):
@@ -65,7 +64,6 @@ class PackWorld:
         self._parts = footprint_parts(params)  # chassis, tines (the simulated robot's own, unloaded)
         tine_outer = max(abs(y) for y in params.tine_centres_y_m) + params.tine_width_m / 2.0
         self._fork_box = (params.tine_x_m[0], params.tine_x_m[1], -tine_outer, tine_outer)
-        self._shown: list[tuple[str, Pose2D]] = []
         self._set_down_blocked = False
         self._lift_h = lift.height_m_true
 
@@ -159,17 +157,12 @@ class PackWorld:
         return next((p for p in self.packs.values() if p.on_forks), None)
 
     def _show(self) -> None:
-        """Burn the visible packs into the world's truth raster when they changed."""
-        shown = [(p.pack_id, p.pose) for p in self.packs.values() if not p.on_forks]
+        """Hand the sensors the packs they see (exact outlines, ray cast by ``robot.sim.sensors``)."""
+        shown = [p.pose for p in self.packs.values() if not p.on_forks]
         riding = self.on_forks()
         if riding is not None and self._lift_h <= LASER_PLANE_HEIGHT_M:
-            shown.append((riding.pack_id, riding.pose))
-        if len(shown) == len(self._shown) and all(
-                a == c and b.distance_to(d) < VISIBLE_MOVE_M and abs(wrap_angle(b.yaw - d.yaw)) < 1e-3
-                for (a, b), (c, d) in zip(shown, self._shown, strict=True)):
-            return
-        self._shown = shown
-        self.world.set_visible_packs([pack_polygon(pose) for _, pose in shown])
+            shown.append(riding.pose)
+        self.world.set_visible_packs([pack_polygon(pose) for pose in shown])
 
     def colliding(self, robot_pose: Pose2D) -> bool:
         """Ground truth: does the robot or the pack it carries touch what it must not (module doc)?"""

@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit
 
 from robot.geometry import Pose2D
+from robot.grid import points_in_polygon
 from robot.messages import LaserScan
 from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.sim.world import World
@@ -75,7 +76,29 @@ def cast_rays(world: World, origin_x: float, origin_y: float, angles_map: np.nda
     out = np.empty(a.size, dtype=np.float64)
     _cast_rays(world.truth_mask, world.truth_clearance, float(truth.resolution), float(gx), float(gy), a,
                float(max_range), out)
+    angles = np.asarray(angles_map, dtype=np.float64)
+    for poly in world.visible_packs:  # exact outlines, not rasterised: docking measures their faces
+        hit = ray_polygon_distance(origin_x, origin_y, angles, poly)
+        out = np.where(hit <= max_range, np.minimum(out, hit), out)
     return out
+
+
+def ray_polygon_distance(ox: float, oy: float, angles: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance along each ray from (ox, oy) to the outline of a convex polygon (inf: missed;
+    0 when the origin is inside)."""
+    if points_in_polygon(np.array([[ox, oy]]), poly)[0]:
+        return np.zeros(angles.size)
+    dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    p0 = poly
+    e = np.roll(poly, -1, axis=0) - p0
+    ex, ey = e[:, 0][None, :], e[:, 1][None, :]
+    wx, wy = (p0[:, 0] - ox)[None, :], (p0[:, 1] - oy)[None, :]
+    den = dx * ey - dy * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (wx * ey - wy * ex) / den
+        u = (wx * dy - wy * dx) / den
+    ok = (np.abs(den) > 1e-12) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
+    return np.where(ok, t, np.inf).min(axis=1)
 
 
 class SimLaser:

@@ -181,8 +181,6 @@ class World:
                               self.grid.resolution / k, self.grid.origin)
         for ob in self.obstacles:
             truth.fill_polygon(self._obstacle_polygon(ob, truth.resolution), OCCUPIED)
-        for poly in self.visible_packs:
-            truth.fill_polygon(poly, OCCUPIED)
         self.truth = truth
         # per obstacle: its polygon (boxes; None for circles) and a bounding circle (x, y, r)
         self._obstacle_geometry = [
@@ -209,10 +207,10 @@ class World:
         self._rebuild_truth()
 
     def set_visible_packs(self, polygons: list[np.ndarray]) -> None:
-        """The packs the sensors see (outlines, map frame); they are no obstacles of the footprint
-        tests here (``robot.sim.packs`` judges contact with packs by its own rules)."""
+        """The packs the sensors see (outlines, map frame): ray cast exactly (``robot.sim.sensors``),
+        not burnt into the truth raster, whose 2.5 cm cells would shift their faces by up to a cell.
+        They are no obstacles of the footprint tests here (``robot.sim.packs`` judges contact)."""
         self.visible_packs = [np.asarray(p, dtype=float) for p in polygons]
-        self._rebuild_truth()
 
     def polygon_hits(self, poly: np.ndarray) -> bool:
         """Does a convex polygon (map frame) touch a wall cell or an obstacle?"""
