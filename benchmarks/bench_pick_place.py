@@ -11,14 +11,15 @@ Run: ``python3 benchmarks/bench_pick_place.py [--seeds 1 2 3] [--backend direct|
 [--dock-xy M] [--dock-yaw DEG] [--routes ...] [--json]``.
 Routes: rack_1 -> rack_2 and bay_2_dock (a van) -> shelf_2.
 
-Measured on the shared 2-core development machine (``--seeds 1 2 3``, direct backend): all six
-runs succeed without collision; place error median 2.6 mm, max 5.7 mm; yaw median 0.16 deg, max
-0.23 deg; top loaded speed 0.302 to 0.304 m/s over 0.5 s (cap 0.3 m/s); 96 to 107 s of robot time
-per pick-carry-place. ``--backend can`` (CANopen on the virtual bus, same seeds): place error
-median 3.5 mm, max 8.0 mm; yaw max 0.24 deg; no collision. Most of the error is the pick's: inside
-a slot with a pack, the end wall is hidden behind the pack (its returns are kept from AMCL), so the
-position along the slot comes from odometry since the entry (about 5 mm); ``--dock-xy 0.005`` does
-not change that.
+Measured on the shared 2-core development machine (``--seeds 1 2 3``, direct backend; results
+are deterministic per seed): all six runs succeed without collision; place error median 2.8 mm,
+max 6.4 mm; yaw median 0.08 deg, max 0.34 deg; top loaded speed 0.303 to 0.305 m/s over 0.5 s
+windows (cap 0.3 m/s; the rest is wheel slip noise in the truth); 93 to 103 s of robot time per
+pick-carry-place. ``--dock-xy 0.005 --dock-yaw 0.3`` gives the very same figures (the docking
+ends within that anyway). ``--backend can`` (CANopen on the virtual bus), before the pack-face
+correction below: median 3.5 mm, max 8.0 mm, yaw max 0.24 deg, no collision. What is left is
+mostly the localization inside the 1 m slots (a few mm along and across them); the pack's back
+face corrects the position along the slot at a pick (``RobotStack._pack_face_correction``).
 """
 
 from __future__ import annotations

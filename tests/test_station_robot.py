@@ -31,6 +31,7 @@ from robot.payload import (
     ENGAGE_HEIGHT_M,
     PACK_CENTRE_X_M,
     loaded_params,
+    pack_face_offset,
     pack_polygon,
     pack_pose_for_dock,
 )
@@ -246,6 +247,15 @@ def test_lift_homes_on_its_switch_and_its_current_tells_the_load_over_canopen():
     finally:
         master.close()
         drives.stop()
+
+
+def test_pack_face_offset_measures_the_back_face_along_the_dock():
+    dock = Pose2D(4.5, 1.55, -math.pi / 2)
+    face = np.array([[0.135, y] for y in np.linspace(-0.18, 0.18, 15)])  # 5 mm beyond where it should be
+    side = np.array([[x, 0.30] for x in np.linspace(0.15, 0.6, 10)])  # the side face is no back face
+    assert pack_face_offset(dock.transform_points(np.vstack([face, side])), dock) == pytest.approx(0.005)
+    assert pack_face_offset(dock.transform_points(face[:5]), dock) is None, "too few returns"
+    assert pack_face_offset(np.zeros((0, 2)), dock) is None
 
 
 def test_load_detector_hysteresis_and_debounce():
