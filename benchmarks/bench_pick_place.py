@@ -16,8 +16,9 @@ are deterministic per seed): all six runs succeed without collision; place error
 max 6.4 mm; yaw median 0.08 deg, max 0.34 deg; top loaded speed 0.303 to 0.305 m/s over 0.5 s
 windows (cap 0.3 m/s; the rest is wheel slip noise in the truth); 93 to 103 s of robot time per
 pick-carry-place. ``--dock-xy 0.005 --dock-yaw 0.3`` gives the very same figures (the docking
-ends within that anyway). ``--backend can`` (CANopen on the virtual bus), before the pack-face
-correction below: median 3.5 mm, max 8.0 mm, yaw max 0.24 deg, no collision. What is left is
+ends within that anyway). ``--backend can`` (CANopen on the virtual bus): median 3.1 mm, max
+6.9 mm, yaw max 0.10 deg, no collision (before the pack-face correction below: 3.5 mm, 8.0 mm,
+0.24 deg); 108 to 120 s of robot time. What is left is
 mostly the localization inside the 1 m slots (a few mm along and across them); the pack's back
 face corrects the position along the slot at a pick (``RobotStack._pack_face_correction``).
 """
