@@ -166,6 +166,7 @@ class World:
         self.occupied_threshold = occupied_threshold
         self.unknown_is_occupied = unknown_is_occupied
         self._wall_mask = grid.occupied_mask(occupied_threshold, unknown_is_occupied)
+        self.visible_packs: list[np.ndarray] = []  # pack outlines the sensors see (robot.sim.packs)
         self._parts_params: RobotParams | None = None
         self._parts: list[np.ndarray] = []
         self._circles: list[tuple[float, float, float]] = []
@@ -204,6 +205,20 @@ class World:
             raise ValueError(f"obstacle must be a Box or Circle, got {type(ob).__name__}")
         self.obstacles.append(ob)
         self._rebuild_truth()
+
+    def set_visible_packs(self, polygons: list[np.ndarray]) -> None:
+        """The packs the sensors see (outlines, map frame): ray cast exactly (``robot.sim.sensors``),
+        not burnt into the truth raster, whose 2.5 cm cells would shift their faces by up to a cell.
+        They are no obstacles of the footprint tests here (``robot.sim.packs`` judges contact)."""
+        self.visible_packs = [np.asarray(p, dtype=float) for p in polygons]
+
+    def polygon_hits(self, poly: np.ndarray) -> bool:
+        """Does a convex polygon (map frame) touch a wall cell or an obstacle?"""
+        cx, cy = poly.mean(axis=0)
+        r = float(np.hypot(poly[:, 0] - cx, poly[:, 1] - cy).max())
+        if self.clearance_at(float(cx), float(cy)) > r + 2.0 * self.grid.resolution:
+            return False  # (the clearance counts visible packs too: only ever smaller, still safe)
+        return bool(self._obstacle_hits(poly, (float(cx), float(cy), r)) or self._any_cell_hit(poly))
 
     def clear_obstacles(self) -> None:
         self.obstacles.clear()
