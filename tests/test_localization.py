@@ -107,7 +107,9 @@ def test_one_blocked_scan_does_not_make_the_robot_lost(bundle):
 
 
 def test_the_navigator_does_not_drive_on_a_prior_the_scan_contradicts():
-    """Stack end to end: the state and the navigator read the same judgement; the robot stays put."""
+    """Stack end to end: a prior 16 m off matches nowhere within the refinement's window, so the
+    robot says it cannot localize (an error, level lost), a goal is aborted at once with that
+    reason instead of driving, and a pose set right clears it."""
     cfg = RuntimeConfig(str(MAP), sim=True, sim_speed=None, seed=1, backend="direct",
                         initial_estimate=WRONG[0])
     stack = RobotStack(cfg)
@@ -116,18 +118,21 @@ def test_the_navigator_does_not_drive_on_a_prior_the_scan_contradicts():
             stack.tick()
         s = stack.state()
         assert not s.localized and s.localization_level == "lost", s.localization_score
-        assert s.localization_score < 0.4 and "does not match" in s.localization_reason
+        assert s.localization_score < 0.4 and "cannot localize" in s.localization_reason
+        assert "global localization" in s.localization_reason
+        assert [e.code for e in s.errors] == ["cannot_localize"]
         goal = Pose2D(WRONG[0].x + 1.5, WRONG[0].y, 0.0)  # free floor near where it believes it is
         stack.handle(ri.NavigateTo(goal))
         for _ in range(round(5.0 * cfg.control_rate_hz)):
             stack.tick()
         s = stack.state()
-        assert s.nav_state == "aborted" and s.nav_reason == "localization lost"
+        assert s.nav_state == "aborted" and "cannot localize" in s.nav_reason
         assert s.sim_truth.distance_to(TRUTH) < 0.01  # it never moved
         stack.handle(ri.SetInitialPose(TRUTH, CONFIDENT))
         for _ in range(10):
             stack.tick()
         s = stack.state()
         assert s.localized and s.localization_level == "localized"
+        assert not any(e.code == "cannot_localize" for e in s.errors)
     finally:
         stack.close()

@@ -53,6 +53,19 @@ returns on mapped walls from the planners is one 5 cm cell wide."""
 
 ALIGN_STOP_RAD = math.radians(30.0)
 
+REFINE_WAIT_S = 2.0
+"""An initial pose waits this long (robot time) for a scan to refine it by; without one (no laser
+yet) it is kept as given, unchecked, as before refinement existed."""
+CANNOT_LOCALIZE = "cannot_localize"
+REFINED_COV = np.diag([0.05**2, 0.05**2, 0.03**2])  # AMCL's spread around a scan-matched pose
+
+
+@dataclass
+class _PendingRefinement:
+    pose: Pose2D
+    covariance: np.ndarray
+    since: float
+
 
 def _open_hardware(config: RuntimeConfig) -> tuple[DriveTrain, Clock]:
     """The real drives over the configured CAN adapter (homed), on wall-clock time.
@@ -184,6 +197,11 @@ class RobotStack:
         self._nav_reason = ""
         self._goal: Pose2D | None = None
         self._lift_target = 0.0
+        self._refine: _PendingRefinement | None = None  # an initial pose waiting for its scan match
+        self._refine_failed: LocalizationJudgement | None = None  # no match: lost until a new pose
+        self.last_refinement: Any = None  # robot.nav.pose_refine.Refinement of the last initial pose
+        self._refiner: Any = None
+        self._refiner_for: Any = None
         self.cycles = 0
         self._step_odometry()
         if self._sim is not None:  # a simulated robot starts localized where it stands
@@ -268,6 +286,8 @@ class RobotStack:
         fb = self._last_feedback
         assert fb is not None
         scan = self.scan_source()
+        if self._refine is not None:
+            self._refine_initial_pose(scan, now)
         if scan is not None:
             self._last_scan = scan
             if self.amcl is not None:
@@ -305,7 +325,52 @@ class RobotStack:
         self._covariance = np.asarray(est.covariance, dtype=float)
         self._particles = getattr(est, "particles", None)
         self._score = float(getattr(est, "score", 0.0))
-        self._localization = judge_localization(est)
+        self._localization = self._refine_failed or judge_localization(est)
+
+    # --- initial pose refinement ------------------------------------------------------------
+    def _pose_refiner(self) -> Any:
+        """The scan matcher for the current map (on AMCL's distance field; rebuilt with the map)."""
+        if self._refiner is None or self._refiner_for is not self.amcl:
+            from robot.nav.pose_refine import PoseRefiner
+
+            frame = getattr(getattr(self.amcl, "model", None), "frame", None)
+            self._refiner = PoseRefiner(self.bundle.grid, frame=frame)
+            self._refiner_for = self.amcl
+        return self._refiner
+
+    def _refine_initial_pose(self, scan: LaserScan | None, now: float) -> None:
+        """Match the first scan after an initial pose against the map around it (before AMCL sees
+        the scan): a match re-seeds AMCL there; no match leaves the robot lost, saying so, with
+        global localization as the way out; no scan for REFINE_WAIT_S keeps the pose as given."""
+        pending = self._refine
+        assert pending is not None
+        if self.amcl is None:
+            self._refine = None
+            return
+        if scan is None:
+            if now - pending.since > REFINE_WAIT_S:
+                self._refine = None
+            return
+        result = self._pose_refiner().refine(scan, pending.pose)
+        if result.beams < self._pose_refiner().config.min_beams and now - pending.since <= REFINE_WAIT_S:
+            return  # nothing in range yet: wait for a scan that sees something
+        self._refine = None
+        self.last_refinement = result
+        if result.ok:
+            cov = REFINED_COV if result.pose is not pending.pose else pending.covariance
+            self._seed_pose(result.pose, cov)
+            return
+        msg = (f"cannot localize at the initial pose ({pending.pose.x:.2f}, {pending.pose.y:.2f}, "
+               f"{math.degrees(pending.pose.yaw):.0f} deg): {result.reason}; set the pose again, or "
+               "start global localization")
+        self._refine_failed = LocalizationJudgement("lost", msg)
+        self._localization = self._refine_failed
+        self.record_error(CANNOT_LOCALIZE, msg, "fatal")
+
+    def _clear_refinement(self) -> None:
+        self._refine = None
+        self._refine_failed = None
+        self.errors = [e for e in self.errors if e.code != CANNOT_LOCALIZE]
 
     def _decide(self, now: float, scan: LaserScan | None, fb: DriveFeedback) -> WheelCommand | None:
         """The wheel set point of this cycle: None while e-stopped (nothing is commanded)."""
@@ -317,6 +382,14 @@ class RobotStack:
             self._teleop = None
         if self._pending_goal is not None and not self._start_pending_goal(fb):
             return WheelCommand(0.0, fb.steering_angle_rad)  # stands until the navigator is warm
+        if self.navigator is not None and self._navigating and self._pending_goal is None:
+            if self._refine is not None:  # a rough initial pose: stand until the scan has checked it
+                self._nav_reason = "waiting for the initial pose's scan match"
+                return WheelCommand(0.0, fb.steering_angle_rad)
+            if self._refine_failed is not None:  # no match: do not drive on a pose that fits nowhere
+                self.navigator.cancel()
+                self._nav_state, self._nav_reason = "aborted", self._refine_failed.reason
+                return WheelCommand(0.0, fb.steering_angle_rad)
         if self.navigator is not None and self._navigating and not fb.ok:
             # a drive that lost the host or faulted stops itself; the navigation it served ends
             # here, so the mission fails with the reason instead of waiting on a robot that stands
@@ -425,6 +498,7 @@ class RobotStack:
         elif isinstance(command, ri.GlobalLocalization):
             if self.amcl is None:
                 raise ValueError("no localization available")
+            self._clear_refinement()
             self.amcl.global_localization()
             self._localization = GLOBAL_SEARCH
         elif isinstance(command, ri.NavigateTo):
@@ -465,12 +539,18 @@ class RobotStack:
     def _navigating(self) -> bool:
         return self._nav_state in ("planning", "following", "recovering", "paused")
 
-    def _set_initial_pose(self, pose: Pose2D, covariance: np.ndarray | None) -> None:
+    def _set_initial_pose(self, pose: Pose2D, covariance: np.ndarray | None, refine: bool = True) -> None:
         if not all(math.isfinite(c) for c in pose.as_tuple()):
             raise ValueError(f"initial pose must be finite, got {pose}")
         cov = DEFAULT_INITIAL_COV.copy() if covariance is None else np.asarray(covariance, dtype=float)
         if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
             raise ValueError("initial pose covariance must be a finite 3x3 matrix")
+        self._clear_refinement()
+        self._seed_pose(pose, cov)
+        if refine and self.amcl is not None:  # the next scan refines it (see _refine_initial_pose)
+            self._refine = _PendingRefinement(pose, cov, self.clock.now())
+
+    def _seed_pose(self, pose: Pose2D, cov: np.ndarray) -> None:
         assert self._odom is not None
         self._map_to_odom = pose.compose(self._odom.pose.inverse())
         self._covariance = cov
@@ -520,7 +600,7 @@ class RobotStack:
                 old[2].cancel()
             self._nav_state, self._nav_reason = "canceled", "map changed"
         self.map_yaml = yaml_path
-        self._set_initial_pose(keep, self._covariance)
+        self._set_initial_pose(keep, self._covariance, refine=False)  # the pose was the robot's own
 
     # --- cheap read-outs (runner, tests) ----------------------------------------------------
     @property
@@ -568,6 +648,21 @@ class RobotStack:
         """The navigator's current global plan (a ``robot.nav.path.Path``) or None."""
         nav = self.navigator
         return nav.global_path if nav is not None else None
+
+    @property
+    def last_scan(self) -> LaserScan | None:
+        """The newest scan the stack has taken (None before the first); recordings read it."""
+        return self._last_scan
+
+    @property
+    def odometry_now(self) -> Odometry:
+        """The wheel odometry of the last cycle (base_link in ``odom``, with its stamp)."""
+        assert self._odom is not None
+        return self._odom
+
+    def sim_truth_of_estimate(self) -> Pose2D | None:
+        """Ground truth at the instant of the estimate (its odometry's stamp); simulation only."""
+        return self._truth_of_estimate()
 
     def sim_truth(self) -> Pose2D | None:
         """Ground truth of base_link (simulation only; evaluation and ``RobotState.sim_truth``)."""

@@ -33,15 +33,25 @@ def main_run(argv: list[str]) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the first trial; trial k uses seed + k")
     ap.add_argument("--json", action="store_true", help="print one JSON object per trial")
     ap.add_argument("--plot", metavar="DIR", help="write a picture per trial into DIR")
+    ap.add_argument("--record", metavar="FILE.mcap|DIR",
+                    help="record each trial as MCAP (Foxglove): FILE.mcap for one trial (FILE_<name>.mcap "
+                         "beside it for several), or a directory")
     args = ap.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario)
+        if args.record:
+            from robot.recording.mcap_log import recording_path
+
+            recording_path(args.record, "check", args.trials > 1)  # a bad target fails before any trial
         from robot.scenario.runner import run_trial
 
         ok = 0
         for k in range(args.trials):
+            record = None
+            if args.record:
+                record = recording_path(args.record, f"{scenario.name}_s{args.seed + k}", args.trials > 1)
             rec = run_trial(scenario, planner=args.planner, controller=args.controller, sensor=args.sensor,
-                            seed=args.seed + k)
+                            seed=args.seed + k, record=record)
             r = rec.result
             ok += r.outcome == "succeeded"
             if args.plot:
@@ -56,7 +66,8 @@ def main_run(argv: list[str]) -> int:
                       f"{math.degrees(r.final_error_yaw_rad):5.2f} deg, localization RMSE "
                       f"{r.localization_rmse_m * 100:4.1f} cm, {r.duration_s:5.1f} s simulated "
                       f"({r.wall_time_s:4.1f} s wall), path {r.path_length_m:4.1f} m, {r.reversals} reversals"
-                      + (f" [{r.reason}]" if r.reason else ""), flush=True)
+                      + (f" [{r.reason}]" if r.reason else "")
+                      + (f"; recorded to {record}" if record else ""), flush=True)
         if not args.json:
             print(f"{ok}/{args.trials} succeeded")
     except ValueError as exc:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -104,9 +105,25 @@ def make_config(scenario: Scenario, *, planner: str, controller: str, sensor: st
     )
 
 
+def _record_cycle(writer: Any, stack: Any, plan: Any) -> None:
+    """One control cycle into the recording: the scan it took (if new), odometry, estimate, truth
+    (all of the estimate's instant) and the plan when it changed."""
+    scan = stack.last_scan
+    if scan is not None:
+        writer.scan(scan)
+    odom = stack.odometry_now
+    writer.state(odom.stamp, stack.pose, odom.pose, stack.sim_truth_of_estimate())
+    if plan is not None:
+        writer.plan(odom.stamp, np.asarray(plan.poses))
+
+
 def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str | None = None,
-              sensor: str | None = None, seed: int = 0) -> TrialRecord:
-    """One trial of ``scenario`` with the whole stack; returns the result and the recorded run."""
+              sensor: str | None = None, seed: int = 0, record: str | Path | None = None) -> TrialRecord:
+    """One trial of ``scenario`` with the whole stack; returns the result and the recorded run.
+
+    ``record``: write the trial as an MCAP file there (``robot.recording.mcap_log``: every scan the
+    stack took, odometry, the estimate, the frames, the plans and the ground truth of each cycle).
+    """
     from robot.runtime.stack import RobotStack
 
     planner = planner or scenario.planner or DEFAULT_PLANNER
@@ -118,6 +135,13 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
                          stations=stations)
     wall0 = time.perf_counter()
     stack = RobotStack(config)
+    writer = None
+    if record is not None:
+        from robot.recording.mcap_log import McapRunWriter
+
+        writer = McapRunWriter(record, metadata={"scenario": scenario.name, "seed": str(seed),
+                                                 "planner": planner, "controller": controller,
+                                                 "sensor": sensor, "map": str(scenario.map_path)})
     truth_log: list[tuple[float, float, float]] = []
     est_log: list[tuple[float, float, float]] = []
     t_log: list[float] = []
@@ -142,6 +166,8 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
                 t_log.append(now - t0)
                 v_log.append(stack.measured_twist[0])
                 plan = stack.last_plan
+                if writer is not None:
+                    _record_cycle(writer, stack, plan)
                 if plan is not None and plan is not last_plan:
                     last_plan = plan
                     plans.append(np.asarray(plan.poses))
@@ -178,6 +204,8 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
         duration = stack.now - t0
     finally:
         stack.close()
+        if writer is not None:
+            writer.close()
     target = goals[min(goals_reached, len(goals) - 1)]
     exy, eyaw = metrics.goal_error(final_truth, target)
     truth_a = np.asarray(truth_log, dtype=float).reshape(-1, 3)
