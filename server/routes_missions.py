@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException
+from fastapi.responses import FileResponse
 
 from server.deps import IdPath, LimitQuery, OffsetQuery, Operator, StationDep, Viewer
 from server.mission_service import hold_note, queue_mission
 from server.missions import ACTIVE, TERMINAL
 from server.models import ERROR_RESPONSES, MissionIn
-from server.runs import get_run, list_runs
+from server.runs import get_run, list_runs, recording_of
 
 router = APIRouter(prefix="/api", responses=ERROR_RESPONSES)
 STATUSES = ("queued", *ACTIVE, *TERMINAL)
+_BINARY = {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}
 
 
 @router.post("/missions", tags=["missions"], status_code=201)
@@ -78,4 +80,30 @@ def run(*, run_id: IdPath, station: StationDep, _: Viewer) -> dict:
     r = get_run(station.store, run_id)
     if r is None:
         raise HTTPException(404, f"run {run_id} does not exist")
+    try:
+        has = recording_of(station.recorder, run_id) is not None
+    except RuntimeError:
+        has = False
+    r["recording"] = f"/api/runs/{run_id}/recording.mcap" if has else None
     return r
+
+
+@router.get(
+    "/runs/{run_id}/recording.mcap",
+    tags=["runs"],
+    response_class=FileResponse,
+    responses={200: {"description": "the run as MCAP (Foxglove schemas, JSON)", "content": _BINARY},
+               409: {"description": "the run is still being recorded"}},
+)
+def run_recording(*, run_id: IdPath, station: StationDep, _: Viewer) -> FileResponse:
+    """The run's recording (laser scans, odometry, pose estimate, frames, plan; in simulation the
+    ground truth) as an MCAP file that Foxglove Studio opens; 404 when the run was not recorded."""
+    if get_run(station.store, run_id) is None:
+        raise HTTPException(404, f"run {run_id} does not exist")
+    try:
+        path = recording_of(station.recorder, run_id)
+    except RuntimeError as exc:
+        raise HTTPException(409, str(exc)) from exc
+    if path is None:
+        raise HTTPException(404, f"run {run_id} has no recording (recording off, or made before it was on)")
+    return FileResponse(path, media_type="application/octet-stream", filename=f"run-{run_id}.mcap")

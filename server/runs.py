@@ -4,26 +4,47 @@ Every event and every trajectory sample is its own committed insert, so a crash 
 loses at most the sample being written. Trajectories are downsampled in robot time (one sample
 every ``period_s`` of the robot's clock), holding the estimate and, in simulation, the ground truth
 of the same instant (``RobotState.sim_truth``), so the errors are estimate errors, not loop lag.
+
+With ``recordings_dir`` every run is also recorded whole as MCAP (``robot.recording.mcap_log``,
+Foxglove schemas): ``<recordings_dir>/run-<id>.mcap``, served at ``GET /api/runs/{id}/recording.mcap``.
+It is written from the same ``RobotState`` stream, every state (not downsampled) with the raw
+scans the robot process attaches (``RuntimeConfig.publish_scans``), so recording costs the control
+loop nothing but handing over the scans it took. A file that reaches ``recording_max_bytes`` is
+finished there (an event says so) while the run goes on; a write error ends the recording, never
+the run. A server killed mid-run leaves the file without its summary (readable up to the last
+written chunk; ``read_mcap`` says it was cut off).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
+from pathlib import Path
 from typing import Any
 
 from robot.runtime.interface import RobotState
 from server.db import Store, utcnow
 
+log = logging.getLogger("forklift.runs")
+
+
+def recording_file(recordings_dir: Path, run_id: int) -> Path:
+    return recordings_dir / f"run-{int(run_id)}.mcap"
+
 
 class RunRecorder:
     """Records the one run that is open at a time (missions run one after the other)."""
 
-    def __init__(self, store: Store, period_s: float = 0.2) -> None:
+    def __init__(self, store: Store, period_s: float = 0.2, recordings_dir: Path | None = None,
+                 recording_max_bytes: int | None = None) -> None:
         if not period_s > 0:
             raise ValueError("trajectory period must be positive")
         self.store = store
         self.period_s = period_s
+        self.recordings_dir = recordings_dir
+        self.recording_max_bytes = recording_max_bytes
+        self._writer: Any = None  # robot.recording.mcap_log.McapRunWriter of the open run
         self.run_id: int | None = None
         self._last_t = -math.inf
         self._last_xy: tuple[float, float] | None = None
@@ -52,6 +73,7 @@ class RunRecorder:
         )
         self._last_t, self._last_xy, self._distance = -math.inf, None, 0.0
         self._max_err = self._last_err = None
+        self._open_recording(mission_id)
         if state is not None:
             self.sample(state, force=True)
         return self.run_id
@@ -71,10 +93,59 @@ class RunRecorder:
             },
         )
 
+    # --- the MCAP recording -------------------------------------------------------------------
+    @property
+    def recording(self) -> bool:
+        """Is the open run being recorded right now (its file not finished yet)?"""
+        return self._writer is not None
+
+    def _open_recording(self, mission_id: int | None) -> None:
+        if self.recordings_dir is None or self.run_id is None:
+            return
+        from robot.recording.mcap_log import McapRunWriter
+
+        try:
+            self._writer = McapRunWriter(recording_file(self.recordings_dir, self.run_id),
+                                         max_bytes=self.recording_max_bytes,
+                                         metadata={"run_id": str(self.run_id), "mission_id": str(mission_id)})
+        except OSError as exc:
+            log.warning("run %s: cannot record: %s", self.run_id, exc)
+            self.event("recording", f"not recorded: {exc}")
+
+    def _record(self, state: RobotState) -> None:
+        w = self._writer
+        if w is None:
+            return
+        try:
+            for scan in state.scans:
+                w.scan(scan)
+            if state.odom_pose is not None:
+                w.state(state.stamp, state.pose, state.odom_pose, state.sim_truth)
+            w.plan(state.stamp, state.global_path)
+        except (OSError, ValueError) as exc:
+            log.warning("run %s: recording stopped: %s", self.run_id, exc)
+            self._writer = None
+            self.event("recording", f"recording stopped: {exc}", state.stamp)
+            return
+        if w.full:
+            self._finish_recording()
+            self.event("recording", f"recording stopped at its size limit ({self.recording_max_bytes} bytes)",
+                       state.stamp)
+
+    def _finish_recording(self) -> None:
+        w, self._writer = self._writer, None
+        if w is not None:
+            try:
+                w.close()
+            except (OSError, ValueError) as exc:
+                log.warning("run %s: recording not finished: %s", self.run_id, exc)
+
     def sample(self, state: RobotState, force: bool = False) -> None:
-        """Append a trajectory sample if ``period_s`` of robot time passed since the last one."""
+        """Append a trajectory sample if ``period_s`` of robot time passed since the last one
+        (and record the state whole, when recording)."""
         if self.run_id is None:
             return
+        self._record(state)
         p = state.pose
         if self._last_xy is not None:
             self._distance += math.hypot(p.x - self._last_xy[0], p.y - self._last_xy[1])
@@ -107,6 +178,7 @@ class RunRecorder:
             return None
         if state is not None:
             self.sample(state, force=True)
+        self._finish_recording()
         self.event(
             "end", f"run {outcome}" + (f": {reason}" if reason else ""), state.stamp if state else None
         )
@@ -133,6 +205,19 @@ def list_runs(store: Store, limit: int = 100, offset: int = 0) -> list[dict[str,
         t0, t1 = r.get("robot_t0"), r.get("robot_t1")
         r["duration_s"] = (t1 - t0) if (t0 is not None and t1 is not None) else None
     return rows
+
+
+def recording_of(recorder: RunRecorder, run_id: int) -> Path | None:
+    """The finished recording of run ``run_id``, or None (not recorded, or recording off).
+    Raises ``RuntimeError`` while the run is still being recorded (the file is not complete)."""
+    if recorder.recordings_dir is None:
+        return None
+    path = recording_file(recorder.recordings_dir, run_id)
+    if not path.is_file():
+        return None
+    if recorder.run_id == run_id and recorder.recording:
+        raise RuntimeError(f"run {run_id} is still being recorded: download it once it has ended")
+    return path
 
 
 def get_run(store: Store, run_id: int) -> dict[str, Any] | None:

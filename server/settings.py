@@ -68,6 +68,10 @@ class Settings(BaseSettings):
     restart_delay_s: float = Field(1.0, ge=0)
     # runs: trajectory downsampling (robot-clock seconds between samples)
     trajectory_period_s: float = Field(0.2, gt=0)
+    # run recordings (MCAP, <data_dir>/recordings/run-<id>.mcap): on/off, and the most one run's
+    # file may grow to (the recording stops there, finished and readable; the run goes on)
+    record_runs: bool = True
+    recording_max_bytes: int = Field(256 * 1024 * 1024, gt=0)
     # teleop deadman (seconds without a new command before the robot stops)
     teleop_deadman_s: float = Field(0.5, gt=0, le=5.0)
     # the file `forklift calibrate` writes (wheel radius); empty: <data_dir>/robot_calibration.yaml

@@ -106,12 +106,17 @@ class Station:
             **robot_figures(settings),
             can=CanBusConfig(settings.can_interface, settings.can_channel, settings.can_bitrate),
             sim_speed=settings.sim_speed,
+            publish_scans=settings.record_runs,  # the run recorder's raw scans
             **{**stack_choices(settings), **(runtime_overrides or {})},
         )
         self.supervisor = RobotSupervisor(
             config, robot_target, restart_delay_s=settings.restart_delay_s, lock_dir=settings.data_dir
         )
-        self.recorder = RunRecorder(self.store, settings.trajectory_period_s)
+        self.recorder = RunRecorder(
+            self.store, settings.trajectory_period_s,
+            recordings_dir=settings.data_dir / "recordings" if settings.record_runs else None,
+            recording_max_bytes=settings.recording_max_bytes,
+        )
         self.missions = MissionExecutor(
             self.store, self.supervisor.send, self.recorder, map_version=self.maps.active_version_id
         )

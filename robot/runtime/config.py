@@ -80,6 +80,7 @@ class RuntimeConfig:
     sim_params: RobotParams | None = None  # the simulated forklift's true figures; None: params
     publish_particles: int = 200  # particles subsampled into each RobotState (0: none)
     publish_scan_points: int = 270  # scan points subsampled into each RobotState (0: none)
+    publish_scans: bool = False  # raw scans in the states (RobotState.scans), for the server's recordings
 
     def __post_init__(self) -> None:
         if not self.map_yaml:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot.geometry import Pose2D
+from robot.messages import LaserScan
 
 
 # --- commands ---------------------------------------------------------------------------
@@ -129,3 +130,7 @@ class RobotState:
     sim_speedup_max: float | None = None  # the requested speed-up (a maximum); None: as fast as possible
     # the navigator still warms up (kernels, map) after a start: a navigation asked for waits for it
     warming_up: bool = False
+    odom_pose: Pose2D | None = None  # wheel odometry: base_link in ``odom`` at the estimate's instant
+    # Recording (``RuntimeConfig.publish_scans``): every scan the stack took since the previous
+    # published state, raw (ranges in the laser frame), so the server's recorder misses none.
+    scans: list[LaserScan] = field(default_factory=list)

@@ -55,11 +55,33 @@ from robot.runtime.pacing import Pacer, SpeedMeter
 PUBLISH_MAX_HZ = 50.0  # wall-clock cap on published snapshots (a fast sim need not flood the server)
 PLAN_HOLD_MAX_S = 5.0  # wall time simulated time waits for one asynchronous plan (planner budget: 2 s)
 PARENT_LOST_EXIT = 3  # exit code when the server died (nobody reaps it but init; for the record)
+MAX_PENDING_SCANS = 100  # scans kept for the next published state (publish_scans); older ones dropped
 
 
 @dataclass
 class Shutdown:
     """Sentinel: stop the robot process' loop and exit cleanly."""
+
+
+class _ScanBuffer:
+    """The scans the stack took since the last published state (``RuntimeConfig.publish_scans``):
+    states are published at most PUBLISH_MAX_HZ, scans come at the laser's rate, and a recording
+    wants every one. Bounded: beyond MAX_PENDING_SCANS the oldest are dropped."""
+
+    def __init__(self) -> None:
+        self._scans: list[Any] = []
+        self._last: Any = None
+
+    def add(self, scan: Any) -> None:
+        if scan is None or scan is self._last:
+            return
+        self._last = scan
+        self._scans.append(scan)
+        del self._scans[:-MAX_PENDING_SCANS]
+
+    def take(self) -> list[Any]:
+        out, self._scans = self._scans, []
+        return out
 
 
 def _publish(states: Any, state: RobotState) -> None:
@@ -128,11 +150,15 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
     pacer = Pacer(max_speed)
     meter = SpeedMeter() if config.sim else None
 
+    scans = _ScanBuffer() if config.publish_scans else None
+
     def snapshot() -> RobotState:
         s = stack.state()
         if meter is not None:
             s.sim_speedup_actual = meter.speedup
             s.sim_speedup_max = max_speed
+        if scans is not None:
+            s.scans = scans.take()
         return s
 
     min_publish_gap = 1.0 / PUBLISH_MAX_HZ
@@ -152,6 +178,8 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                 with contextlib.suppress(Exception):
                     _publish(states, snapshot())
                 raise
+            if scans is not None:
+                scans.add(stack.last_scan)
             now_wall = time.monotonic()
             if now_wall - last_publish >= min_publish_gap:
                 _publish(states, snapshot())

@@ -290,7 +290,7 @@ class RobotStack:
             self._refine_initial_pose(scan, now)
         if scan is not None:
             self._last_scan = scan
-            if self.amcl is not None:
+            if self.amcl is not None and self._refine is None:  # AMCL waits for the refined pose
                 self._update_amcl(odom, scan, now)
         cmd = self._decide(now, scan, fb)
         self._command(cmd, fb)
@@ -348,8 +348,9 @@ class RobotStack:
             self._refine = None
             return
         if scan is None:
-            if now - pending.since > REFINE_WAIT_S:
+            if now - pending.since > REFINE_WAIT_S:  # no laser: the pose as given, unchecked
                 self._refine = None
+                self._seed_pose(pending.pose, pending.covariance)
             return
         result = self._pose_refiner().refine(scan, pending.pose)
         if result.beams < self._pose_refiner().config.min_beams and now - pending.since <= REFINE_WAIT_S:
@@ -357,9 +358,12 @@ class RobotStack:
         self._refine = None
         self.last_refinement = result
         if result.ok:
-            cov = REFINED_COV if result.pose is not pending.pose else pending.covariance
-            self._seed_pose(result.pose, cov)
+            moved = result.pose is not pending.pose
+            # AMCL is seeded once, here (same draws as without refinement), around the matched pose
+            cov = np.diag(np.minimum(np.diag(pending.covariance), np.diag(REFINED_COV)))
+            self._seed_pose(result.pose, cov if moved else pending.covariance)
             return
+        self._seed_pose(pending.pose, pending.covariance)
         msg = (f"cannot localize at the initial pose ({pending.pose.x:.2f}, {pending.pose.y:.2f}, "
                f"{math.degrees(pending.pose.yaw):.0f} deg): {result.reason}; set the pose again, or "
                "start global localization")
@@ -546,9 +550,15 @@ class RobotStack:
         if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
             raise ValueError("initial pose covariance must be a finite 3x3 matrix")
         self._clear_refinement()
-        self._seed_pose(pose, cov)
-        if refine and self.amcl is not None:  # the next scan refines it (see _refine_initial_pose)
+        if refine and self.amcl is not None:  # the next scan refines it (see _refine_initial_pose),
+            # and only then seeds AMCL; meanwhile the state shows the pose as given, unchecked
+            assert self._odom is not None
+            self._map_to_odom = pose.compose(self._odom.pose.inverse())
+            self._covariance = cov
+            self._localization, self._score = POSE_UNCHECKED, 0.0
             self._refine = _PendingRefinement(pose, cov, self.clock.now())
+            return
+        self._seed_pose(pose, cov)
 
     def _seed_pose(self, pose: Pose2D, cov: np.ndarray) -> None:
         assert self._odom is not None
@@ -712,7 +722,7 @@ class RobotStack:
             sim_truth=self._truth_of_estimate(),
             collision=bool(self._sim.in_collision()) if self._sim is not None else False,
             map_yaml=self.map_yaml, map_command_id=self._map_answer[0], map_refused=self._map_answer[1],
-            warming_up=warming,
+            warming_up=warming, odom_pose=self._odom.pose if self._odom is not None else None,
         )
 
     def _truth_of_estimate(self) -> Pose2D | None:

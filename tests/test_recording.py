@@ -1,0 +1,169 @@
+"""MCAP recordings (robot.recording.mcap_log): a simulated run recorded through ``forklift sim run
+--record``, read back with the mcap library's own reader, and ``read_mcap`` for mapping.
+
+The recorded trial is the rough-initial-pose scenario (an estimate 0.5 m / 0.3 rad off): it must
+succeed by ground truth, which is also what the recording's truth channel shows.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from robot.geometry import Pose2D
+from robot.messages import LaserScan
+from robot.recording.mcap_log import CHANNELS, McapRunWriter, read_mcap, recording_path
+from robot.scenario.cli import main_run
+from robot.slam.logs import LogError
+
+SCENARIO = Path(__file__).resolve().parents[1] / "maps" / "scenarios" / "rough_initial_pose.yaml"
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """One trial of the scenario, recorded by the CLI into a directory."""
+    out = tmp_path_factory.mktemp("rec")
+    import contextlib
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main_run([str(SCENARIO), "--json", "--record", str(out / "runs")]) == 0
+    result = json.loads(buf.getvalue().strip().splitlines()[-1])
+    return result, out / "runs" / "rough_initial_pose_s0.mcap"
+
+
+def messages(path: Path) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = {}
+    with open(path, "rb") as f:
+        for _schema, channel, msg in make_reader(f).iter_messages():
+            out.setdefault(channel.topic, []).append(json.loads(msg.data))
+    return out
+
+
+def test_a_rough_initial_estimate_is_refined_and_the_trial_succeeds(recorded):
+    result, _ = recorded
+    assert result["outcome"] == "succeeded", result["reason"]
+    assert result["final_error_xy_m"] < 0.10
+
+
+def test_the_recording_has_foxglove_channels_and_the_truth(recorded):
+    _, path = recorded
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["run"]["scenario"] == "rough_initial_pose"
+    counts = summary.statistics.channel_message_counts
+    seen = {}
+    for ch in summary.channels.values():
+        schema = summary.schemas[ch.schema_id]
+        assert ch.message_encoding == "json" and schema.encoding == "jsonschema"
+        seen[ch.topic] = (schema.name, counts[ch.id], json.loads(schema.data))
+    assert {t: s[0] for t, s in seen.items()} == CHANNELS  # scans, odom, pose, tf, plan, truth
+    msgs = messages(path)
+    for topic, (_, n, schema) in seen.items():
+        assert n == len(msgs[topic]) > 0
+        jsonschema.validate(msgs[topic][-1], schema)  # what Foxglove expects of that schema
+    assert len(msgs["/scan"]) > 20 * 25 * 0.6  # a 30 s run at 20 Hz cycles: nearly every one has a scan
+    assert len(msgs["/sim/truth"]) == len(msgs["/pose"]) == len(msgs["/odom"])
+    frames = {(t["parent_frame_id"], t["child_frame_id"]) for t in msgs["/tf"][-1]["transforms"]}
+    assert frames == {("map", "odom"), ("odom", "base_link"), ("base_link", "laser")}  # REP-105
+    # the estimate and the truth of the same instants agree at the end (the refined start held)
+    est, tru = msgs["/pose"][-1]["pose"]["position"], msgs["/sim/truth"][-1]["pose"]["position"]
+    assert math.hypot(est["x"] - tru["x"], est["y"] - tru["y"]) < 0.05
+    first_est, first_tru = msgs["/pose"][5]["pose"]["position"], msgs["/sim/truth"][5]["pose"]["position"]
+    assert math.hypot(first_est["x"] - first_tru["x"], first_est["y"] - first_tru["y"]) < 0.05
+    scan = msgs["/scan"][-1]
+    assert len(scan["ranges"]) == 541 and scan["frame_id"] == "laser"
+    assert len(msgs["/plan"][0]["poses"]) > 10
+
+
+def test_read_mcap_gives_every_scan_with_its_odometry(recorded):
+    _, path = recorded
+    msgs = messages(path)
+    records = read_mcap(path)
+    assert len(records) == len(msgs["/scan"])
+    assert [r.timestamp for r in records] == sorted(r.timestamp for r in records)
+    r = records[-1]
+    assert np.allclose(r.ranges, msgs["/scan"][-1]["ranges"]) and r.range_max == 8.0
+    assert r.laser_pose.x == pytest.approx(0.12) and r.angle_increment == pytest.approx(math.radians(0.5))
+    end = msgs["/odom"][-1]["pose"]["position"]
+    assert math.hypot(r.odom.x - end["x"], r.odom.y - end["y"]) < 0.05  # within a cycle of motion
+
+
+def _write(path: Path, n_scans: int = 5, odom: bool = True) -> list[tuple[LaserScan, Pose2D]]:
+    w = McapRunWriter(path)
+    rows = []
+    for k in range(n_scans):
+        t = 0.1 * k
+        ranges = np.linspace(1.0, 3.0, 11) + 0.01 * k
+        ranges[3] = np.inf  # no return
+        scan = LaserScan(t, -0.5, 0.1, ranges, 0.2, 8.0, Pose2D(0.3, 0.0, 0.0))
+        w.scan(scan)
+        o = Pose2D(0.2 * k, 0.05 * k, 0.1 * k)
+        if odom:
+            w.state(t, Pose2D(1.0 + o.x, o.y, o.yaw), o, None)
+        rows.append((scan, o))
+    w.close()
+    return rows
+
+
+def test_read_mcap_round_trip(tmp_path):
+    rows = _write(tmp_path / "r.mcap")
+    recs = read_mcap(tmp_path / "r.mcap")
+    assert len(recs) == len(rows)
+    for rec, (scan, o) in zip(recs, rows, strict=True):
+        assert rec.timestamp == pytest.approx(scan.stamp)
+        assert rec.angle_min == pytest.approx(-0.5) and rec.angle_increment == pytest.approx(0.1)
+        assert not rec.valid()[3] and rec.valid().sum() == 10  # the no-return stays one
+        assert np.allclose(rec.ranges[rec.valid()], scan.ranges[np.isfinite(scan.ranges)], atol=1e-4)
+        assert rec.odom.distance_to(o) < 1e-9 and abs(rec.odom.yaw - o.yaw) < 1e-9
+        assert rec.laser_pose.x == pytest.approx(0.3)
+
+
+def test_read_mcap_refuses_broken_recordings_naming_the_problem(tmp_path):
+    good = tmp_path / "good.mcap"
+    _write(good, n_scans=400)
+    data = good.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(LogError, match="cut off"):
+        read_mcap(cut)
+    no_odom = tmp_path / "no_odom.mcap"
+    _write(no_odom, odom=False)
+    with pytest.raises(LogError, match=r"no channel /odom .*has: /scan"):
+        read_mcap(no_odom)
+    empty = tmp_path / "empty.mcap"  # both channels there, but no scan on /scan
+    with open(empty, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("foxglove.LaserScan", "jsonschema", b"{}")
+        w.register_channel("/scan", "json", sid)
+        oid = w.register_schema("foxglove.PoseInFrame", "jsonschema", b"{}")
+        ch = w.register_channel("/odom", "json", oid)
+        pose = {"pose": {"position": {"x": 0, "y": 0}, "orientation": {"w": 1}}}
+        w.add_message(ch, 0, json.dumps(pose).encode(), 0)
+        w.finish()
+    with pytest.raises(LogError, match="/scan has no messages"):
+        read_mcap(empty)
+    not_mcap = tmp_path / "x.mcap"
+    not_mcap.write_bytes(b"FLASER 3 1 2 3\n")
+    with pytest.raises(LogError, match="not an MCAP file"):
+        read_mcap(not_mcap)
+
+
+def test_record_targets(tmp_path):
+    assert recording_path(tmp_path / "a.mcap", "x_s0", multiple=False) == tmp_path / "a.mcap"
+    assert recording_path(tmp_path / "a.mcap", "x_s1", multiple=True) == tmp_path / "a_x_s1.mcap"
+    assert recording_path(tmp_path / "dir", "x_s0", multiple=False) == tmp_path / "dir" / "x_s0.mcap"
+    (tmp_path / "file.txt").write_text("")
+    with pytest.raises(ValueError, match="not a directory"):
+        recording_path(tmp_path / "file.txt", "x", multiple=False)
