@@ -8,6 +8,7 @@ python-can's virtual bus, as ``forklift serve`` runs them by default.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -16,10 +17,12 @@ import time
 
 import httpx
 import pytest
+from mcap.reader import make_reader
 from server_support import ADMIN, auth, station_server, wait_until
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
+from robot.recording.mcap_log import CHANNELS, read_mcap
 from server.settings import REPO_ROOT
 
 SIM_SPEED = 5.0
@@ -77,21 +80,24 @@ def test_starts_localized_at_the_start_station_with_ground_truth(live):
     assert dist(s["pose"], s["sim_truth"]) < 0.10
 
 
-def test_set_pose_then_two_step_mission_succeeds_and_is_recorded(live):
+def test_set_pose_then_two_step_mission_succeeds_and_is_recorded(live, tmp_path):
     _, client, _ = live
     stations = {s["name"]: s for s in client.get("/api/stations").json()}
     truth = state(client)["sim_truth"]
+    # set by hand half a metre and 20 deg off (and claimed confident): the robot matches its scan
+    # against the map and corrects the pose before it moves (issue 14)
     r = client.post(
         "/api/robot/initial-pose",
         json={
-            "x": truth["x"],
-            "y": truth["y"],
-            "yaw": truth["yaw"],
+            "x": truth["x"] - 0.3,
+            "y": truth["y"] + 0.4,
+            "yaw": truth["yaw"] + math.radians(20.0),
             "covariance": [[4e-4, 0, 0], [0, 4e-4, 0], [0, 0, 4e-4]],
         },
     )
     assert r.status_code == 200
-    wait_until(lambda: state(client)["localized"], what="localized")
+    wait_until(lambda: (s := state(client))["localized"] and dist(s["pose"], s["sim_truth"]) < 0.05,
+               what="localized at the true pose")
     r = client.post(
         "/api/missions",
         json={
@@ -122,6 +128,21 @@ def test_set_pose_then_two_step_mission_succeeds_and_is_recorded(live):
     assert run["max_error_m"] >= max(errs) - 1e-9
     assert run["final_error_m"] == pytest.approx(errs[-1], abs=1e-9)
     assert [e["kind"] for e in run["events"]].count("step") == 2
+    # the run's MCAP recording: scans, odometry, estimate, frames, plan and truth, Foxglove schemas
+    assert run["recording"] == f"/api/runs/{run['id']}/recording.mcap"
+    rec = client.get(run["recording"])
+    assert rec.status_code == 200 and rec.headers["content-type"] == "application/octet-stream"
+    with io.BytesIO(rec.content) as f:
+        summary = make_reader(f).get_summary()
+    counts = summary.statistics.channel_message_counts
+    topics = {c.topic: (summary.schemas[c.schema_id].name, counts[c.id]) for c in summary.channels.values()}
+    assert {t: v[0] for t, v in topics.items()} == CHANNELS
+    assert topics["/scan"][1] > 100 and topics["/sim/truth"][1] == topics["/pose"][1]
+    path = tmp_path / "run.mcap"
+    path.write_bytes(rec.content)
+    scans = read_mcap(path)  # what `forklift map build run.mcap --format mcap` reads
+    assert len(scans) == topics["/scan"][1] and scans[-1].odom.distance_to(scans[0].odom) > 3.0
+    assert client.get("/api/runs/999999/recording.mcap").status_code == 404
 
 
 def test_pause_resume_cancel_on_the_real_navigator(live):
