@@ -11,7 +11,8 @@ Cartographer's and Karto's, on the distance field AMCL's likelihood field alread
    end point's distance to the nearest mapped obstacle), with a wide sigma (0.2 m) so that the
    true pose, at most half a step away, still scores high;
 2. the best few distinct coarse poses are searched again finer (2.5 cm, 0.5 deg, sigma 0.08 m) and
-   the best of them finest (5 mm, 0.1 deg, sigma 0.05 m, every valid beam);
+   the best of them finest (5 mm, 0.1 deg, sigma 0.03 m, every valid beam; the window moved
+   until the best lies inside it);
 3. judgement: the match must explain the scan (``min_score`` of the beams' fit with AMCL's
    sigma) and no other distinct place in the window may fit almost as well (a look-alike: the
    scan cannot tell them apart). If the search fails but the pose as given already fits, it is
@@ -51,7 +52,7 @@ class RefineConfig:
     fine_beams: int = 180
     finest_xy_m: float = 0.005
     finest_yaw_rad: float = math.radians(0.1)
-    finest_sigma_m: float = 0.05
+    finest_sigma_m: float = 0.03
     score_sigma_m: float = 0.08  # the fit judged (AMCL's sigma_hit, as the localization score)
     # At least this fit: correct matches fit 0.99 on the drawn maps with the simulated laser; a wrong
     # corridor 1.3 m from the right one fitted 0.79 (localization's CONFIDENT_MIN_SCORE is 0.75).
@@ -197,8 +198,13 @@ class PoseRefiner:
             refined.append((float(self.scores(q[None, :], pts_all, c.score_sigma_m)[0]), q))
         refined.sort(key=lambda t: -t[0])
         _, best = refined[0]
-        best, _ = self._local_best(best, c.fine_xy_m, c.finest_xy_m, c.fine_yaw_rad, c.finest_yaw_rad,
-                                   pts_all, c.finest_sigma_m)
+        for _ in range(4):  # the finest window, moved until its best lies inside it (a hill climb)
+            prev = best
+            best, _ = self._local_best(best, c.fine_xy_m, c.finest_xy_m, c.fine_yaw_rad, c.finest_yaw_rad,
+                                       pts_all, c.finest_sigma_m)
+            if (abs(best[0] - prev[0]) < c.fine_xy_m - 1e-9 and abs(best[1] - prev[1]) < c.fine_xy_m - 1e-9
+                    and abs(best[2] - prev[2]) < c.fine_yaw_rad - 1e-9):
+                break
         score = float(self.scores(best[None, :], pts_all, c.score_sigma_m)[0])
         others = [s for s, q in refined[1:] if not self._same_place(q, best)]
         runner_up = max(others, default=0.0)
