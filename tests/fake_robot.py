@@ -11,6 +11,9 @@ Its battery starts at 80 % and loses BATTERY_DRAIN_PCT_S per robot second while 
 e-stop is pressed it reports an ``estop_active`` warning. A SetMap is loaded with the real map
 loader and answered like the real robot does (``map_command_id``, ``map_refused``, ``map_yaml``);
 a map whose ``start`` station lies in the test map's walls (x or y below 0.3 m) is refused.
+An initial pose in those walls cannot be matched (as the real robot's scan matching refuses a pose
+its scan fits nowhere near): it reports ``cannot_localize`` and is lost until a pose elsewhere or
+a GlobalLocalization (which this fake answers at once, localized where it stands).
 Like the real loop it moves its world by
 one step per cycle and reports the speed-up it achieved; ``FAKE_ROBOT_EXTRA_CYCLE_S`` in the
 environment adds that much wall time to every cycle (a host too slow for the requested speed-up).
@@ -43,6 +46,7 @@ def run_fake_robot(config, commands, states) -> None:
     pose = config.start_pose or Pose2D(0.0, 0.0, 0.0)
     t = 0.0
     localized = True
+    cannot = ""  # why an initial pose could not be matched ("" : it could)
     goal: Pose2D | None = None
     tol = (0.05, 0.035)
     nav_state, nav_reason = "idle", ""
@@ -66,7 +70,15 @@ def run_fake_robot(config, commands, states) -> None:
             if cmd is None or type(cmd).__name__ == "Shutdown":
                 return
             if isinstance(cmd, I.SetInitialPose):
-                pose, localized = cmd.pose, True
+                if cmd.pose.x < 0.3 or cmd.pose.y < 0.3:
+                    localized = False
+                    cannot = (f"cannot localize at the initial pose ({cmd.pose.x:.2f}, {cmd.pose.y:.2f}): "
+                              "the scan matches the map nowhere near it; set the pose again, or start "
+                              "global localization")
+                else:
+                    pose, localized, cannot = cmd.pose, True, ""
+            elif isinstance(cmd, I.GlobalLocalization):
+                localized, cannot = True, ""
             elif isinstance(cmd, I.NavigateTo):
                 if estop:
                     nav_state, nav_reason = "aborted", "e-stop is active"
@@ -142,6 +154,8 @@ def run_fake_robot(config, commands, states) -> None:
         errors = [I.RobotError("fake_map", map_yaml, "warning")]
         if estop:
             errors.append(I.RobotError("estop_active", "the e-stop is pressed", "warning"))
+        if cannot:
+            errors.append(I.RobotError("cannot_localize", cannot, "fatal"))
         truth = Pose2D(pose.x + 0.01, pose.y - 0.01, pose.yaw)
         states.put(
             I.RobotState(

@@ -172,6 +172,30 @@ def test_history_uses_the_runs_map(page, srv):
     )
     page.wait_for_function("document.querySelector('#view .mapbox').mapView.grid != null", timeout=10000)
     assert version_reads == []  # no scan over every map's versions
+    # the run's MCAP recording downloads through the token-authenticated API
+    with page.expect_download() as dl:
+        page.click("#btn-run-recording")
+    assert dl.value.suggested_filename == f"run-{run_id}.mcap"
+    assert Path(dl.value.path()).read_bytes()[:8] == b"\x89MCAP0\r\n"
+    assert not page.errors, page.errors
+
+
+def test_a_pose_that_cannot_be_matched_offers_global_localization(page, srv):
+    url, client = srv
+    goto(page, url, "map")
+    page.wait_for_selector("#loc-help", state="attached")
+    assert page.is_hidden("#loc-help")
+    good = state(client)["pose"]
+    assert client.post("/api/robot/initial-pose", json={"x": 0.1, "y": 0.1, "yaw": 0.0}).status_code == 200
+    page.wait_for_selector("#loc-help:not([hidden])", timeout=10000)
+    assert "global localization" in page.text_content("#loc-help-why")
+    page.click("#btn-global-loc")
+    page.wait_for_selector("#loc-help", state="hidden", timeout=10000)
+    s = state(client)
+    assert s["localized"] and not any(e["code"] == "cannot_localize" for e in s["errors"])
+    actions = [a["action"] for a in client.get("/api/audit").json()]
+    assert "global_localization" in actions
+    assert client.post("/api/robot/initial-pose", json=good).status_code == 200
     assert not page.errors, page.errors
 
 

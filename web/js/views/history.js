@@ -1,8 +1,8 @@
 // History: runs with outcome, duration and accuracy; a run's trajectory (estimate and, in
 // simulation, ground truth) drawn on the map version it ran on; its events.
-import { get } from "../api.js";
+import { download, get } from "../api.js";
 import { MapView } from "../mapview.js";
-import { badge, clear, fmt, h, toast } from "../ui.js";
+import { act, badge, clear, fmt, h, toast } from "../ui.js";
 
 let view = null;
 let timer = 0;
@@ -71,7 +71,11 @@ export function mount(el, ctx) {
           h("dt", "distance"), h("dd", fmt.m(run.distance_m)),
           h("dt", "final error"), h("dd", run.final_error_m === null ? "n/a (no ground truth)" : fmt.cm(run.final_error_m)),
           h("dt", "max error"), h("dd", run.max_error_m === null ? "n/a" : fmt.cm(run.max_error_m)),
-          run.reason ? [h("dt", "reason"), h("dd", run.reason)] : null)),
+          run.reason ? [h("dt", "reason"), h("dd", run.reason)] : null),
+        run.recording ? h("div.row", { style: { marginTop: "8px" } }, h("button.btn#btn-run-recording", {
+          type: "button", title: "laser scans, odometry, estimate, frames, plan (and truth in simulation); opens in Foxglove Studio",
+          onclick: (ev) => act(ev.currentTarget, () => download(run.recording, `run-${run.id}.mcap`)),
+        }, "⇩ Recording (MCAP)")) : null),
       h("div.card", h("h3", "Events"),
         h("table.list#run-events",
           h("tr", h("th", "robot t"), h("th", "kind"), h("th", "message")),

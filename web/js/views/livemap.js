@@ -89,7 +89,18 @@ export function mount(el, ctx) {
       await post(`/api/missions/${id}/cancel`);
     }, "Mission canceled"),
   }, "Cancel current goal / mission");
-  side.append(stateCard, h("div.card", cancelBtn), stationsCard, layersCard);
+  // the robot could not match its scan near the pose it was given (robot.nav.pose_refine): it will
+  // not drive; offer the way out, global localization, or setting the pose again
+  const locWhy = h("div.muted#loc-help-why");
+  const locCard = h("div.card#loc-help", { hidden: true },
+    h("h3", "Cannot localize"), locWhy,
+    h("div.row", { style: { marginTop: "8px" } },
+      h("button.btn#btn-global-loc", {
+        type: "button", disabled: !canDrive, title: canDrive ? "search the whole map for the robot" : "needs the operator role",
+        onclick: (ev) => act(ev.currentTarget, () => post("/api/robot/global-localization"), "Global localization started"),
+      }, "⌖ Global localization"),
+      h("button.btn", { type: "button", disabled: !canDrive, onclick: () => setMode("pose") }, "⊕ Set the pose again")));
+  side.append(stateCard, locCard, h("div.card", cancelBtn), stationsCard, layersCard);
 
   function renderStations() {
     const box = el.querySelector("#live-stations");
@@ -116,6 +127,9 @@ export function mount(el, ctx) {
       row("speed", `${s.velocity.v.toFixed(2)} m/s, ${fmt.deg(s.velocity.w)}/s`),
       row("mission", s.mission ? `#${s.mission.id} step ${s.mission.step + 1} (${s.mission.status})` : "none"));
     cancelBtn.disabled = !canDrive || !s.mission;
+    const cannot = (s.errors || []).find((e) => e.code === "cannot_localize");
+    locCard.hidden = !cannot;
+    locWhy.textContent = cannot ? cannot.message : "";
   });
 }
 
