@@ -37,13 +37,15 @@ class RunRecorder:
     """Records the one run that is open at a time (missions run one after the other)."""
 
     def __init__(self, store: Store, period_s: float = 0.2, recordings_dir: Path | None = None,
-                 recording_max_bytes: int | None = None) -> None:
+                 recording_max_bytes: int | None = None,
+                 recordings_max_total_bytes: int | None = None) -> None:
         if not period_s > 0:
             raise ValueError("trajectory period must be positive")
         self.store = store
         self.period_s = period_s
         self.recordings_dir = recordings_dir
         self.recording_max_bytes = recording_max_bytes
+        self.recordings_max_total_bytes = recordings_max_total_bytes
         self._writer: Any = None  # robot.recording.mcap_log.McapRunWriter of the open run
         self.run_id: int | None = None
         self._last_t = -math.inf
@@ -139,6 +141,31 @@ class RunRecorder:
                 w.close()
             except (OSError, ValueError) as exc:
                 log.warning("run %s: recording not finished: %s", self.run_id, exc)
+            self._prune_recordings()
+
+    def _prune_recordings(self) -> None:
+        """Delete the oldest recordings (by run id) while all together exceed the total limit;
+        never the one just finished."""
+        cap, d = self.recordings_max_total_bytes, self.recordings_dir
+        if cap is None or d is None:
+            return
+        files = []
+        for p in d.glob("run-*.mcap"):
+            try:
+                files.append((int(p.stem[4:]), p, p.stat().st_size))
+            except (ValueError, OSError):
+                continue
+        files.sort()
+        total = sum(size for _, _, size in files)
+        for run_id, p, size in files:
+            if total <= cap or run_id == self.run_id:
+                break
+            try:
+                p.unlink()
+                total -= size
+                log.info("recording of run %s deleted: recordings exceed %d bytes", run_id, cap)
+            except OSError as exc:
+                log.warning("cannot delete %s: %s", p, exc)
 
     def sample(self, state: RobotState, force: bool = False) -> None:
         """Append a trajectory sample if ``period_s`` of robot time passed since the last one

@@ -72,6 +72,8 @@ class Settings(BaseSettings):
     # file may grow to (the recording stops there, finished and readable; the run goes on)
     record_runs: bool = True
     recording_max_bytes: int = Field(256 * 1024 * 1024, gt=0)
+    # all recordings together: beyond it the oldest are deleted when a run ends
+    recordings_max_total_bytes: int = Field(4 * 1024**3, gt=0)
     # teleop deadman (seconds without a new command before the robot stops)
     teleop_deadman_s: float = Field(0.5, gt=0, le=5.0)
     # the file `forklift calibrate` writes (wheel radius); empty: <data_dir>/robot_calibration.yaml

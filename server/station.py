@@ -116,6 +116,7 @@ class Station:
             self.store, settings.trajectory_period_s,
             recordings_dir=settings.data_dir / "recordings" if settings.record_runs else None,
             recording_max_bytes=settings.recording_max_bytes,
+            recordings_max_total_bytes=settings.recordings_max_total_bytes,
         )
         self.missions = MissionExecutor(
             self.store, self.supervisor.send, self.recorder, map_version=self.maps.active_version_id

@@ -86,3 +86,14 @@ def test_the_stack_refines_a_rough_initial_pose_before_it_drives():
         assert stack.sim_truth().distance_to(goal) < 0.1  # by ground truth
     finally:
         stack.close()
+
+
+def test_a_scan_that_sees_nothing_keeps_the_pose_given(floor):
+    """Nothing in range (a depth camera facing an open hall): no evidence either way, no error."""
+    bundle, laser, refiner = floor
+    truth = bundle.stations["lab_center"]
+    scan = laser.scan(truth, 0.0)
+    blind = type(scan)(scan.stamp, scan.angle_min, scan.angle_increment, np.full(len(scan.ranges), 8.0),
+                       scan.range_min, scan.range_max, scan.sensor_pose)
+    r = refiner.refine(blind, truth)
+    assert r.ok and r.pose == truth and not r.unique and r.beams == 0

@@ -20,9 +20,12 @@ from mcap.writer import Writer
 
 from robot.geometry import Pose2D
 from robot.messages import LaserScan
-from robot.recording.mcap_log import CHANNELS, McapRunWriter, read_mcap, recording_path
+from robot.recording.mcap_log import CHANNELS, DEFAULT_CHUNK_BYTES, McapRunWriter, read_mcap, recording_path
+from robot.runtime.interface import RobotState
 from robot.scenario.cli import main_run
 from robot.slam.logs import LogError
+from server.db import Store
+from server.runs import RunRecorder, recording_of
 
 SCENARIO = Path(__file__).resolve().parents[1] / "maps" / "scenarios" / "rough_initial_pose.yaml"
 
@@ -167,3 +170,39 @@ def test_record_targets(tmp_path):
     (tmp_path / "file.txt").write_text("")
     with pytest.raises(ValueError, match="not a directory"):
         recording_path(tmp_path / "file.txt", "x", multiple=False)
+
+
+def _state(t: float, k: int) -> RobotState:
+    rng = np.random.default_rng(k)
+    scan = LaserScan(t, -2.356, 0.00873, rng.uniform(0.3, 7.9, 541), 0.2, 8.0, Pose2D(0.12, 0.0, 0.0))
+    p = Pose2D(0.01 * k, 0.0, 0.0)
+    return RobotState(stamp=t, pose=p, covariance=np.eye(3) * 1e-4, localized=True, localization_score=0.9,
+                      v=0.2, w=0.0, steering_rad=0.0, lift_height_m=0.0, drives_ok=True, homed=True,
+                      estop=False, nav_state="following", sim_truth=p, odom_pose=p, scans=[scan])
+
+
+def test_the_server_recorder_limits_a_run_and_all_recordings(tmp_path):
+    """A run's file stops (finished, readable) at recording_max_bytes with an event; past the total
+    limit the oldest recordings go; a run being recorded is not served."""
+    store = Store(tmp_path / "runs.sqlite")
+    rec = RunRecorder(store, recordings_dir=tmp_path / "rec", recording_max_bytes=300_000,
+                      recordings_max_total_bytes=900_000)
+    ids = []
+    for run in range(3):
+        run_id = rec.open(None, None, _state(0.0, 0))
+        ids.append(run_id)
+        for k in range(1, 400):  # about 1.2 MB of scans, JSON, before compression
+            rec.sample(_state(0.05 * k, k))
+            if run == 0 and k == 5:
+                with pytest.raises(RuntimeError, match="still being recorded"):
+                    recording_of(rec, run_id)
+        rec.close("succeeded", "", _state(20.0, 400))
+    files = sorted((tmp_path / "rec").glob("run-*.mcap"))
+    assert [f.name for f in files] == [f"run-{i}.mcap" for i in ids[1:]]  # the oldest was deleted
+    assert recording_of(rec, ids[0]) is None and recording_of(rec, ids[2]) == files[-1]
+    assert all(f.stat().st_size < 300_000 + 2 * DEFAULT_CHUNK_BYTES for f in files)
+    scans = read_mcap(files[-1])  # finished at the limit: a complete, readable file
+    assert 20 < len(scans) < 399
+    events = store.query("select kind, message from run_events where run_id = ?", [ids[2]])
+    assert any(e["kind"] == "recording" and "size limit" in e["message"] for e in events)
+    store.close()

@@ -13,10 +13,14 @@ Cartographer's and Karto's, on the distance field AMCL's likelihood field alread
 2. the best few distinct coarse poses are searched again finer (2.5 cm, 0.5 deg, sigma 0.08 m) and
    the best of them finest (5 mm, 0.1 deg, sigma 0.03 m, every valid beam; the window moved
    until the best lies inside it);
+   The coarse stage and the choice among places that fit about as well weigh the fit less a
+   slight pull towards the pose given (``prior_pull``), so where the scan cannot tell places apart
+   the nearest one wins instead of an arbitrary one; the fine stages follow the fit alone;
 3. judgement: the match must explain the scan (``min_score`` of the beams' fit with AMCL's
-   sigma) and no other distinct place in the window may fit almost as well (a look-alike: the
-   scan cannot tell them apart). If the search fails but the pose as given already fits, it is
-   kept (the operator's pose plus a scan that agrees). Else the robot cannot localize there.
+   sigma). ``unique`` says no other distinct place in the window fits almost as well (else the one
+   nearest the pose given is taken, and AMCL keeps the uncertainty it was given). If no place
+   fits but the pose as given does, it is kept; a scan with hardly any returns (nothing in range)
+   keeps it too. Otherwise the robot cannot localize there.
 
 Pure numpy, no state beyond the map's tables; time is not involved. About 20-60 ms per call for a
 541-beam scan on this machine (``benchmarks/bench_pose_refine.py``).
@@ -58,6 +62,16 @@ class RefineConfig:
     # corridor 1.3 m from the right one fitted 0.79 (localization's CONFIDENT_MIN_SCORE is 0.75).
     min_score: float = 0.8
     ambiguity_margin: float = 0.06  # another place within this much of the best fit: ambiguous
+    # Candidates are ranked by the fit less prior_pull x (distance / window + yaw offset / yaw
+    # window): among places that fit equally the one nearest the pose given wins; a clearly better
+    # fit farther away still does (1.2 m costs 0.03 of fit).
+    prior_pull: float = 0.03
+    keep_margin: float = 0.1  # a pose given that fits is kept unless a match fits this much better
+    # A unique match must also be constrained: the fit drops at least min_drop within probe_xy_m
+    # (either way) in x and in y and within probe_yaw_rad in yaw.
+    probe_xy_m: float = 0.05
+    probe_yaw_rad: float = math.radians(1.0)
+    min_drop: float = 0.03
     min_clearance_m: float = 0.10  # base_link this far from any wall (as global localization)
     min_beams: int = 20  # fewer valid returns: no evidence, nothing is refined
 
@@ -82,6 +96,9 @@ class Refinement:
     runner_up: float  # fit of the best other distinct place in the window (0: none)
     reason: str
     beams: int  # valid beams used
+    # one place fits clearly best (AMCL may start tight there); False: the pose kept as given, or
+    # one of several places that fit about as well (AMCL keeps the uncertainty it was given)
+    unique: bool = True
 
 
 def _axis(half: float, step: float) -> np.ndarray:
@@ -150,16 +167,21 @@ class PoseRefiner:
         dx, dy, dth = np.meshgrid(ax, ax, ay, indexing="ij")
         return np.column_stack([center[0] + dx.ravel(), center[1] + dy.ravel(), center[2] + dth.ravel()])
 
+    def _pull(self, poses: np.ndarray, p0: np.ndarray) -> np.ndarray:
+        """The objective's preference for poses near the one given (see ``prior_pull``)."""
+        c = self.config
+        d = np.hypot(poses[:, 0] - p0[0], poses[:, 1] - p0[1]) / c.window_xy_m
+        dyaw = np.abs(np.arctan2(np.sin(poses[:, 2] - p0[2]), np.cos(poses[:, 2] - p0[2]))) / c.window_yaw_rad
+        return c.prior_pull * (d + dyaw)
+
     def _local_best(self, center: np.ndarray, half_xy: float, step_xy: float, half_yaw: float,
-                    step_yaw: float, points: np.ndarray, sigma: float) -> tuple[np.ndarray, float]:
+                    step_yaw: float, points: np.ndarray, sigma: float) -> np.ndarray:
         cand = self._grid(center, half_xy, step_xy, half_yaw, step_yaw)
         keep = self._standable_mask(cand)
         if not keep.any():
-            return center, 0.0
+            return center
         cand = cand[keep]
-        sc = self.scores(cand, points, sigma)
-        i = int(np.argmax(sc))
-        return cand[i], float(sc[i])
+        return cand[int(np.argmax(self.scores(cand, points, sigma)))]
 
     def refine(self, scan: LaserScan, prior: Pose2D) -> Refinement:
         """Search the window around ``prior`` for the pose at which ``scan`` fits the map best."""
@@ -168,65 +190,92 @@ class PoseRefiner:
         n = len(pts_all)
         p0 = np.array([prior.x, prior.y, prior.yaw])
         if n < c.min_beams:
-            return Refinement(False, prior, 0.0, 0.0, 0.0,
-                              f"the scan has {n} returns (fewer than {c.min_beams}): nothing to match", n)
+            return Refinement(True, prior, 0.0, 0.0, 0.0,
+                              f"the scan has {n} returns (fewer than {c.min_beams}): nothing to match, "
+                              "the pose is kept as given", n, unique=False)
 
         def subsample(k: int) -> np.ndarray:
             return pts_all if n <= k else pts_all[np.round(np.linspace(0, n - 1, k)).astype(np.int64)]
 
+        def fit(q: np.ndarray) -> float:
+            return float(self.scores(q[None, :], pts_all, c.score_sigma_m)[0])
+
         coarse_pts, fine_pts = subsample(c.coarse_beams), subsample(c.fine_beams)
-        prior_score = float(self.scores(p0[None, :], pts_all, c.score_sigma_m)[0])
+        prior_score = fit(p0)
         # 1. coarse
         cand = self._grid(p0, c.window_xy_m, c.coarse_xy_m, c.window_yaw_rad, c.coarse_yaw_rad)
         cand = cand[self._standable_mask(cand)]
         if len(cand) == 0:
+            if prior_score >= c.min_score:
+                return Refinement(True, prior, prior_score, prior_score, 0.0, "kept the pose given: its "
+                                  f"scan fits ({prior_score:.0%})", n, unique=False)
             return Refinement(False, prior, prior_score, prior_score, 0.0,
                               f"no free place within {c.window_xy_m:g} m of the pose", n)
-        sc = self.scores(cand, coarse_pts, c.coarse_sigma_m)
+        obj = self.scores(cand, coarse_pts, c.coarse_sigma_m) - self._pull(cand, p0)
         # 2. the best distinct coarse poses, each refined
         picked: list[np.ndarray] = []
-        for i in np.argsort(-sc):
-            p = cand[i]
-            if all(not self._same_place(p, q) for q in picked):
-                picked.append(p)
+        for i in np.argsort(-obj):
+            q = cand[i]
+            if all(not self._same_place(q, r) for r in picked):
+                picked.append(q)
                 if len(picked) >= c.candidates:
                     break
         refined = []
-        for p in picked:
-            q, _ = self._local_best(p, c.coarse_xy_m, c.fine_xy_m, c.coarse_yaw_rad, c.fine_yaw_rad,
-                                    fine_pts, c.fine_sigma_m)
-            refined.append((float(self.scores(q[None, :], pts_all, c.score_sigma_m)[0]), q))
-        refined.sort(key=lambda t: -t[0])
-        _, best = refined[0]
+        for q in picked:
+            r = self._local_best(q, c.coarse_xy_m, c.fine_xy_m, c.coarse_yaw_rad, c.fine_yaw_rad,
+                                 fine_pts, c.fine_sigma_m)
+            refined.append((fit(r), r))
+        top = max(f for f, _ in refined)
+        # places that fit about as well as the best: the one nearest the pose given is taken
+        near_best = [(f, r) for f, r in refined if f >= top - c.ambiguity_margin]
+        _, best = max(near_best, key=lambda t: t[0] - float(self._pull(t[1][None, :], p0)[0]))
         for _ in range(4):  # the finest window, moved until its best lies inside it (a hill climb)
             prev = best
-            best, _ = self._local_best(best, c.fine_xy_m, c.finest_xy_m, c.fine_yaw_rad, c.finest_yaw_rad,
-                                       pts_all, c.finest_sigma_m)
+            best = self._local_best(best, c.fine_xy_m, c.finest_xy_m, c.fine_yaw_rad, c.finest_yaw_rad,
+                                    pts_all, c.finest_sigma_m)
             if (abs(best[0] - prev[0]) < c.fine_xy_m - 1e-9 and abs(best[1] - prev[1]) < c.fine_xy_m - 1e-9
                     and abs(best[2] - prev[2]) < c.fine_yaw_rad - 1e-9):
                 break
-        score = float(self.scores(best[None, :], pts_all, c.score_sigma_m)[0])
-        others = [s for s, q in refined[1:] if not self._same_place(q, best)]
+        score = fit(best)
+        others = [f for f, r in refined if not self._same_place(r, best)]
         runner_up = max(others, default=0.0)
+        alone = runner_up < score - c.ambiguity_margin
+        constrained = self._constrained(best, pts_all, score)
+        unique = alone and constrained
         pose = Pose2D(float(best[0]), float(best[1]), wrap_angle(float(best[2])))
-        if score >= c.min_score and runner_up < score - c.ambiguity_margin:
-            return Refinement(True, pose, score, prior_score, runner_up,
-                              f"scan matched the map ({score:.0%} fit), "
-                              f"{math.hypot(best[0] - p0[0], best[1] - p0[1]):.2f} m / "
-                              f"{math.degrees(abs(wrap_angle(best[2] - p0[2]))):.1f} deg from the pose given",
-                              n)
+        moved = (f"{math.hypot(best[0] - p0[0], best[1] - p0[1]):.2f} m / "
+                 f"{math.degrees(abs(wrap_angle(best[2] - p0[2]))):.1f} deg from the pose given")
+        if prior_score >= c.min_score and score - prior_score < c.keep_margin:
+            # the pose given already fits and the search found nothing clearly better: a weak sensor
+            # (a depth camera) would otherwise slide it along the one wall it sees
+            return Refinement(True, prior, prior_score, prior_score, runner_up,
+                              f"kept the pose given: its scan fits ({prior_score:.0%}; best found "
+                              f"{score:.0%})", n, unique=False)
+        if score >= c.min_score:
+            if unique:
+                why = f"scan matched the map ({score:.0%} fit), {moved}"
+            elif not alone:
+                why = (f"several places fit the scan ({score:.0%} and {runner_up:.0%}): took the one "
+                       f"nearest the pose given, {moved}")
+            else:
+                why = f"scan matched the map ({score:.0%} fit) but fixes the pose only loosely here, {moved}"
+            return Refinement(True, pose, score, prior_score, runner_up, why, n, unique=unique)
         if prior_score >= c.min_score:
             return Refinement(True, prior, prior_score, prior_score, runner_up,
-                              f"kept the pose given: its scan fits ({prior_score:.0%}) and the search "
-                              f"found no unique better place", n)
-        if score >= c.min_score:
-            why = (f"several places within {c.window_xy_m:g} m / {math.degrees(c.window_yaw_rad):.0f} deg "
-                   f"fit the scan ({score:.0%} and {runner_up:.0%})")
-        else:
-            why = (f"the scan matches the map nowhere within {c.window_xy_m:g} m / "
-                   f"{math.degrees(c.window_yaw_rad):.0f} deg of the pose (best fit {score:.0%}, "
-                   f"{c.min_score:.0%} needed)")
+                              f"kept the pose given: its scan fits ({prior_score:.0%})", n, unique=False)
+        why = (f"the scan matches the map nowhere within {c.window_xy_m:g} m / "
+               f"{math.degrees(c.window_yaw_rad):.0f} deg of the pose (best fit {score:.0%}, "
+               f"{c.min_score:.0%} needed)")
         return Refinement(False, prior, score, prior_score, runner_up, why, n)
+
+    def _constrained(self, best: np.ndarray, points: np.ndarray, score: float) -> bool:
+        """Does the fit fall off around ``best`` in x, y and yaw (``probe_xy_m``, ``probe_yaw_rad``)?
+        Not along a corridor seen end-on or a single wall: there the match fixes no position."""
+        c = self.config
+        d = np.array([[c.probe_xy_m, 0, 0], [-c.probe_xy_m, 0, 0], [0, c.probe_xy_m, 0],
+                      [0, -c.probe_xy_m, 0], [0, 0, c.probe_yaw_rad], [0, 0, -c.probe_yaw_rad]])
+        drops = score - self.scores(best[None, :] + d, points, c.score_sigma_m)
+        return bool(min(drops[0:2].max(), drops[2:4].max(), drops[4:6].max()) >= c.min_drop)
 
     def _same_place(self, a: np.ndarray, b: np.ndarray) -> bool:
         c = self.config

@@ -58,6 +58,9 @@ REFINE_WAIT_S = 2.0
 yet) it is kept as given, unchecked, as before refinement existed."""
 CANNOT_LOCALIZE = "cannot_localize"
 REFINED_COV = np.diag([0.05**2, 0.05**2, 0.03**2])  # AMCL's spread around a scan-matched pose
+# ... around a match that is not unique or only loosely constrained (at most; a tighter pose given
+# stays tighter): wide enough for AMCL to settle, tight enough to count as localized meanwhile
+LOOSE_COV = np.diag([0.15**2, 0.15**2, 0.1**2])
 
 
 @dataclass
@@ -352,16 +355,14 @@ class RobotStack:
                 self._refine = None
                 self._seed_pose(pending.pose, pending.covariance)
             return
-        result = self._pose_refiner().refine(scan, pending.pose)
-        if result.beams < self._pose_refiner().config.min_beams and now - pending.since <= REFINE_WAIT_S:
-            return  # nothing in range yet: wait for a scan that sees something
+        result = self._pose_refiner().refine(scan, pending.pose)  # nothing in range: kept as given
         self._refine = None
         self.last_refinement = result
         if result.ok:
-            moved = result.pose is not pending.pose
-            # AMCL is seeded once, here (same draws as without refinement), around the matched pose
-            cov = np.diag(np.minimum(np.diag(pending.covariance), np.diag(REFINED_COV)))
-            self._seed_pose(result.pose, cov if moved else pending.covariance)
+            # AMCL is seeded once, here (same draws as without refinement), around the matched pose:
+            # tight where one place fits clearly best, else with the uncertainty the pose came with
+            cap = REFINED_COV if result.unique else LOOSE_COV
+            self._seed_pose(result.pose, np.diag(np.minimum(np.diag(pending.covariance), np.diag(cap))))
             return
         self._seed_pose(pending.pose, pending.covariance)
         msg = (f"cannot localize at the initial pose ({pending.pose.x:.2f}, {pending.pose.y:.2f}, "
