@@ -1,0 +1,274 @@
+"""Graph SLAM for a 2-D laser: scan-to-submap matching, loop closures, pose-graph optimisation.
+
+``GraphSlam`` takes scans one at a time (``add_scan``, so the same object serves offline logs and
+live mapping) and keeps one pose-graph node per scan:
+
+* Front end: the scan is matched (correlative, ``scanmatch.match``) against the submap of the
+  last ``local_scans`` scans at their current estimates, in a window around the odometry
+  prediction that grows with the motion since the previous scan. The match gives the edge from
+  the previous node; a scan that matches nothing falls back to odometry with a wide sigma.
+* Loop closures: nodes far back along the path (``loop_min_path_m``) but near in the current
+  estimate (a radius that grows with the distance driven since the last closure) are grouped in
+  runs of consecutive nodes; the scan is matched against each run's submap in a wide window. A
+  closure is accepted only with a high score and an unambiguous peak (the best clearly different
+  pose scores lower by a margin), then the graph is solved with a Cauchy kernel on closures and
+  any closure left with a large residual is removed (consistency check) before solving again.
+* ``finish`` solves the graph once more and returns the trajectory.
+
+Pure: no clocks, no IO; a scan's time comes in the record. Deterministic: same scans, same result.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot.geometry import Pose2D
+from robot.slam.logs import ScanRecord
+from robot.slam.posegraph import Edge, PoseGraph
+from robot.slam.scanmatch import LikelihoodField, match, voxel_filter
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """Tuning, in SI units (radians); the defaults fit indoor SICK-type logs at ~1 scan a metre."""
+
+    resolution: float = 0.05  # likelihood field cell, m
+    sigma: float = 0.05  # likelihood field spread, m
+    match_range: float = 30.0  # beams beyond this are not used for matching, m
+    scan_voxel: float = 0.10  # one point per cell of a scan being matched, m
+    map_voxel: float = 0.05  # one point per cell of a submap, m
+    local_scans: int = 10  # scans in the front end's submap
+    seq_xy: float = 0.25  # front-end window half-width, m, plus seq_xy_per_m of the motion
+    seq_xy_per_m: float = 0.15
+    seq_th: float = math.radians(5.0)  # front-end window half-width, plus seq_th_per_rad of the turn
+    seq_th_per_rad: float = 0.25
+    seq_min_score: float = 0.35  # below: the scan matched nothing, use odometry
+    seq_sigma_xy: float = 0.02
+    seq_sigma_th: float = math.radians(0.5)
+    odo_sigma_xy: float = 0.10  # odometry fallback edge, plus 10 % of the motion
+    odo_sigma_th: float = math.radians(5.0)
+    loop_min_path: float = 10.0  # a loop candidate lies at least this far back along the path, m
+    loop_radius: float = 2.0  # loop search radius, m, plus loop_radius_per_m since the last closure
+    loop_radius_per_m: float = 0.05
+    loop_radius_max: float = 8.0
+    loop_th: float = math.radians(6.0)  # loop window half-width in angle, plus per metre driven
+    loop_th_per_m: float = math.radians(0.1)
+    loop_th_max: float = math.radians(30.0)
+    loop_run_pad: int = 4  # nodes added on each side of a candidate run for its submap
+    loop_max_runs: int = 2  # runs tried per scan (nearest first)
+    loop_min_score: float = 0.55
+    loop_margin: float = 0.15  # the best clearly different pose must score this much lower
+    loop_sigma_xy: float = 0.05
+    loop_sigma_th: float = math.radians(1.0)
+    loop_kernel: float = 1.0  # Cauchy kernel width, in sigmas
+    prune_xy: float = 0.30  # a closure still this far off after optimisation is removed, m
+    prune_th: float = math.radians(3.0)
+    refine_passes: int = 0  # final passes matching every scan against all overlapping scans
+    refine_radius: float = 6.0  # scans within this distance (and refine_min_path away) form the map, m
+    refine_min_path: float = 3.0
+    refine_max_scans: int = 30
+    refine_xy: float = 0.15  # window half-widths of a refinement match
+    refine_th: float = math.radians(1.5)
+    refine_min_score: float = 0.5
+    refine_sigma_xy: float = 0.03
+    refine_sigma_th: float = math.radians(0.5)
+    info_scale: float = 1.0  # weight of a match's Gauss-Newton information (J^T J)
+    info_max_xy: float = 0.01  # a match never claims better than this, m
+    info_max_th: float = math.radians(0.1)
+    use_info: bool = True
+
+
+@dataclass(frozen=True)
+class LoopClosure:
+    i: int  # older node
+    j: int  # newer node (the scan that closed the loop)
+    score: float
+
+
+@dataclass
+class _Node:
+    stamp: float
+    odom: Pose2D
+    points: np.ndarray  # submap points (base_link), map_voxel filtered
+    scan: np.ndarray  # matching points (base_link), scan_voxel filtered
+    path: float  # distance driven from the first scan (odometry), m
+
+
+def _match_info(c: SlamConfig, info: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray | None:
+    """The edge information of a match: its J^T J scaled, capped at the configured precision, plus
+    ``extra`` (the odometry's information for a front-end edge, so a corridor's unobservable axis
+    is held by odometry instead of by nothing)."""
+    if not c.use_info:
+        return None
+    m = c.info_scale * info
+    cap = np.array([1 / c.info_max_xy**2, 1 / c.info_max_xy**2, 1 / c.info_max_th**2])
+    w, v = np.linalg.eigh(0.5 * (m + m.T))
+    d = np.sqrt(cap)
+    # cap in the scaled space so x/y (m) and yaw (rad) compare fairly
+    ms = m / np.outer(d, d)
+    w, v = np.linalg.eigh(0.5 * (ms + ms.T))
+    ms = (v * np.clip(w, 0.0, 1.0)) @ v.T
+    m = ms * np.outer(d, d)
+    if extra is not None:
+        m = m + extra
+    return m + 1e-6 * np.eye(3)
+
+
+class GraphSlam:
+    """Incremental graph SLAM; ``poses`` is the current estimate of every scan's base_link pose."""
+
+    def __init__(self, config: SlamConfig | None = None) -> None:
+        self.config = config or SlamConfig()
+        self.graph = PoseGraph(self.config.loop_kernel)
+        self.nodes: list[_Node] = []
+        self.closures: list[LoopClosure] = []
+        self.rejected: list[LoopClosure] = []
+        self._last_closure_path = 0.0
+
+    @property
+    def poses(self) -> list[Pose2D]:
+        return self.graph.poses
+
+    def _world_points(self, idx: range | list[int]) -> np.ndarray:
+        parts = [self.graph.poses[k].transform_points(self.nodes[k].points) for k in idx]
+        return np.concatenate(parts) if parts else np.zeros((0, 2))
+
+    def _field(self, idx, centre: Pose2D, reach: float) -> LikelihoodField | None:
+        pts = self._world_points(idx)
+        if len(pts) < 10:
+            return None
+        c = self.config
+        bounds = (centre.x - reach, centre.y - reach, centre.x + reach, centre.y + reach)
+        return LikelihoodField(pts, c.resolution, c.sigma, bounds=bounds)
+
+    def add_scan(self, rec: ScanRecord) -> int:
+        """Add one scan; returns its node index."""
+        c = self.config
+        pts = rec.points_base(c.match_range)
+        node = _Node(rec.timestamp, rec.odom, voxel_filter(pts, c.map_voxel), voxel_filter(pts, c.scan_voxel),
+                     0.0)
+        if not self.nodes:
+            self.nodes.append(node)
+            self.graph.add_node(rec.odom)
+            return 0
+        prev = len(self.nodes) - 1
+        delta = rec.odom.relative_to(self.nodes[prev].odom)
+        dist = math.hypot(delta.x, delta.y)
+        node.path = self.nodes[prev].path + dist
+        prior = self.graph.poses[prev].compose(delta)
+        self.nodes.append(node)
+        k = self.graph.add_node(prior)
+        # front end: scan to the submap of the last scans
+        win_xy = c.seq_xy + c.seq_xy_per_m * dist
+        win_th = c.seq_th + c.seq_th_per_rad * abs(delta.yaw)
+        lf = self._field(range(max(0, prev - c.local_scans + 1), prev + 1), prior, c.match_range + win_xy)
+        res = match(lf, node.scan, prior, win_xy, win_th) if lf is not None and len(node.scan) else None
+        if res is not None and res.score >= c.seq_min_score:
+            self.graph.poses[k] = res.pose
+            rel = res.pose.relative_to(self.graph.poses[prev])
+            sxy, sth = c.odo_sigma_xy + 0.1 * dist, c.odo_sigma_th + 0.1 * abs(delta.yaw)
+            odo = np.diag([1 / sxy**2, 1 / sxy**2, 1 / sth**2])
+            self.graph.add_edge(Edge(prev, k, rel, c.seq_sigma_xy, c.seq_sigma_th,
+                                     info=_match_info(c, res.information, odo)))
+        else:
+            self.graph.add_edge(Edge(prev, k, delta, c.odo_sigma_xy + 0.1 * dist,
+                                     c.odo_sigma_th + 0.1 * abs(delta.yaw)))
+        self._close_loops(k)
+        return k
+
+    def _candidate_runs(self, k: int, radius: float) -> list[list[int]]:
+        c = self.config
+        here = self.graph.poses[k]
+        path_k = self.nodes[k].path
+        near = [m for m in range(k) if path_k - self.nodes[m].path >= c.loop_min_path
+                and here.distance_to(self.graph.poses[m]) <= radius]
+        runs: list[list[int]] = []
+        for m in near:
+            if runs and m == runs[-1][-1] + 1:
+                runs[-1].append(m)
+            else:
+                runs.append([m])
+        runs.sort(key=lambda r: (min(here.distance_to(self.graph.poses[m]) for m in r), r[0]))
+        return runs[:c.loop_max_runs]
+
+    def _close_loops(self, k: int) -> None:
+        c = self.config
+        node = self.nodes[k]
+        if len(node.scan) < 20:
+            return
+        since = node.path - self._last_closure_path
+        radius = min(c.loop_radius + c.loop_radius_per_m * since, c.loop_radius_max)
+        win_th = min(c.loop_th + c.loop_th_per_m * since, c.loop_th_max)
+        here = self.graph.poses[k]
+        added = False
+        for run in self._candidate_runs(k, radius):
+            lo = max(0, run[0] - c.loop_run_pad)
+            hi = min(k - 1, run[-1] + c.loop_run_pad)
+            idx = [m for m in range(lo, hi + 1) if node.path - self.nodes[m].path >= c.loop_min_path]
+            lf = self._field(idx, here, c.match_range + radius)
+            if lf is None:
+                continue
+            res = match(lf, node.scan, here, radius, win_th)
+            if res.score < c.loop_min_score or res.ambiguity > res.score - c.loop_margin:
+                continue
+            anchor = min(run, key=lambda m: (res.pose.distance_to(self.graph.poses[m]), m))
+            rel = res.pose.relative_to(self.graph.poses[anchor])
+            self.graph.add_edge(Edge(anchor, k, rel, c.loop_sigma_xy, c.loop_sigma_th, loop=True,
+                                     info=_match_info(c, res.information), kind="loop"))
+            self.closures.append(LoopClosure(anchor, k, res.score))
+            added = True
+        if added:
+            self._solve()
+            self._last_closure_path = node.path
+
+    def _solve(self) -> None:
+        c = self.config
+        self.graph.optimize(robust=True)
+        bad = self.graph.prune(c.prune_xy, c.prune_th)
+        if bad:
+            keep = {(e.i, e.j) for e in self.graph.loop_edges}
+            self.rejected += [lc for lc in self.closures if (lc.i, lc.j) not in keep]
+            self.closures = [lc for lc in self.closures if (lc.i, lc.j) in keep]
+            self.graph.optimize(robust=True)
+
+    def finish(self) -> list[Pose2D]:
+        """Refine and solve the whole graph; the final trajectory, one pose per scan in order.
+
+        Refinement (as Cartographer's final optimisation): every scan is matched in a small
+        window against the submap of all scans around it that lie further along the path, the
+        constraints replace those of the previous pass, and the graph is solved again.
+        """
+        if self.closures:
+            self._solve()
+        for _ in range(self.config.refine_passes):
+            edges = [self._refine_edge(k) for k in range(len(self.nodes))]
+            self.graph.edges = [e for e in self.graph.edges if e.kind != "refine"]
+            for e in edges:
+                if e is not None:
+                    self.graph.add_edge(e)
+            self._solve()
+        return list(self.graph.poses)
+
+    def _refine_edge(self, k: int) -> Edge | None:
+        c = self.config
+        here = self.graph.poses[k]
+        path_k = self.nodes[k].path
+        near = [m for m in range(len(self.nodes)) if abs(path_k - self.nodes[m].path) >= c.refine_min_path
+                and here.distance_to(self.graph.poses[m]) <= c.refine_radius]
+        if not near or len(self.nodes[k].scan) < 20:
+            return None
+        near.sort(key=lambda m: (here.distance_to(self.graph.poses[m]), m))
+        near = sorted(near[:c.refine_max_scans])
+        lf = self._field(near, here, c.match_range + c.refine_xy)
+        if lf is None:
+            return None
+        res = match(lf, self.nodes[k].scan, here, c.refine_xy, c.refine_th)
+        if res.score < c.refine_min_score:
+            return None
+        anchor = near[0] if False else min(near, key=lambda m: (res.pose.distance_to(self.graph.poses[m]), m))
+        rel = res.pose.relative_to(self.graph.poses[anchor])
+        return Edge(anchor, k, rel, c.refine_sigma_xy, c.refine_sigma_th, loop=True,
+                    info=_match_info(c, res.information), kind="refine")
