@@ -18,6 +18,7 @@ COMMANDS: dict[tuple[str, ...], tuple[str, str, str]] = {
     ("can",): ("robot.can.cli", "main", "CANopen drives: home, status"),
     ("calibrate",): ("robot.calibration", "main", "estimate wheel radius and steering offset"),
     ("eval",): ("robot.scenario.cli", "main_eval", "run the evaluation suite"),
+    ("map", "build"): ("robot.slam.cli", "main_build", "build a map from a laser log (graph SLAM)"),
     ("serve",): ("server.serve", "main", "start the station server with the robot"),
 }
 

@@ -136,13 +136,23 @@ class GraphSlam:
         parts = [self.graph.poses[k].transform_points(self.nodes[k].points) for k in idx]
         return np.concatenate(parts) if parts else np.zeros((0, 2))
 
-    def _field(self, idx, centre: Pose2D, reach: float) -> LikelihoodField | None:
+    def _field(self, idx, scan: np.ndarray, centre: Pose2D, window: float) -> LikelihoodField | None:
+        """The submap of nodes ``idx`` over the area ``scan`` can reach from ``centre`` +- window."""
         pts = self._world_points(idx)
-        if len(pts) < 10:
+        if len(pts) < 10 or len(scan) == 0:
             return None
         c = self.config
+        r = float(np.sqrt((scan**2).sum(axis=1)).max()) if c.match_range is None else 0.0
+        r = max(r, float(np.sqrt((scan**2).sum(axis=1)).max()))
+        reach = r + window + 2 * c.sigma
         bounds = (centre.x - reach, centre.y - reach, centre.x + reach, centre.y + reach)
-        return LikelihoodField(pts, c.resolution, c.sigma, bounds=bounds)
+        # tighter: the rotated-scan extent over the whole window of headings is within the disc;
+        # clip the box to the submap's own extent
+        lo = np.maximum(pts.min(axis=0) - 2 * c.sigma, bounds[:2])
+        hi = np.minimum(pts.max(axis=0) + 2 * c.sigma, bounds[2:])
+        if np.any(hi <= lo):
+            return None
+        return LikelihoodField(pts, c.resolution, c.sigma, bounds=(lo[0], lo[1], hi[0], hi[1]))
 
     def add_scan(self, rec: ScanRecord) -> int:
         """Add one scan; returns its node index."""
@@ -164,7 +174,7 @@ class GraphSlam:
         # front end: scan to the submap of the last scans
         win_xy = c.seq_xy + c.seq_xy_per_m * dist
         win_th = c.seq_th + c.seq_th_per_rad * abs(delta.yaw)
-        lf = self._field(range(max(0, prev - c.local_scans + 1), prev + 1), prior, c.match_range + win_xy)
+        lf = self._field(range(max(0, prev - c.local_scans + 1), prev + 1), node.scan, prior, win_xy)
         res = match(lf, node.scan, prior, win_xy, win_th) if lf is not None and len(node.scan) else None
         if res is not None and res.score >= c.seq_min_score:
             self.graph.poses[k] = res.pose
@@ -208,7 +218,7 @@ class GraphSlam:
             lo = max(0, run[0] - c.loop_run_pad)
             hi = min(k - 1, run[-1] + c.loop_run_pad)
             idx = [m for m in range(lo, hi + 1) if node.path - self.nodes[m].path >= c.loop_min_path]
-            lf = self._field(idx, here, c.match_range + radius)
+            lf = self._field(idx, node.scan, here, radius)
             if lf is None:
                 continue
             res = match(lf, node.scan, here, radius, win_th)
@@ -262,7 +272,7 @@ class GraphSlam:
             return None
         near.sort(key=lambda m: (here.distance_to(self.graph.poses[m]), m))
         near = sorted(near[:c.refine_max_scans])
-        lf = self._field(near, here, c.match_range + c.refine_xy)
+        lf = self._field(near, self.nodes[k].scan, here, c.refine_xy)
         if lf is None:
             return None
         res = match(lf, self.nodes[k].scan, here, c.refine_xy, c.refine_th)

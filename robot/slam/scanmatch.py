@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.ndimage import maximum_filter
 
 from robot.geometry import Pose2D, wrap_angle
 
@@ -53,6 +52,32 @@ def _splat(points: np.ndarray, ox: float, oy: float, res: float, w: int, h: int,
 
 
 @numba.njit(cache=True)
+def _max_pool(field: np.ndarray, size: int) -> np.ndarray:
+    """Max over the ``size`` x ``size`` block centred on each cell (separable, zero outside)."""
+    h, w = field.shape
+    half = size // 2
+    tmp = np.zeros_like(field)
+    for j in range(h):
+        for i in range(w):
+            m = 0.0
+            for d in range(max(0, i - half), min(w, i + half + 1)):
+                if field[j, d] > m:
+                    m = field[j, d]
+            tmp[j, i] = m
+    out = np.zeros_like(field)
+    for j in range(h):
+        lo = max(0, j - half)
+        hi = min(h, j + half + 1)
+        for i in range(w):
+            m = 0.0
+            for d in range(lo, hi):
+                if tmp[d, i] > m:
+                    m = tmp[d, i]
+            out[j, i] = m
+    return out
+
+
+@numba.njit(cache=True)
 def _score_window(field: np.ndarray, px: np.ndarray, py: np.ndarray, ix0: int, iy0: int,
                   nx: int, ny: int, stride: int) -> np.ndarray:
     """Sum of field values at the (integer cell) points shifted by (ix0 + a*stride, iy0 + b*stride)."""
@@ -70,6 +95,46 @@ def _score_window(field: np.ndarray, px: np.ndarray, py: np.ndarray, ix0: int, i
                 if 0 <= i < w and 0 <= j < h:
                     s += field[j, i]
             out[b, a] = s
+    return out
+
+
+@numba.njit(cache=True)
+def _search_angles(field: np.ndarray, pts: np.ndarray, ox: float, oy: float, res: float, x: float,
+                   y: float, thetas: np.ndarray, nwin: int) -> np.ndarray:
+    """For each heading: best summed score over offsets -nwin..nwin cells, and that offset.
+
+    Returns rows (score, ix, iy) per theta."""
+    h, w = field.shape
+    n = pts.shape[0]
+    out = np.zeros((thetas.shape[0], 3))
+    px = np.empty(n, dtype=np.int64)
+    py = np.empty(n, dtype=np.int64)
+    for t in range(thetas.shape[0]):
+        c = math.cos(thetas[t])
+        s = math.sin(thetas[t])
+        for k in range(n):
+            wx = x + c * pts[k, 0] - s * pts[k, 1]
+            wy = y + s * pts[k, 0] + c * pts[k, 1]
+            px[k] = math.floor((wx - ox) / res)
+            py[k] = math.floor((wy - oy) / res)
+        best = -1.0
+        bi = 0
+        bj = 0
+        for b in range(-nwin, nwin + 1):
+            for a in range(-nwin, nwin + 1):
+                sc = 0.0
+                for k in range(n):
+                    i = px[k] + a
+                    j = py[k] + b
+                    if 0 <= i < w and 0 <= j < h:
+                        sc += field[j, i]
+                if sc > best:
+                    best = sc
+                    bi = a
+                    bj = b
+        out[t, 0] = best
+        out[t, 1] = bi
+        out[t, 2] = bj
     return out
 
 
@@ -129,7 +194,7 @@ class LikelihoodField:
     def coarse(self) -> np.ndarray:
         """The field max-pooled over ``pool`` x ``pool`` cells centred on each cell (lazy)."""
         if self._coarse is None:
-            self._coarse = maximum_filter(self.field, size=self.pool, mode="constant", cval=0.0)
+            self._coarse = _max_pool(self.field, self.pool)
         return self._coarse
 
     def cells(self, pts_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -181,6 +246,8 @@ def match(lf: LikelihoodField, pts_base: np.ndarray, prior: Pose2D, window_xy: f
     half = pool // 2
     nwin = math.ceil(window_xy / res)
     n_th = math.ceil(window_th / coarse_step_th)
+    if nwin <= 2 * pool:
+        return _match_fine(lf, pts_base, prior, nwin, window_th, coarse_step_th / 4.0, refine)
     thetas = prior.yaw + coarse_step_th * np.arange(-n_th, n_th + 1)
     # coarse level: offsets on a grid of stride `pool` cells, on the max-pooled field
     ncoarse = 2 * math.ceil(nwin / pool) + 1
@@ -223,6 +290,27 @@ def match(lf: LikelihoodField, pts_base: np.ndarray, prior: Pose2D, window_xy: f
     if refine:
         pose = refine_pose(lf, pts_base, pose)
     return MatchResult(pose, lf.score(pts_base, pose), amb / n, information(lf, pts_base, pose))
+
+
+def _match_fine(lf: LikelihoodField, pts_base: np.ndarray, prior: Pose2D, nwin: int, window_th: float,
+                step_th: float, refine: bool) -> MatchResult:
+    """Exhaustive search cell by cell (small windows: the front end's)."""
+    pts = np.ascontiguousarray(pts_base, dtype=np.float64)
+    ox, oy = lf.origin
+    coarse_step = 4 * step_th  # headings first every 4 steps, then every step around the best 3
+    n_th = math.ceil(window_th / coarse_step)
+    thetas = prior.yaw + coarse_step * np.arange(-n_th, n_th + 1)
+    rows = _search_angles(lf.field, pts, ox, oy, lf.resolution, prior.x, prior.y, thetas, nwin)
+    top = np.argsort(-rows[:, 0], kind="stable")[:3]
+    fine = np.unique(np.concatenate([thetas[t] + step_th * np.arange(-3, 4) for t in top]))
+    rows2 = _search_angles(lf.field, pts, ox, oy, lf.resolution, prior.x, prior.y, fine, nwin)
+    t = int(np.argmax(rows2[:, 0]))
+    th, ix, iy = float(fine[t]), int(rows2[t, 1]), int(rows2[t, 2])
+    second = 0.0
+    pose = Pose2D(prior.x + ix * lf.resolution, prior.y + iy * lf.resolution, wrap_angle(th))
+    if refine:
+        pose = refine_pose(lf, pts_base, pose)
+    return MatchResult(pose, lf.score(pts_base, pose), second, information(lf, pts_base, pose))
 
 
 def _jacobian(lf: LikelihoodField, pts_base: np.ndarray, x: float, y: float, th: float):
