@@ -50,6 +50,11 @@ class SlamConfig:
     seq_sigma_th: float = math.radians(0.5)
     odo_sigma_xy: float = 0.10  # odometry fallback edge, plus 10 % of the motion
     odo_sigma_th: float = math.radians(5.0)
+    prior_sigma_xy: float = 0.02  # odometry as a prior of a front-end match, plus per metre
+    prior_sigma_xy_per_m: float = 0.05
+    prior_sigma_th: float = math.radians(1.0)  # plus per radian turned and per metre
+    prior_sigma_th_per_rad: float = 0.1
+    prior_sigma_th_per_m: float = math.radians(0.5)
     loop_min_path: float = 10.0  # a loop candidate lies at least this far back along the path, m
     loop_radius: float = 2.0  # loop search radius, m, plus loop_radius_per_m since the last closure
     loop_radius_per_m: float = 0.05
@@ -175,17 +180,20 @@ class GraphSlam:
         win_xy = c.seq_xy + c.seq_xy_per_m * dist
         win_th = c.seq_th + c.seq_th_per_rad * abs(delta.yaw)
         lf = self._field(range(max(0, prev - c.local_scans + 1), prev + 1), node.scan, prior, win_xy)
-        res = match(lf, node.scan, prior, win_xy, win_th) if lf is not None and len(node.scan) else None
+        sxy, sth = c.odo_sigma_xy + 0.1 * dist, c.odo_sigma_th + 0.1 * abs(delta.yaw)
+        pxy = c.prior_sigma_xy + c.prior_sigma_xy_per_m * dist
+        pth = c.prior_sigma_th + c.prior_sigma_th_per_rad * abs(delta.yaw) + c.prior_sigma_th_per_m * dist
+        odo = np.diag([1 / pxy**2, 1 / pxy**2, 1 / pth**2])
+        res = None
+        if lf is not None and len(node.scan):
+            res = match(lf, node.scan, prior, win_xy, win_th, prior_info=odo if c.use_info else None)
         if res is not None and res.score >= c.seq_min_score:
             self.graph.poses[k] = res.pose
             rel = res.pose.relative_to(self.graph.poses[prev])
-            sxy, sth = c.odo_sigma_xy + 0.1 * dist, c.odo_sigma_th + 0.1 * abs(delta.yaw)
-            odo = np.diag([1 / sxy**2, 1 / sxy**2, 1 / sth**2])
-            self.graph.add_edge(Edge(prev, k, rel, c.seq_sigma_xy, c.seq_sigma_th,
-                                     info=_match_info(c, res.information, odo)))
+            info = _match_info(c, res.information) if c.use_info else None
+            self.graph.add_edge(Edge(prev, k, rel, c.seq_sigma_xy, c.seq_sigma_th, info=info))
         else:
-            self.graph.add_edge(Edge(prev, k, delta, c.odo_sigma_xy + 0.1 * dist,
-                                     c.odo_sigma_th + 0.1 * abs(delta.yaw)))
+            self.graph.add_edge(Edge(prev, k, delta, sxy, sth, kind="odom"))
         self._close_loops(k)
         return k
 

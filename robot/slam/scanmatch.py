@@ -231,12 +231,17 @@ def _rotated_cells(lf: LikelihoodField, pts_base: np.ndarray, x: float, y: float
 
 def match(lf: LikelihoodField, pts_base: np.ndarray, prior: Pose2D, window_xy: float,
           window_th: float, coarse_step_th: float = math.radians(1.0), top_k: int = 12,
-          refine: bool = True) -> MatchResult:
+          refine: bool = True, prior_info: np.ndarray | None = None) -> MatchResult:
     """The best pose of the scan ``pts_base`` (base_link points) within the window around ``prior``.
 
     ``window_xy`` (m) and ``window_th`` (rad) are half-widths. Coarse: every ``coarse_step_th`` in
     angle and every ``pool`` cells on the max-pooled field; fine: the ``top_k`` coarse candidates
     searched cell by cell at a quarter of the coarse angle step; then Gauss-Newton refinement.
+
+    ``prior_info`` (3x3, the prior's own frame): the prior is a measurement too (odometry), so the
+    refinement minimises the scan misfit plus the prior's Mahalanobis term, and the result's
+    information includes it. Along a corridor, where the scan pins nothing down, the pose then
+    follows the prior instead of whichever near-equal cell the search happened to pick.
     """
     n = len(pts_base)
     if n == 0:
@@ -247,7 +252,7 @@ def match(lf: LikelihoodField, pts_base: np.ndarray, prior: Pose2D, window_xy: f
     nwin = math.ceil(window_xy / res)
     n_th = math.ceil(window_th / coarse_step_th)
     if nwin <= 2 * pool:
-        return _match_fine(lf, pts_base, prior, nwin, window_th, coarse_step_th / 4.0, refine)
+        return _match_fine(lf, pts_base, prior, nwin, window_th, coarse_step_th / 4.0, refine, prior_info)
     thetas = prior.yaw + coarse_step_th * np.arange(-n_th, n_th + 1)
     # coarse level: offsets on a grid of stride `pool` cells, on the max-pooled field
     ncoarse = 2 * math.ceil(nwin / pool) + 1
@@ -287,13 +292,21 @@ def match(lf: LikelihoodField, pts_base: np.ndarray, prior: Pose2D, window_xy: f
         if (abs(ix2 - ix) >= 4 or abs(iy2 - iy) >= 4 or abs(wrap_angle(th2 - th)) >= math.radians(4.0)):
             amb = max(amb, s)
     pose = Pose2D(prior.x + ix * res, prior.y + iy * res, wrap_angle(th))
+    return _finish(lf, pts_base, pose, amb / n, refine, prior, prior_info)
+
+
+def _finish(lf, pts_base, pose, amb, refine, prior, prior_info) -> MatchResult:
     if refine:
-        pose = refine_pose(lf, pts_base, pose)
-    return MatchResult(pose, lf.score(pts_base, pose), amb / n, information(lf, pts_base, pose))
+        pose = refine_pose(lf, pts_base, pose, prior=prior if prior_info is not None else None,
+                           prior_info=prior_info)
+    info = information(lf, pts_base, pose)
+    if prior_info is not None:
+        info = info + prior_info
+    return MatchResult(pose, lf.score(pts_base, pose), amb, info)
 
 
 def _match_fine(lf: LikelihoodField, pts_base: np.ndarray, prior: Pose2D, nwin: int, window_th: float,
-                step_th: float, refine: bool) -> MatchResult:
+                step_th: float, refine: bool, prior_info: np.ndarray | None = None) -> MatchResult:
     """Exhaustive search cell by cell (small windows: the front end's)."""
     pts = np.ascontiguousarray(pts_base, dtype=np.float64)
     ox, oy = lf.origin
@@ -306,11 +319,8 @@ def _match_fine(lf: LikelihoodField, pts_base: np.ndarray, prior: Pose2D, nwin: 
     rows2 = _search_angles(lf.field, pts, ox, oy, lf.resolution, prior.x, prior.y, fine, nwin)
     t = int(np.argmax(rows2[:, 0]))
     th, ix, iy = float(fine[t]), int(rows2[t, 1]), int(rows2[t, 2])
-    second = 0.0
     pose = Pose2D(prior.x + ix * lf.resolution, prior.y + iy * lf.resolution, wrap_angle(th))
-    if refine:
-        pose = refine_pose(lf, pts_base, pose)
-    return MatchResult(pose, lf.score(pts_base, pose), second, information(lf, pts_base, pose))
+    return _finish(lf, pts_base, pose, 0.0, refine, prior, prior_info)
 
 
 def _jacobian(lf: LikelihoodField, pts_base: np.ndarray, x: float, y: float, th: float):
@@ -338,22 +348,36 @@ def information(lf: LikelihoodField, pts_base: np.ndarray, pose: Pose2D) -> np.n
 
 
 def refine_pose(lf: LikelihoodField, pts_base: np.ndarray, pose: Pose2D, iterations: int = 10,
-                max_step: float = 0.1) -> Pose2D:
-    """Gauss-Newton on sum (1 - L(T p))^2 with L bilinear; stays near ``pose`` (a local polish)."""
+                max_step: float = 0.1, prior: Pose2D | None = None,
+                prior_info: np.ndarray | None = None, max_move: float = 0.3) -> Pose2D:
+    """Gauss-Newton on sum (1 - L(T p))^2 (L bilinear), plus ``d^T prior_info d`` with ``d`` the
+    pose's offset from ``prior`` in the prior's frame when given. Without a prior it is a local
+    polish and keeps the correlative answer if it wanders more than two cells or 2 deg."""
     x, y, th = pose.x, pose.y, pose.yaw
     res = lf.resolution
     start = np.array([x, y, th])
+    if prior is not None and prior_info is not None:
+        c, s = math.cos(prior.yaw), math.sin(prior.yaw)
+        jp = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world delta -> prior frame
+        hp = jp.T @ prior_info @ jp
     for _ in range(iterations):
         r, jac = _jacobian(lf, pts_base, x, y, th)
         hmat = jac.T @ jac + 1e-6 * np.eye(3)
-        step = np.linalg.solve(hmat, jac.T @ r)
+        g = jac.T @ r
+        if prior is not None and prior_info is not None:
+            d = np.array([x - prior.x, y - prior.y, wrap_angle(th - prior.yaw)])
+            hmat = hmat + hp
+            g = g - hp @ d
+        step = np.linalg.solve(hmat, g)
         nrm = math.hypot(step[0], step[1])
         if nrm > max_step:
             step *= max_step / nrm
+        step[2] = min(max(step[2], -math.radians(1.0)), math.radians(1.0))
         x, y, th = x + step[0], y + step[1], th + step[2]
         if nrm < 1e-4 and abs(step[2]) < 1e-5:
             break
-    if math.hypot(x - start[0], y - start[1]) > 2 * res or abs(th - start[2]) > math.radians(2):
+    reach = 2 * res if prior is None else max_move
+    if math.hypot(x - start[0], y - start[1]) > reach or abs(th - start[2]) > math.radians(2):
         return pose  # the polish wandered off: keep the correlative answer
     return Pose2D(x, y, wrap_angle(th))
 
