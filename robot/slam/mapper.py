@@ -71,6 +71,7 @@ class SlamConfig:
     loop_kernel: float = 1.0  # Cauchy kernel width, in sigmas
     prune_xy: float = 0.30  # a closure still this far off after optimisation is removed, m
     prune_th: float = math.radians(3.0)
+    solve_every: int = 5  # closures in one area are solved together at most this many scans later
     refine_passes: int = 0  # final passes matching every scan against all overlapping scans
     refine_radius: float = 6.0  # scans within this distance (and refine_min_path away) form the map, m
     refine_min_path: float = 3.0
@@ -132,6 +133,10 @@ class GraphSlam:
         self.closures: list[LoopClosure] = []
         self.rejected: list[LoopClosure] = []
         self._last_closure_path = 0.0
+        self._xy_cache: np.ndarray | None = None
+        self._xy_version = -1
+        self._solves = 0
+        self._pending_since: int | None = None  # first node with a closure not yet solved
 
     @property
     def poses(self) -> list[Pose2D]:
@@ -197,12 +202,25 @@ class GraphSlam:
         self._close_loops(k)
         return k
 
+    def _xy(self, k: int) -> np.ndarray:
+        """Positions of nodes 0..k-1 (cached between solves: a 5,000-scan log stays linear)."""
+        if self._xy_cache is None or self._xy_version != self._solves:
+            self._xy_cache = np.array([(p.x, p.y) for p in self.graph.poses[:k]], dtype=float).reshape(-1, 2)
+            self._xy_version = self._solves
+        n = len(self._xy_cache)
+        if n < k:
+            extra = np.array([(p.x, p.y) for p in self.graph.poses[n:k]], dtype=float)
+            self._xy_cache = np.concatenate([self._xy_cache, extra])
+        return self._xy_cache[:k]
+
     def _candidate_runs(self, k: int, radius: float) -> list[list[int]]:
         c = self.config
         here = self.graph.poses[k]
         path_k = self.nodes[k].path
-        near = [m for m in range(k) if path_k - self.nodes[m].path >= c.loop_min_path
-                and here.distance_to(self.graph.poses[m]) <= radius]
+        xy = self._xy(k)
+        paths = np.fromiter((n.path for n in self.nodes[:k]), dtype=float, count=k)
+        ok = (path_k - paths >= c.loop_min_path) & (np.hypot(xy[:, 0] - here.x, xy[:, 1] - here.y) <= radius)
+        near = [int(m) for m in np.flatnonzero(ok)]
         runs: list[list[int]] = []
         for m in near:
             if runs and m == runs[-1][-1] + 1:
@@ -239,11 +257,21 @@ class GraphSlam:
             self.closures.append(LoopClosure(anchor, k, res.score))
             added = True
         if added:
-            self._solve()
+            # the first closure after a long drive corrects a lot: solve at once; later ones in
+            # the same area are batched (a solve costs O(nodes), a 5,000-scan log has thousands)
+            long_open = node.path - self._last_closure_path > c.loop_min_path
+            if self._pending_since is None:
+                self._pending_since = k
+            if long_open or k - self._pending_since >= c.solve_every:
+                self._solve()
             self._last_closure_path = node.path
+        elif self._pending_since is not None and k - self._pending_since >= c.solve_every:
+            self._solve()
 
     def _solve(self) -> None:
         c = self.config
+        self._pending_since = None
+        self._solves += 1
         self.graph.optimize(robust=True)
         bad = self.graph.prune(c.prune_xy, c.prune_th)
         if bad:
