@@ -7,6 +7,11 @@ expires after its deadman time) for a twist, lets the collision monitor slow or 
 into a wheel command within the robot's limits and sends that to the ``DriveTrain``. The e-stop
 wins over everything: it quick-stops the drives and nothing else is commanded until ``Reset``.
 
+An initial pose is checked before AMCL starts on it: the next scan is matched against the map
+around it (``robot.nav.pose_refine``), AMCL is seeded at the match, and a navigation waits for
+that; a pose the scan fits nowhere near leaves the robot lost with a ``cannot_localize`` error and
+aborts navigation instead of driving, until a new pose or a global localization.
+
 Simulation: ``robot.runtime.simbuild`` builds the simulated forklift and hands back only what
 hardware would offer (a ``DriveTrain``, a scan source, a clock) plus a ground-truth probe used
 solely to fill ``RobotState.sim_truth``; the control path below never sees the simulator.
@@ -343,7 +348,7 @@ class RobotStack:
 
     def _refine_initial_pose(self, scan: LaserScan | None, now: float) -> None:
         """Match the first scan after an initial pose against the map around it (before AMCL sees
-        the scan): a match re-seeds AMCL there; no match leaves the robot lost, saying so, with
+        the scan): a match seeds AMCL there; no match leaves the robot lost, saying so, with
         global localization as the way out; no scan for REFINE_WAIT_S keeps the pose as given."""
         pending = self._refine
         assert pending is not None
