@@ -20,9 +20,11 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from robot.grid import OccupancyGrid
 from robot.runtime.interface import RobotState
 from server.db import Store, utcnow
 
@@ -38,7 +40,8 @@ class RunRecorder:
 
     def __init__(self, store: Store, period_s: float = 0.2, recordings_dir: Path | None = None,
                  recording_max_bytes: int | None = None,
-                 recordings_max_total_bytes: int | None = None) -> None:
+                 recordings_max_total_bytes: int | None = None,
+                 map_grid: Callable[[], OccupancyGrid | None] | None = None) -> None:
         if not period_s > 0:
             raise ValueError("trajectory period must be positive")
         self.store = store
@@ -46,6 +49,7 @@ class RunRecorder:
         self.recordings_dir = recordings_dir
         self.recording_max_bytes = recording_max_bytes
         self.recordings_max_total_bytes = recordings_max_total_bytes
+        self.map_grid = map_grid  # the active map, written into each recording at its start
         self._writer: Any = None  # robot.recording.mcap_log.McapRunWriter of the open run
         self.run_id: int | None = None
         self._last_t = -math.inf
@@ -75,7 +79,7 @@ class RunRecorder:
         )
         self._last_t, self._last_xy, self._distance = -math.inf, None, 0.0
         self._max_err = self._last_err = None
-        self._open_recording(mission_id)
+        self._open_recording(mission_id, state)
         if state is not None:
             self.sample(state, force=True)
         return self.run_id
@@ -101,7 +105,7 @@ class RunRecorder:
         """Is the open run being recorded right now (its file not finished yet)?"""
         return self._writer is not None
 
-    def _open_recording(self, mission_id: int | None) -> None:
+    def _open_recording(self, mission_id: int | None, state: RobotState | None) -> None:
         if self.recordings_dir is None or self.run_id is None:
             return
         from robot.recording.mcap_log import McapRunWriter
@@ -110,6 +114,9 @@ class RunRecorder:
             self._writer = McapRunWriter(recording_file(self.recordings_dir, self.run_id),
                                          max_bytes=self.recording_max_bytes,
                                          metadata={"run_id": str(self.run_id), "mission_id": str(mission_id)})
+            grid = self.map_grid() if self.map_grid is not None else None
+            if grid is not None:
+                self._writer.map(state.stamp if state is not None else 0.0, grid)
         except OSError as exc:
             log.warning("run %s: cannot record: %s", self.run_id, exc)
             self.event("recording", f"not recorded: {exc}")

@@ -117,6 +117,7 @@ class Station:
             recordings_dir=settings.data_dir / "recordings" if settings.record_runs else None,
             recording_max_bytes=settings.recording_max_bytes,
             recordings_max_total_bytes=settings.recordings_max_total_bytes,
+            map_grid=self._active_grid,
         )
         self.missions = MissionExecutor(
             self.store, self.supervisor.send, self.recorder, map_version=self.maps.active_version_id
@@ -134,6 +135,11 @@ class Station:
         self._started = False
         self._arrays_cache: tuple[RobotState, dict[str, Any], str] | None = None
         self._lock = threading.Lock()
+
+    def _active_grid(self) -> Any:
+        """The active map's occupancy grid (what the robot localizes on), or None."""
+        active = self.maps.active()
+        return active[1].grid if active else None
 
     def _ensure_map(self) -> None:
         if self.maps.active() is not None:

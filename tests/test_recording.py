@@ -7,6 +7,7 @@ succeed by ground truth, which is also what the recording's truth channel shows.
 
 from __future__ import annotations
 
+import base64
 import io
 import json
 import math
@@ -84,6 +85,13 @@ def test_the_recording_has_foxglove_channels_and_the_truth(recorded):
     assert math.hypot(est["x"] - tru["x"], est["y"] - tru["y"]) < 0.05
     first_est, first_tru = msgs["/pose"][5]["pose"]["position"], msgs["/sim/truth"][5]["pose"]["position"]
     assert math.hypot(first_est["x"] - first_tru["x"], first_est["y"] - first_tru["y"]) < 0.05
+    grid = msgs["/map"][0]  # the map, for Foxglove's 3-D panel
+    assert len(msgs["/map"]) == 1 and grid["fields"] == [{"name": "occupancy", "offset": 0, "type": 2}]
+    from robot.mapfile import load_map
+
+    truth_map = load_map(SCENARIO.parent.parent / "institute_floor.yaml").grid
+    cells = np.frombuffer(base64.b64decode(grid["data"]), dtype=np.int8).reshape(-1, grid["column_count"])
+    assert np.array_equal(cells, truth_map.data)
     scan = msgs["/scan"][-1]
     assert len(scan["ranges"]) == 541 and scan["frame_id"] == "laser"
     assert len(msgs["/plan"][0]["poses"]) > 10

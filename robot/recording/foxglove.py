@@ -10,6 +10,7 @@ z = 0 plane, yaw as a quaternion about z (REP-103).
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from robot.geometry import Pose2D, quaternion_from_yaw
+from robot.grid import OccupancyGrid
 
 _NUM = {"type": "number"}
 TIME = {"type": "object", "title": "time",
@@ -48,6 +50,21 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "foxglove.PoseInFrame": {
         "title": "foxglove.PoseInFrame", "type": "object",
         "properties": {"timestamp": TIME, "frame_id": {"type": "string"}, "pose": POSE},
+    },
+    "foxglove.Grid": {
+        "title": "foxglove.Grid", "type": "object",
+        "properties": {"timestamp": TIME, "frame_id": {"type": "string"}, "pose": POSE,
+                       "column_count": {"type": "integer", "minimum": 0},
+                       "cell_size": {"title": "foxglove.Vector2", "type": "object",
+                                     "properties": {"x": _NUM, "y": _NUM}},
+                       "row_stride": {"type": "integer", "minimum": 0},
+                       "cell_stride": {"type": "integer", "minimum": 0},
+                       "fields": {"type": "array", "items": {
+                           "title": "foxglove.PackedElementField", "type": "object",
+                           "properties": {"name": {"type": "string"},
+                                          "offset": {"type": "integer", "minimum": 0},
+                                          "type": {"type": "integer"}}}},
+                       "data": {"type": "string", "contentEncoding": "base64"}},
     },
     "foxglove.PosesInFrame": {
         "title": "foxglove.PosesInFrame", "type": "object",
@@ -101,6 +118,20 @@ def laser_scan(stamp: float, frame_id: str, angle_min: float, angle_increment: f
 
 def pose_in_frame(stamp: float, frame_id: str, p: Pose2D) -> dict[str, Any]:
     return {"timestamp": time_of(stamp), "frame_id": frame_id, "pose": pose_of(p)}
+
+
+INT8 = 2  # foxglove.NumericType
+
+
+def occupancy_grid(stamp: float, grid: OccupancyGrid) -> dict[str, Any]:
+    """The map as a foxglove.Grid in ``map``: one INT8 field ``occupancy`` with the ROS values
+    (-1 unknown, 0 free .. 100 occupied), row 0 at the origin (lowest y), as nav_msgs does."""
+    data = np.ascontiguousarray(grid.data, dtype=np.int8)
+    return {"timestamp": time_of(stamp), "frame_id": "map", "pose": pose_of(grid.origin),
+            "column_count": int(grid.width), "cell_size": {"x": grid.resolution, "y": grid.resolution},
+            "row_stride": int(grid.width), "cell_stride": 1,
+            "fields": [{"name": "occupancy", "offset": 0, "type": INT8}],
+            "data": base64.b64encode(data.tobytes()).decode()}
 
 
 def poses_in_frame(stamp: float, frame_id: str, poses: np.ndarray) -> dict[str, Any]:

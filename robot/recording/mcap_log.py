@@ -12,6 +12,7 @@ base_link -> laser``):
 | ``/tf`` | foxglove.FrameTransforms | map->odom (estimate's correction), odom->base_link, base_link->laser |
 | ``/plan`` | foxglove.PosesInFrame | the navigator's global plan in ``map``, each time it changes |
 | ``/sim/truth`` | foxglove.PoseInFrame | simulation only: the true base_link in ``map`` |
+| ``/map`` | foxglove.Grid | the map the robot localizes on, once at the start (ROS occupancy values) |
 
 Stamps are the robot's clock (simulated seconds in simulation), log time = stamp in ns.
 Channels are registered at their first message, so a hardware run has no ``/sim/truth``.
@@ -31,13 +32,15 @@ from typing import IO, Any
 import numpy as np
 
 from robot.geometry import Pose2D, wrap_angle
+from robot.grid import OccupancyGrid
 from robot.messages import LaserScan
 from robot.recording import foxglove as fx
 from robot.slam.logs import LogError, ScanRecord
 
-SCAN, ODOM, POSE, TF, PLAN, TRUTH = "/scan", "/odom", "/pose", "/tf", "/plan", "/sim/truth"
+SCAN, ODOM, POSE, TF, PLAN, TRUTH, MAP = "/scan", "/odom", "/pose", "/tf", "/plan", "/sim/truth", "/map"
 CHANNELS = {SCAN: "foxglove.LaserScan", ODOM: "foxglove.PoseInFrame", POSE: "foxglove.PoseInFrame",
-            TF: "foxglove.FrameTransforms", PLAN: "foxglove.PosesInFrame", TRUTH: "foxglove.PoseInFrame"}
+            TF: "foxglove.FrameTransforms", PLAN: "foxglove.PosesInFrame", TRUTH: "foxglove.PoseInFrame",
+            MAP: "foxglove.Grid"}
 PROFILE = ""  # no ROS profile: plain JSON channels
 DEFAULT_CHUNK_BYTES = 256 * 1024  # a recording cut off by a crash loses at most about this much
 
@@ -125,6 +128,10 @@ class McapRunWriter:
         self._write(TF, stamp, {"transforms": tfs})
         if truth is not None:
             self._write(TRUTH, stamp, fx.pose_in_frame(stamp, "map", truth))
+
+    def map(self, stamp: float, grid: OccupancyGrid) -> None:
+        """The map the run is on (written once, at the start)."""
+        self._write(MAP, stamp, fx.occupancy_grid(stamp, grid))
 
     def plan(self, stamp: float, poses: np.ndarray | None) -> bool:
         """Write the plan if it differs from the last one written (None or empty: nothing)."""

@@ -142,6 +142,7 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
         writer = McapRunWriter(record, metadata={"scenario": scenario.name, "seed": str(seed),
                                                  "planner": planner, "controller": controller,
                                                  "sensor": sensor, "map": str(scenario.map_path)})
+        writer.map(0.0, stack.bundle.grid)
     truth_log: list[tuple[float, float, float]] = []
     est_log: list[tuple[float, float, float]] = []
     t_log: list[float] = []
