@@ -66,7 +66,7 @@ class RefineConfig:
     # window): among places that fit equally the one nearest the pose given wins; a clearly better
     # fit farther away still does (1.2 m costs 0.03 of fit).
     prior_pull: float = 0.03
-    keep_margin: float = 0.1  # a pose given that fits is kept unless a match fits this much better
+    keep_margin: float = 0.1  # a pose given that fits is kept unless a unique match fits this much better
     # A unique match must also be constrained: the fit drops at least min_drop within probe_xy_m
     # (either way) in x and in y and within probe_yaw_rad in yaw.
     probe_xy_m: float = 0.05
@@ -245,9 +245,9 @@ class PoseRefiner:
         pose = Pose2D(float(best[0]), float(best[1]), wrap_angle(float(best[2])))
         moved = (f"{math.hypot(best[0] - p0[0], best[1] - p0[1]):.2f} m / "
                  f"{math.degrees(abs(wrap_angle(best[2] - p0[2]))):.1f} deg from the pose given")
-        if prior_score >= c.min_score and score - prior_score < c.keep_margin:
-            # the pose given already fits and the search found nothing clearly better: a weak sensor
-            # (a depth camera) would otherwise slide it along the one wall it sees
+        if prior_score >= c.min_score and (score - prior_score < c.keep_margin or not unique):
+            # the pose given already fits and the search found nothing clearly and uniquely better: a
+            # weak sensor (a depth camera) would otherwise slide it along the one wall it sees
             return Refinement(True, prior, prior_score, prior_score, runner_up,
                               f"kept the pose given: its scan fits ({prior_score:.0%}; best found "
                               f"{score:.0%})", n, unique=False)
