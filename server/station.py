@@ -121,12 +121,19 @@ class Station:
             can=CanBusConfig(settings.can_interface, settings.can_channel, settings.can_bitrate),
             sim_speed=settings.sim_speed,
             vda5050=vda_config(settings, mqtt_url),
+            publish_scans=settings.record_runs,  # the run recorder's raw scans
             **{**stack_choices(settings), **(runtime_overrides or {})},
         )
         self.supervisor = RobotSupervisor(
             config, robot_target, restart_delay_s=settings.restart_delay_s, lock_dir=settings.data_dir
         )
-        self.recorder = RunRecorder(self.store, settings.trajectory_period_s)
+        self.recorder = RunRecorder(
+            self.store, settings.trajectory_period_s,
+            recordings_dir=settings.data_dir / "recordings" if settings.record_runs else None,
+            recording_max_bytes=settings.recording_max_bytes,
+            recordings_max_total_bytes=settings.recordings_max_total_bytes,
+            map_grid=self._active_grid,
+        )
         self.missions = MissionExecutor(
             self.store, self.supervisor.send, self.recorder, map_version=self.maps.active_version_id
         )
@@ -143,6 +150,11 @@ class Station:
         self._started = False
         self._arrays_cache: tuple[RobotState, dict[str, Any], str] | None = None
         self._lock = threading.Lock()
+
+    def _active_grid(self) -> Any:
+        """The active map's occupancy grid (what the robot localizes on), or None."""
+        active = self.maps.active()
+        return active[1].grid if active else None
 
     def _ensure_map(self) -> None:
         if self.maps.active() is not None:

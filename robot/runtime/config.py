@@ -83,6 +83,7 @@ class RuntimeConfig:
     publish_scan_points: int = 270  # scan points subsampled into each RobotState (0: none)
     # the VDA 5050 vehicle side over MQTT (robot.vda5050.protocol.VdaConfig); None: off
     vda5050: VdaConfig | None = None
+    publish_scans: bool = False  # raw scans in the states (RobotState.scans), for the server's recordings
 
     def __post_init__(self) -> None:
         if not self.map_yaml:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot.geometry import Pose2D
+from robot.messages import LaserScan
 
 
 # --- commands ---------------------------------------------------------------------------
@@ -172,3 +173,7 @@ class RobotState:
     loaded: bool = False  # loaded mode: loaded footprint, speed cap, loaded stopping distance
     lift_homed: bool = False  # the lift found its lower end switch at start (its zero)
     sim_packs: list[SimPackState] | None = None  # simulation only: every pack's true pose; None on hardware
+    odom_pose: Pose2D | None = None  # wheel odometry: base_link in ``odom`` at the estimate's instant
+    # Recording (``RuntimeConfig.publish_scans``): every scan the stack took since the previous
+    # published state, raw (ranges in the laser frame), so the server's recorder misses none.
+    scans: list[LaserScan] = field(default_factory=list)

@@ -7,6 +7,11 @@ expires after its deadman time) for a twist, lets the collision monitor slow or 
 into a wheel command within the robot's limits and sends that to the ``DriveTrain``. The e-stop
 wins over everything: it quick-stops the drives and nothing else is commanded until ``Reset``.
 
+An initial pose is checked before AMCL starts on it: the next scan is matched against the map
+around it (``robot.nav.pose_refine``), AMCL is seeded at the match, and a navigation waits for
+that; a pose the scan fits nowhere near leaves the robot lost with a ``cannot_localize`` error and
+aborts navigation instead of driving, until a new pose or a global localization.
+
 Simulation: ``robot.runtime.simbuild`` builds the simulated forklift and hands back only what
 hardware would offer (a ``DriveTrain``, a scan source, a clock) plus a ground-truth probe used
 solely to fill ``RobotState.sim_truth``; the control path below never sees the simulator.
@@ -72,6 +77,22 @@ FACE_MAX_OFFSET_M = 0.03  # ...a larger offset is no pack face (something else, 
 DOCK_EXEMPT_GROWTH_M = 0.02
 """The pack space the tines may enter at a docking goal is the nominal pack grown by this much on
 every side (a pack placed within 1 cm, scan noise), still 1 cm clear of the chassis front."""
+
+REFINE_WAIT_S = 2.0
+"""An initial pose waits this long (robot time) for a scan to refine it by; without one (no laser
+yet) it is kept as given, unchecked, as before refinement existed."""
+CANNOT_LOCALIZE = "cannot_localize"
+REFINED_COV = np.diag([0.05**2, 0.05**2, 0.03**2])  # AMCL's spread around a scan-matched pose
+# ... around a match that is not unique or only loosely constrained (at most; a tighter pose given
+# stays tighter): wide enough for AMCL to settle, tight enough to count as localized meanwhile
+LOOSE_COV = np.diag([0.15**2, 0.15**2, 0.1**2])
+
+
+@dataclass
+class _PendingRefinement:
+    pose: Pose2D
+    covariance: np.ndarray
+    since: float
 
 
 def _open_hardware(config: RuntimeConfig) -> tuple[DriveTrain, Clock]:
@@ -213,6 +234,11 @@ class RobotStack:
         self._dock_goal: Pose2D | None = None  # the goal of a docking navigation under a pack
         self._face_samples: list[float] = []
         self._loaded = False
+        self._refine: _PendingRefinement | None = None  # an initial pose waiting for its scan match
+        self._refine_failed: LocalizationJudgement | None = None  # no match: lost until a new pose
+        self.last_refinement: Any = None  # robot.nav.pose_refine.Refinement of the last initial pose
+        self._refiner: Any = None
+        self._refiner_for: Any = None
         self.cycles = 0
         self._step_odometry()
         if self._sim is not None:  # a simulated robot starts localized where it stands
@@ -366,9 +392,12 @@ class RobotStack:
             for fault in self._sim.take_pack_faults():
                 self.record_error("pack_cannot_rest", fault, "fatal")
         scan = self.scan_source()
+        if self._refine is not None:
+            self._refine_initial_pose(scan, now)
         if scan is not None:
             self._last_scan = scan
-            if self.amcl is not None and not self._final_docking():
+            # AMCL waits for the refined pose, and rests on the last 0.5 m of a pick approach
+            if self.amcl is not None and self._refine is None and not self._final_docking():
                 self._update_amcl(odom, scan, now)
             self._pack_face_correction(scan)
         cmd = self._decide(now, scan, fb)
@@ -456,7 +485,54 @@ class RobotStack:
         self._covariance = np.asarray(est.covariance, dtype=float)
         self._particles = getattr(est, "particles", None)
         self._score = float(getattr(est, "score", 0.0))
-        self._localization = judge_localization(est)
+        self._localization = self._refine_failed or judge_localization(est)
+
+    # --- initial pose refinement ------------------------------------------------------------
+    def _pose_refiner(self) -> Any:
+        """The scan matcher for the current map (on AMCL's distance field; rebuilt with the map)."""
+        if self._refiner is None or self._refiner_for is not self.amcl:
+            from robot.nav.pose_refine import PoseRefiner
+
+            frame = getattr(getattr(self.amcl, "model", None), "frame", None)
+            self._refiner = PoseRefiner(self.bundle.grid, frame=frame)
+            self._refiner_for = self.amcl
+        return self._refiner
+
+    def _refine_initial_pose(self, scan: LaserScan | None, now: float) -> None:
+        """Match the first scan after an initial pose against the map around it (before AMCL sees
+        the scan): a match seeds AMCL there; no match leaves the robot lost, saying so, with
+        global localization as the way out; no scan for REFINE_WAIT_S keeps the pose as given."""
+        pending = self._refine
+        assert pending is not None
+        if self.amcl is None:
+            self._refine = None
+            return
+        if scan is None:
+            if now - pending.since > REFINE_WAIT_S:  # no laser: the pose as given, unchecked
+                self._refine = None
+                self._seed_pose(pending.pose, pending.covariance)
+            return
+        result = self._pose_refiner().refine(scan, pending.pose)  # nothing in range: kept as given
+        self._refine = None
+        self.last_refinement = result
+        if result.ok:
+            # AMCL is seeded once, here (same draws as without refinement), around the matched pose:
+            # tight where one place fits clearly best, else with the uncertainty the pose came with
+            cap = REFINED_COV if result.unique else LOOSE_COV
+            self._seed_pose(result.pose, np.diag(np.minimum(np.diag(pending.covariance), np.diag(cap))))
+            return
+        self._seed_pose(pending.pose, pending.covariance)
+        msg = (f"cannot localize at the initial pose ({pending.pose.x:.2f}, {pending.pose.y:.2f}, "
+               f"{math.degrees(pending.pose.yaw):.0f} deg): {result.reason}; set the pose again, or "
+               "start global localization")
+        self._refine_failed = LocalizationJudgement("lost", msg)
+        self._localization = self._refine_failed
+        self.record_error(CANNOT_LOCALIZE, msg, "fatal")
+
+    def _clear_refinement(self) -> None:
+        self._refine = None
+        self._refine_failed = None
+        self.errors = [e for e in self.errors if e.code != CANNOT_LOCALIZE]
 
     def _decide(self, now: float, scan: LaserScan | None, fb: DriveFeedback) -> WheelCommand | None:
         """The wheel set point of this cycle: None while e-stopped (nothing is commanded)."""
@@ -468,6 +544,14 @@ class RobotStack:
             self._teleop = None
         if self._pending_goal is not None and not self._start_pending_goal(fb):
             return WheelCommand(0.0, fb.steering_angle_rad)  # stands until the navigator is warm
+        if self.navigator is not None and self._navigating and self._pending_goal is None:
+            if self._refine is not None:  # a rough initial pose: stand until the scan has checked it
+                self._nav_reason = "waiting for the initial pose's scan match"
+                return WheelCommand(0.0, fb.steering_angle_rad)
+            if self._refine_failed is not None:  # no match: do not drive on a pose that fits nowhere
+                self.navigator.cancel()
+                self._nav_state, self._nav_reason = "aborted", self._refine_failed.reason
+                return WheelCommand(0.0, fb.steering_angle_rad)
         if self.navigator is not None and self._navigating and not fb.ok:
             # a drive that lost the host or faulted stops itself; the navigation it served ends
             # here, so the mission fails with the reason instead of waiting on a robot that stands
@@ -586,6 +670,7 @@ class RobotStack:
         elif isinstance(command, ri.GlobalLocalization):
             if self.amcl is None:
                 raise ValueError("no localization available")
+            self._clear_refinement()
             self.amcl.global_localization()
             self._localization = GLOBAL_SEARCH
         elif isinstance(command, ri.NavigateTo):
@@ -644,12 +729,24 @@ class RobotStack:
     def _navigating(self) -> bool:
         return self._nav_state in ("planning", "following", "recovering", "paused")
 
-    def _set_initial_pose(self, pose: Pose2D, covariance: np.ndarray | None) -> None:
+    def _set_initial_pose(self, pose: Pose2D, covariance: np.ndarray | None, refine: bool = True) -> None:
         if not all(math.isfinite(c) for c in pose.as_tuple()):
             raise ValueError(f"initial pose must be finite, got {pose}")
         cov = DEFAULT_INITIAL_COV.copy() if covariance is None else np.asarray(covariance, dtype=float)
         if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
             raise ValueError("initial pose covariance must be a finite 3x3 matrix")
+        self._clear_refinement()
+        if refine and self.amcl is not None:  # the next scan refines it (see _refine_initial_pose),
+            # and only then seeds AMCL; meanwhile the state shows the pose as given, unchecked
+            assert self._odom is not None
+            self._map_to_odom = pose.compose(self._odom.pose.inverse())
+            self._covariance = cov
+            self._localization, self._score = POSE_UNCHECKED, 0.0
+            self._refine = _PendingRefinement(pose, cov, self.clock.now())
+            return
+        self._seed_pose(pose, cov)
+
+    def _seed_pose(self, pose: Pose2D, cov: np.ndarray) -> None:
         assert self._odom is not None
         self._map_to_odom = pose.compose(self._odom.pose.inverse())
         self._covariance = cov
@@ -705,7 +802,7 @@ class RobotStack:
                 old[2].cancel()
             self._nav_state, self._nav_reason = "canceled", "map changed"
         self.map_yaml = yaml_path
-        self._set_initial_pose(keep, self._covariance)
+        self._set_initial_pose(keep, self._covariance, refine=False)  # the pose was the robot's own
 
     # --- cheap read-outs (runner, tests) ----------------------------------------------------
     @property
@@ -753,6 +850,21 @@ class RobotStack:
         """The navigator's current global plan (a ``robot.nav.path.Path``) or None."""
         nav = self.navigator
         return nav.global_path if nav is not None else None
+
+    @property
+    def last_scan(self) -> LaserScan | None:
+        """The newest scan the stack has taken (None before the first); recordings read it."""
+        return self._last_scan
+
+    @property
+    def odometry_now(self) -> Odometry:
+        """The wheel odometry of the last cycle (base_link in ``odom``, with its stamp)."""
+        assert self._odom is not None
+        return self._odom
+
+    def sim_truth_of_estimate(self) -> Pose2D | None:
+        """Ground truth at the instant of the estimate (its odometry's stamp); simulation only."""
+        return self._truth_of_estimate()
 
     def sim_truth(self) -> Pose2D | None:
         """Ground truth of base_link (simulation only; evaluation and ``RobotState.sim_truth``)."""
@@ -802,7 +914,7 @@ class RobotStack:
             sim_truth=self._truth_of_estimate(),
             collision=bool(self._sim.in_collision()) if self._sim is not None else False,
             map_yaml=self.map_yaml, map_command_id=self._map_answer[0], map_refused=self._map_answer[1],
-            warming_up=warming,
+            warming_up=warming, odom_pose=self._odom.pose if self._odom is not None else None,
             lift_current_a=fb.lift_current_a, load_detected=self._load.detected, loaded=self._loaded,
             lift_homed=fb.lift_homed,
             sim_packs=self._sim.pack_states() if self._sim is not None else None,
