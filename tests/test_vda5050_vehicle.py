@@ -206,11 +206,12 @@ def test_instant_actions(v3):
     n_fs = len(m.of("factsheet"))
     m.instant("factsheetRequest")
     wait_until(lambda: len(m.of("factsheet")) > n_fs, 10.0, what="factsheet on request")
-    # initializePosition reaches the stack (the estimate jumps), then back to the truth
+    # initializePosition reaches the stack as an initial pose, which the robot refines by scan
+    # matching before it trusts it: 0.4 m off ends within 5 cm of the truth
     truth = robot.state().sim_truth
     aid = m.instant("initializePosition", x=truth.x + 0.4, y=truth.y, theta=truth.yaw, mapId="room",
                     lastNodeId="p1")
-    robot.wait(lambda r: abs(r.pose.x - (truth.x + 0.4)) < 0.1, 10.0, "pose set")
+    robot.wait(lambda r: r.pose.distance_to(truth) < 0.05 and r.localized, 20.0, "pose refined")
     s = m.wait_state(lambda s: s["lastNodeId"] == "p1", 10.0)
     assert [a["actionStatus"] for a in s["instantActionStates"] if a["actionId"] == aid] == ["FINISHED"]
     m.instant("initializePosition", x=truth.x, y=truth.y, theta=truth.yaw, mapId="room")
