@@ -109,13 +109,19 @@ def carmen_lines(recs: list[ScanRecord]) -> list[str]:
     return out
 
 
-def ate(est: list[Pose2D], truth: list[Pose2D]) -> float:
-    """Position RMSE after the least-squares rigid alignment (as the CARMEN benchmark scores)."""
+def alignment(est: list[Pose2D], truth: list[Pose2D]):
+    """The least-squares rigid transform (no scale) taking estimated positions onto the true ones:
+    a function mapping (N, 2) points of the estimate's frame into the truth's."""
     e = np.array([[p.x, p.y] for p in est])
     r = np.array([[p.x, p.y] for p in truth])
     me, mr = e.mean(0), r.mean(0)
     u, _, vt = np.linalg.svd((e - me).T @ (r - mr))
     d = np.sign(np.linalg.det(vt.T @ u.T))
     rot = vt.T @ np.diag([1, d]) @ u.T
-    err = (rot @ (e - me).T).T + mr - r
+    return lambda pts: (rot @ (np.asarray(pts, dtype=float) - me).T).T + mr
+
+
+def ate(est: list[Pose2D], truth: list[Pose2D]) -> float:
+    """Position RMSE after the least-squares rigid alignment (as the CARMEN benchmark scores)."""
+    err = alignment(est, truth)([[p.x, p.y] for p in est]) - np.array([[p.x, p.y] for p in truth])
     return float(np.sqrt((err**2).sum(axis=1).mean()))

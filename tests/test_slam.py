@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from slam_support import ate, carmen_lines, ring_world, simulate
+from slam_support import alignment, ate, carmen_lines, ring_world, simulate
 
 from robot.geometry import Pose2D
 from robot.grid import FREE, OCCUPIED
@@ -98,11 +98,12 @@ def test_map_build_cli_writes_a_loadable_map(tmp_path, drive, capsys):
     grid = bundle.grid
     assert grid.resolution == pytest.approx(0.05)
     assert (grid.data == FREE).sum() > 10_000 and (grid.data == OCCUPIED).sum() > 1_000
-    # the map frame is the start pose's frame, which is the world's here: occupied cells lie on walls
+    # occupied cells lie on the true walls (the map frame brought onto the world's as the
+    # trajectory is aligned for the ATE)
     world = ring_world()
     rows_, cols_ = np.nonzero(grid.data == OCCUPIED)
-    xs, ys = grid.cell_to_world(cols_, rows_)
-    near = [world.clearance_at(x, y) < 0.15 for x, y in zip(xs[::10], ys[::10], strict=True)]
+    xy = alignment(est, truth)(np.column_stack(grid.cell_to_world(cols_, rows_)))
+    near = [world.clearance_at(x, y) < 0.15 for x, y in xy[::5]]
     assert np.mean(near) > 0.9
     assert bundle.stations["start"].distance_to(truth[0]) < 0.05
 

@@ -36,7 +36,7 @@ class SlamConfig:
     """Tuning, in SI units (radians); the defaults fit indoor SICK-type logs at ~1 scan a metre."""
 
     resolution: float = 0.05  # likelihood field cell, m
-    sigma: float = 0.05  # likelihood field spread, m
+    sigma: float = 0.07  # likelihood field spread, m
     match_range: float = 30.0  # beams beyond this are not used for matching, m
     scan_voxel: float = 0.10  # one point per cell of a scan being matched, m
     map_voxel: float = 0.05  # one point per cell of a submap, m
