@@ -262,11 +262,16 @@ class GraphSlam:
             long_open = node.path - self._last_closure_path > c.loop_min_path
             if self._pending_since is None:
                 self._pending_since = k
-            if long_open or k - self._pending_since >= c.solve_every:
+            if long_open or k - self._pending_since >= self._solve_every():
                 self._solve()
             self._last_closure_path = node.path
-        elif self._pending_since is not None and k - self._pending_since >= c.solve_every:
+        elif self._pending_since is not None and k - self._pending_since >= self._solve_every():
             self._solve()
+
+    def _solve_every(self) -> int:
+        """Scans between batched solves: ``solve_every``, or 1 % of the graph on long logs (a
+        batch solve costs O(nodes), so this keeps a 5,000-scan log's solving near linear)."""
+        return max(self.config.solve_every, len(self.nodes) // 100)
 
     def _solve(self) -> None:
         c = self.config
