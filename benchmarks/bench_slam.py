@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def run_once(log: str, fmt: str, out: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    before = ru0.ru_maxrss
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "server.cli", "map", "build", log, "--format", fmt,
                            "--out", str(out), "--json"], capture_output=True, text=True, env=env, check=False)
@@ -41,6 +42,9 @@ def run_once(log: str, fmt: str, out: Path) -> dict:
         raise SystemExit(f"map build failed: {proc.stderr.strip()}")
     summary = json.loads(proc.stdout)
     summary["process_wall_s"] = wall
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # CPU time of the command: what the wall time is on an idle core (it is single-threaded)
+    summary["cpu_s"] = (ru.ru_utime - ru0.ru_utime) + (ru.ru_stime - ru0.ru_stime)
     # ru_maxrss of children is the largest child so far (KiB on Linux)
     summary["peak_rss_mib"] = max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before) / 1024.0
     return summary
@@ -94,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
             "scans": runs[0]["scans"],
             "loop_closures": runs[0]["loop_closures"],
             "wall_s_median": round(statistics.median(r["wall_s"] for r in runs), 2),
+            "cpu_s_median": round(statistics.median(r["cpu_s"] for r in runs), 2),
+            "load_average_1min": round(os.getloadavg()[0], 1),
             "ms_per_scan_median": round(statistics.median(r["ms_per_scan"]["median"] for r in runs), 1),
             "ms_per_scan_max_median": round(statistics.median(r["ms_per_scan"]["max"] for r in runs), 1),
             "peak_rss_mib": round(max(r["peak_rss_mib"] for r in runs), 1),

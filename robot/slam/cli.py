@@ -25,6 +25,8 @@ from robot.mapfile import MapBundle, MapFileError, save_map
 from robot.slam.logs import LogError, ScanRecord, read_carmen
 from robot.slam.mapper import GraphSlam, SlamConfig
 from robot.slam.occupancy import build_grid
+from robot.slam.occupancy import warm_up as warm_up_grid
+from robot.slam.scanmatch import warm_up
 
 OUTPUT_FILES = ("map.pgm", "map.stations.yaml", "trajectory.tsv", "map.yaml")  # map.yaml last
 
@@ -81,6 +83,8 @@ def build(log: str, fmt: str, out: Path, resolution: float = 0.05) -> dict:
     t0 = time.perf_counter()
     records = read_log(log, fmt)
     slam = GraphSlam(SlamConfig(resolution=resolution))
+    warm_up()  # kernels loaded before the per-scan clock starts (wall_s includes it)
+    warm_up_grid()
     per_scan = []
     for rec in records:
         t = time.perf_counter()

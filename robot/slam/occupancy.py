@@ -91,6 +91,12 @@ def build_grid(records: list[ScanRecord], poses: list[Pose2D], resolution: float
     return OccupancyGrid(data, resolution, Pose2D(float(lo[0]), float(lo[1]), 0.0))
 
 
+def warm_up() -> None:
+    """Load (or compile) the ray-casting kernel on a tiny problem."""
+    _cast(np.zeros((4, 4), dtype=np.float32), 0.0, 0.0, 0.05, 0.05, 0.05, np.array([0.15]), np.array([0.1]),
+          np.array([True]))
+
+
 def picture(grid: OccupancyGrid, trajectory: list[Pose2D] | None = None) -> np.ndarray:
     """An RGB image of the grid (top row = highest y) with the trajectory drawn in blue."""
     d = grid.data[::-1]

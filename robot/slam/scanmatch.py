@@ -382,6 +382,15 @@ def refine_pose(lf: LikelihoodField, pts_base: np.ndarray, pose: Pose2D, iterati
     return Pose2D(x, y, wrap_angle(th))
 
 
+def warm_up() -> None:
+    """Load (or compile) every numba kernel on a tiny problem, so a caller timing scans does not
+    charge the one-off load to its first scan."""
+    pts = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.5], [0.5, -1.0]] * 5)
+    lf = LikelihoodField(pts, 0.05, 0.05)
+    match(lf, pts, Pose2D(), 0.5, math.radians(3.0))
+    match(lf, pts, Pose2D(), 0.1, math.radians(3.0), prior_info=np.eye(3))
+
+
 def voxel_filter(pts: np.ndarray, size: float) -> np.ndarray:
     """One point per ``size`` cell (the first in order), so dense walls do not outvote sparse ones."""
     if len(pts) == 0:
