@@ -72,7 +72,9 @@ class SlamConfig:
     prune_xy: float = 0.30  # a closure still this far off after optimisation is removed, m
     prune_th: float = math.radians(3.0)
     solve_every: int = 5  # closures in one area are solved together at most this many scans later
-    refine_passes: int = 0  # final passes matching every scan against all overlapping scans
+    # final passes matching every scan against all overlapping scans; off: on ACES and CSAIL it
+    # made the ATE worse (it mostly confirms the current estimate)
+    refine_passes: int = 0
     refine_radius: float = 6.0  # scans within this distance (and refine_min_path away) form the map, m
     refine_min_path: float = 3.0
     refine_max_scans: int = 30
@@ -152,12 +154,10 @@ class GraphSlam:
         if len(pts) < 10 or len(scan) == 0:
             return None
         c = self.config
-        r = float(np.sqrt((scan**2).sum(axis=1)).max()) if c.match_range is None else 0.0
-        r = max(r, float(np.sqrt((scan**2).sum(axis=1)).max()))
-        reach = r + window + 2 * c.sigma
+        # the scan, turned any way and shifted within the window, stays in this disc's box;
+        # the submap's own extent clips it further
+        reach = float(np.sqrt((scan**2).sum(axis=1)).max()) + window + 2 * c.sigma
         bounds = (centre.x - reach, centre.y - reach, centre.x + reach, centre.y + reach)
-        # tighter: the rotated-scan extent over the whole window of headings is within the disc;
-        # clip the box to the submap's own extent
         lo = np.maximum(pts.min(axis=0) - 2 * c.sigma, bounds[:2])
         hi = np.minimum(pts.max(axis=0) + 2 * c.sigma, bounds[2:])
         if np.any(hi <= lo):
@@ -319,7 +319,7 @@ class GraphSlam:
         res = match(lf, self.nodes[k].scan, here, c.refine_xy, c.refine_th)
         if res.score < c.refine_min_score:
             return None
-        anchor = near[0] if False else min(near, key=lambda m: (res.pose.distance_to(self.graph.poses[m]), m))
+        anchor = min(near, key=lambda m: (res.pose.distance_to(self.graph.poses[m]), m))
         rel = res.pose.relative_to(self.graph.poses[anchor])
         return Edge(anchor, k, rel, c.refine_sigma_xy, c.refine_sigma_th, loop=True,
                     info=_match_info(c, res.information), kind="refine")
