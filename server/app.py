@@ -23,9 +23,10 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from swagger_ui_bundle import swagger_ui_path
 
 from robot.mapfile import MapFileError, MapTooLarge
-from server import routes_admin, routes_maps, routes_missions, routes_robot
+from server import routes_admin, routes_maps, routes_missions, routes_robot, routes_station
 from server.auth import AuthFailures, Principal, install_log_redaction
 from server.guard import BODY_LIMIT_SCOPE_KEY, RequestGuard, client_address, too_large
+from server.inventory import StationConflict, StationNotFound
 from server.maps import MapNotFound
 from server.mission_service import InvalidMission, describe_location
 from server.missions import MissionError, MissionNotFound
@@ -144,6 +145,8 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
 
     app.add_exception_handler(MissionNotFound, handler(404))
     app.add_exception_handler(MapNotFound, handler(404))
+    app.add_exception_handler(StationNotFound, handler(404))
+    app.add_exception_handler(StationConflict, handler(409))
     app.add_exception_handler(MissionError, handler(409))
     app.add_exception_handler(InvalidMission, handler(422))
     app.add_exception_handler(MapFileError, handler(422))
@@ -151,7 +154,8 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
     app.add_exception_handler(RobotUnavailable, handler(503))
     app.add_exception_handler(ValueError, handler(422))
 
-    for r in (routes_robot.router, routes_missions.router, routes_maps.router, routes_admin.router):
+    for r in (routes_robot.router, routes_missions.router, routes_maps.router, routes_admin.router,
+              routes_station.router):
         app.include_router(r)
     _json_errors_in_openapi(app)
 

@@ -105,6 +105,9 @@ def queue_mission(station: Station, who: Principal, steps: Sequence[Any], name: 
     """Validate and queue ``steps`` (pydantic step models) for ``who``; the mission as the API shows
     it, plus the queue's hold state (a mission submitted during an e-stop is held, not refused)."""
     resolved = resolve_steps(station, steps)
+    job = station.swaps.active()
+    if job is not None:
+        raise MissionError(f"swap job {job['id']} is {job['status']}: finish, cancel or abort it first")
     s = station.supervisor.latest()
     if s is not None and not s.localized:
         raise MissionError("the robot is not localized: set the initial pose first")

@@ -3,8 +3,15 @@
 A mission is an ordered list of resolved steps (VDA 5050 would call them nodes with actions):
 ``navigate`` and ``dock`` send ``NavigateTo`` and wait for the navigator to report the outcome
 *for that goal*; ``lift`` sends ``SetLift`` and waits until the forks are there; ``wait`` waits on
-the robot's clock (so a fast simulation waits fast too). Pause, resume and cancel are instant
-actions. Time comes only from the robot states' stamps; the executor has no clock of its own.
+the robot's clock (so a fast simulation waits fast too). ``pick`` and ``drop`` (VDA 5050's load
+actions, with its parameters ``loadId``, ``stationName``, ``stationType``) lift or lower the forks
+and then *confirm* with the robot's load sensor (``RobotState.load_detected``, judged from the lift
+drive's current): a pick succeeds only when the load is sensed (else the forks go down again and the
+step fails), a drop only when the load is gone; a drop whose pack would land outside the
+tolerance of its station (judged from the robot's pose estimate) is refused before the forks move.
+A step's success and whatever ``on_step_done`` writes with it (the inventory) are one transaction.
+Pause, resume and cancel are instant actions. Time comes only from the robot states' stamps; the
+executor has no clock of its own.
 
 Statuses: queued, running, paused, succeeded, failed, canceled (terminal: the last three).
 
@@ -44,6 +51,8 @@ TERMINAL = ("succeeded", "failed", "canceled")
 ACTIVE = ("running", "paused")
 NAV_TERMINAL = ("succeeded", "aborted", "canceled")
 LIFT_TOLERANCE_M = 0.005
+LOAD_SETTLE_S = 0.5  # robot seconds at the pick/drop height before the load sensor is believed
+LOAD_WAIT_S = 3.0  # robot seconds at that height for the sensor to confirm, else the step fails
 # A terminal navigation state for the step's goal counts once the goal was seen active, or after
 # this many snapshots: the snapshots queued before the robot took the command still show the
 # previous outcome, which matters when two steps share a goal.
@@ -81,9 +90,32 @@ def step_timeout_s(step: dict[str, Any]) -> float:
     """Robot-clock seconds a step may take before it fails."""
     if step["type"] in ("navigate", "dock"):
         return float(step.get("timeout_s") or 600.0)
-    if step["type"] == "lift":
+    if step["type"] in ("lift", "pick", "drop"):
         return float(step.get("timeout_s") or 60.0)
     return float(step["seconds"]) + 60.0
+
+
+def drop_refusal(step: dict[str, Any], state: RobotState) -> str:
+    """Why a drop may not set its pack down here ("" : it may): the pack's pose implied by the
+    robot's estimate (``robot.payload.pack_pose_for_dock``) against the station's, within
+    ``xy_tolerance`` / ``yaw_tolerance``. Judged before lowering, so a refused pack stays on the forks."""
+    from robot.payload import pack_pose_for_dock
+
+    g = step.get("pack_goal")
+    if g is None:
+        return ""
+    want = Pose2D(float(g["x"]), float(g["y"]), float(g["yaw"]))
+    have = pack_pose_for_dock(state.pose)
+    d = have.distance_to(want)
+    dyaw = abs(math.remainder(have.yaw - want.yaw, 2 * math.pi))
+    tol_xy, tol_yaw = float(step["xy_tolerance"]), float(step["yaw_tolerance"])
+    if d <= tol_xy and dyaw <= tol_yaw:
+        return ""
+    return (
+        f"drop of {step.get('loadId')} at {step.get('stationName')} refused: the pack would be "
+        f"{d * 100:.1f} cm / {math.degrees(dyaw):.1f} deg off its place (tolerance {tol_xy * 100:.1f} cm / "
+        f"{math.degrees(tol_yaw):.1f} deg); it stays on the forks"
+    )
 
 
 def _same_pose(a: Pose2D | None, b: Pose2D | None) -> bool:
@@ -114,6 +146,9 @@ class MissionExecutor:
         self._active: _Active | None = None
         self._last_state: RobotState | None = None
         self.listeners: list[Callable[[int], None]] = []  # called with a mission id on every change
+        # called inside the transaction that marks a step succeeded: (db, mission id, step index,
+        # step, state); what it writes commits with the step, and if it raises neither is written
+        self.on_step_done: Callable[[Any, int, int, dict[str, Any], RobotState], None] | None = None
         self._maybe_queued = True  # False once the queue was seen empty (saves a query per state)
         self.hold_reason = ""  # why queued missions do not start ("" = they would)
         self.resume_required = False  # an e-stop was seen: nothing starts until resume_queue()
@@ -383,8 +418,15 @@ class MissionExecutor:
                     docking=step["type"] == "dock",
                 )
             )
-        elif step["type"] == "lift":
+        elif step["type"] == "lift" or step["type"] == "pick":
             self.send(SetLift(float(step["height"])))
+        elif step["type"] == "drop":
+            why = drop_refusal(step, state)
+            if why:
+                self._notify(a.mission_id)
+                self._finish("failed", why)
+                return
+            self.send(SetLift(0.0))
         self._notify(a.mission_id)
 
     def _progress(self, a: _Active, state: RobotState) -> None:
@@ -406,15 +448,61 @@ class MissionExecutor:
             done = abs(state.lift_height_m - float(step["height"])) <= LIFT_TOLERANCE_M
         elif step["type"] == "wait":
             done = elapsed >= float(step["seconds"])
+        elif step["type"] in ("pick", "drop"):
+            done, failure = self._load_step(a, step, state)
         if not done and not failure and elapsed > step_timeout_s(step):
             failure = f"step {a.index + 1} ({step['type']}) timed out after {elapsed:.0f} s"
         if failure:
             self._finish("failed", failure)
         elif done:
-            self.store.update(
-                "mission_steps", a.step_ids[a.index], {"status": "succeeded", "ended_at": utcnow()}
-            )
+            try:
+                with self.store.tx() as db:
+                    db.execute(
+                        "update mission_steps set status = 'succeeded', ended_at = ? where id = ?",
+                        [utcnow(), a.step_ids[a.index]],
+                    )
+                    if self.on_step_done is not None:
+                        self.on_step_done(db, a.mission_id, a.index, step, state)
+            except Exception as exc:  # nothing of the step's outcome was written
+                log.exception("step %s of mission %s: confirmation failed", a.index + 1, a.mission_id)
+                why = f"step {a.index + 1} ({step['type']}): could not record its outcome: {exc}"
+                self._finish("failed", why)
+                return
             self._start_step(a.index + 1, state)
+
+    def _load_step(self, a: _Active, step: dict[str, Any], state: RobotState) -> tuple[bool, str]:
+        """(done, failure) of a pick or drop: at the height, the load sensor decides."""
+        x = a.extra
+        sensed = bool(getattr(state, "load_detected", False))
+        where = step.get("stationName") or "?"
+        if x.get("lowering"):  # a pick that sensed nothing: fail once the forks are down again
+            if state.lift_height_m <= LIFT_TOLERANCE_M:
+                return False, x["lowering"]
+            return False, ""
+        target = float(step["height"]) if step["type"] == "pick" else 0.0
+        if abs(state.lift_height_m - target) > LIFT_TOLERANCE_M:
+            x.pop("at_height_t", None)
+            return False, ""
+        t0 = x.setdefault("at_height_t", state.stamp)
+        waited = state.stamp - t0
+        if waited < LOAD_SETTLE_S:
+            return False, ""
+        if step["type"] == "pick":
+            if sensed:
+                return True, ""
+            if waited >= LOAD_WAIT_S:
+                x["lowering"] = (
+                    f"pick of {step.get('loadId')} at {where}: no load sensed on the forks after lifting "
+                    f"(the pack is not where the inventory says); forks lowered again"
+                )
+                self.send(SetLift(0.0))
+            return False, ""
+        if not sensed:
+            why = drop_refusal(step, state)
+            return (False, why) if why else (True, "")
+        if waited >= LOAD_WAIT_S:
+            return False, f"drop of {step.get('loadId')} at {where}: the load is still sensed, forks lowered"
+        return False, ""
 
     # --- helpers -----------------------------------------------------------------------
     def _finish(self, status: str, reason: str) -> None:

@@ -135,6 +135,18 @@ class MissionIn(Strict):
     steps: list[Step] = Field(..., min_length=1, max_length=200)
 
 
+# --- the station --------------------------------------------------------------------------
+class VanIn(Strict):
+    plate: str = Field(..., min_length=1, max_length=32, description="licence plate, e.g. 'G-AB 123'")
+    bay: str = Field(..., min_length=1, max_length=64)
+    soc: float | None = Field(None, ge=0, le=100, description="the pack's state of charge, %; default: drawn")
+
+
+class SwapIn(Strict):
+    bay: str = Field(..., min_length=1, max_length=64)
+    van: str = Field(..., min_length=1, max_length=32, description="the van's licence plate")
+
+
 # --- maps ---------------------------------------------------------------------------------
 class MapUploadIn(Strict):
     name: str = Field(..., description="map name (letters, digits, _ - .)")

@@ -215,6 +215,7 @@ def activate(*, name: str, body: ActivateIn | None = None, station: StationDep, 
         raise HTTPException(504, f"the robot did not answer within {ACTIVATE_TIMEOUT_S:g} s; the active "
                                  "map is unchanged (see /api/robot/state for the map it runs on)") from exc
     station.maps.set_active(row["id"])
+    station.inventory.sync_from_map(station.stations())  # its bays and slots join the station
     info = {"map": name, "version": row["version"], "version_id": row["id"], "path": str(path)}
     station.store.audit(who.name, who.role, "map_activate", f"map/{name}", info)
     return info

@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -73,6 +73,20 @@ class Settings(BaseSettings):
     # the file `forklift calibrate` writes (wheel radius); empty: <data_dir>/robot_calibration.yaml
     # when that exists, else the nominal figures
     calibration: Path | None = None
+    # the battery-exchange station (figures *assumed*, see docs/server.md): packs seeded into the
+    # slots at the first start (the rest stay free), their state of charge and capacity, the
+    # slot charger, the state of charge van packs arrive with (drawn uniformly), the least a pack
+    # may have to go into a van, and how far a pack may be off its slot when it is set down
+    station_seed_packs: int = Field(5, ge=0, le=1000)
+    station_seed_soc: float = Field(95.0, ge=0, le=100)
+    station_pack_kwh: float = Field(40.0, gt=0, le=1000)
+    station_charger_kw: float = Field(50.0, gt=0, le=10_000)
+    station_van_soc_min: float = Field(10.0, ge=0, le=100)
+    station_van_soc_max: float = Field(40.0, ge=0, le=100)
+    station_min_swap_soc: float = Field(80.0, ge=0, le=100)
+    station_drop_tolerance_m: float = Field(0.03, gt=0, le=0.5)
+    station_drop_tolerance_rad: float = Field(0.035, gt=0, le=1.0)
+    station_seed: int = 0  # the random draws (van state of charge); one seed, one history
     # static console directory
     web_dir: Path = REPO_ROOT / "web"
     log_level: str = "info"
@@ -83,6 +97,15 @@ class Settings(BaseSettings):
         if not math.isfinite(v):
             raise ValueError("sim_speed must be a finite positive number")
         return v
+
+    @model_validator(mode="after")
+    def _van_soc_range(self) -> Settings:
+        if self.station_van_soc_min > self.station_van_soc_max:
+            raise ValueError(
+                f"station_van_soc_min ({self.station_van_soc_min}) exceeds station_van_soc_max "
+                f"({self.station_van_soc_max})"
+            )
+        return self
 
     @classmethod
     def settings_customise_sources(

@@ -24,14 +24,17 @@ from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.runtime.config import CanBusConfig, RuntimeConfig
 from robot.runtime.interface import EStop, RobotState
 from server.auth import TokenStore
+from server.charging import ChargerModel
 from server.db import Store
 from server.errors import ErrorBook
+from server.inventory import Inventory, StationFigures
 from server.maps import MapStore
 from server.missions import MissionExecutor
 from server.pidlock import ROBOT_LOCK, ROBOT_LOCK_GRACE_S, SERVER_LOCK, PidLock, check_free
 from server.runs import RunRecorder
 from server.settings import Settings
 from server.supervisor import DEFAULT_TARGET, RobotSupervisor, RobotUnavailable
+from server.swap_jobs import SwapCoordinator
 
 log = logging.getLogger("forklift.station")
 NAV_ACTIVE = ("planning", "following", "recovering", "paused")  # a global path is shown only in these
@@ -67,6 +70,21 @@ def robot_figures(settings: Settings) -> dict[str, RobotParams]:
         params = apply_calibration(DEFAULT_PARAMS, str(path))
         log.info("calibration %s applied: wheel radius %.5f m", path, params.wheel_radius_m)
     return {"params": params, "sim_params": DEFAULT_PARAMS} if settings.sim else {"params": params}
+
+
+def station_figures(settings: Settings) -> StationFigures:
+    """The station model's figures from the settings (all *assumed*)."""
+    return StationFigures(
+        seed_packs=settings.station_seed_packs,
+        seed_soc=settings.station_seed_soc,
+        pack_kwh=settings.station_pack_kwh,
+        van_soc_min=settings.station_van_soc_min,
+        van_soc_max=settings.station_van_soc_max,
+        min_swap_soc=settings.station_min_swap_soc,
+        drop_tolerance_m=settings.station_drop_tolerance_m,
+        drop_tolerance_rad=settings.station_drop_tolerance_rad,
+        seed=settings.station_seed,
+    )
 
 
 class Station:
@@ -118,6 +136,15 @@ class Station:
         self.errors = ErrorBook()
         self.supervisor.state_listeners.append(self._observe_errors)
         self.supervisor.state_listeners.append(self.missions.on_state)
+        charger = ChargerModel(settings.station_charger_kw)
+        self.inventory = Inventory(self.store, station_figures(settings), charger)
+        self.inventory.sync_from_map(self.stations())
+        self.inventory.seed()
+        self.swaps = SwapCoordinator(
+            self.store, self.inventory, self.missions, self.stations, self.supervisor.send,
+            sim=settings.sim, robot_pid=lambda: self.supervisor.pid,
+        )
+        self.supervisor.state_listeners.append(self.swaps.on_state)
         self.missions.listeners.append(self._on_mission_change)
         self.mission_seq = 0  # counts mission changes; WebSocket clients push the ones they missed
         self._mission_changes: collections.deque[tuple[int, int]] = collections.deque(maxlen=200)

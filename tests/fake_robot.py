@@ -14,6 +14,9 @@ a map whose ``start`` station lies in the test map's walls (x or y below 0.3 m) 
 Like the real loop it moves its world by
 one step per cycle and reports the speed-up it achieved; ``FAKE_ROBOT_EXTRA_CYCLE_S`` in the
 environment adds that much wall time to every cycle (a host too slow for the requested speed-up).
+Battery packs (``SimSpawnPack``/``SimRemovePack``) are points: a pack rides with the forks when they
+are lifted past ``ENGAGE_HEIGHT_M`` within PACK_CATCH_M of it, and stays where it is set down; the
+load is "sensed" exactly while a pack rides (no current model: the real one is robot.sim's).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 
 from robot.geometry import Pose2D, wrap_angle
 from robot.mapfile import load_map
+from robot.payload import ENGAGE_HEIGHT_M, pack_pose_for_dock
 from robot.runtime import interface as I
 from robot.runtime.pacing import SpeedMeter
 
@@ -36,6 +40,7 @@ LIFT_MPS = 0.05
 RATE_HZ = 50.0
 BATTERY_DRAIN_PCT_S = 0.05
 UNMAPPED_OBSTACLE = (7.0, 4.0)
+PACK_CATCH_M = 0.08
 
 
 def run_fake_robot(config, commands, states) -> None:
@@ -56,6 +61,8 @@ def run_fake_robot(config, commands, states) -> None:
     map_answer = (0, "")
     extra_cycle_s = float(os.environ.get("FAKE_ROBOT_EXTRA_CYCLE_S", "0"))
     meter = SpeedMeter()  # sampled once a cycle, at the same point: a whole cycle between samples
+    packs: dict[str, list] = {}  # id -> [pose, on_forks]
+    refused: list[tuple[float, str]] = []  # (until t, message) of refused pack commands
     while True:
         t0 = time.monotonic()
         while True:
@@ -97,6 +104,14 @@ def run_fake_robot(config, commands, states) -> None:
                     nav_state, nav_reason = "aborted", "e-stop"
             elif isinstance(cmd, I.Reset):
                 estop = False
+            elif isinstance(cmd, I.SimSpawnPack):
+                if cmd.pack_id in packs or any(q[0].distance_to(cmd.pose) < 0.5 for q in packs.values()):
+                    refused.append((t + 1.0, f"pack {cmd.pack_id} refused"))
+                else:
+                    packs[cmd.pack_id] = [cmd.pose, False]
+            elif isinstance(cmd, I.SimRemovePack):
+                if packs.pop(cmd.pack_id, None) is None:
+                    refused.append((t + 1.0, f"no pack {cmd.pack_id}"))
             elif isinstance(cmd, I.SetMap):
                 try:
                     start = load_map(cmd.grid_yaml_path).station("start")
@@ -135,6 +150,20 @@ def run_fake_robot(config, commands, states) -> None:
                 )
             if lift != lift_target:
                 lift += math.copysign(min(abs(lift_target - lift), LIFT_MPS * step), lift_target - lift)
+        forks = pack_pose_for_dock(pose)
+        riding = [k for k, q in packs.items() if q[1]]
+        if lift >= ENGAGE_HEIGHT_M and not riding:
+            near = [k for k, q in packs.items() if q[0].distance_to(forks) < PACK_CATCH_M]
+            if near:
+                packs[near[0]][1] = True
+        elif lift < ENGAGE_HEIGHT_M:
+            for k in riding:
+                packs[k][1] = False
+        for q in packs.values():
+            if q[1]:
+                q[0] = forks
+        load = any(q[1] for q in packs.values())
+        refused = [r for r in refused if r[0] > t]
         if v or w:
             battery = max(0.0, battery - BATTERY_DRAIN_PCT_S * step)
         t += step
@@ -142,6 +171,7 @@ def run_fake_robot(config, commands, states) -> None:
         errors = [I.RobotError("fake_map", map_yaml, "warning")]
         if estop:
             errors.append(I.RobotError("estop_active", "the e-stop is pressed", "warning"))
+        errors += [I.RobotError("pack_refused", m, "warning") for _, m in refused[:1]]
         truth = Pose2D(pose.x + 0.01, pose.y - 0.01, pose.yaw)
         states.put(
             I.RobotState(
@@ -174,6 +204,12 @@ def run_fake_robot(config, commands, states) -> None:
                 map_refused=map_answer[1],
                 sim_speedup_actual=meter.speedup,
                 sim_speedup_max=config.sim_speed,
+                lift_current_a=12.0 if load else 2.0,
+                load_detected=load,
+                loaded=load,
+                lift_homed=True,
+                sim_packs=[I.SimPackState(k, q[0], q[1])
+                           for k, q in packs.items()],
             )
         )
         time.sleep(max(0.0, dt - (time.monotonic() - t0)) + extra_cycle_s)
