@@ -65,6 +65,7 @@ CREATE TABLE swap_jobs (
     charged_slot TEXT REFERENCES slots(name),
     mode TEXT NOT NULL DEFAULT 'swap', -- swap | abort (set down what is on the forks, then end)
     abort_slot TEXT REFERENCES slots(name), -- where an abort sets the pack on the forks down
+    abort_battery_id TEXT REFERENCES batteries(id), -- the pack that abort sets down
     mission_id INTEGER REFERENCES missions(id),
     reason TEXT NOT NULL DEFAULT '',
     eta_s REAL,

@@ -274,11 +274,14 @@ class Inventory:
         ]
 
     def counts(self) -> dict[str, int]:
-        """What conservation is checked against: packs seeded plus packs that came in vans minus
-        those that left in vans, and the packs the station holds."""
+        """What conservation is checked against: packs seeded plus packs that came in vans (one
+        each) minus those that left in vans (``departed``), and the packs the station holds."""
         seeded = int(self.store.kv_get(SEEDED_KEY, "0") or 0)
         arrived = self.store.query("select count(*) as n from vans")[0]["n"]
-        departed = self.store.query("select count(*) as n from vans where departed_at is not null")[0]["n"]
+        departed = self.store.query(
+            "select count(*) as n from batteries b join vans v on v.id = b.van_id "
+            "where v.departed_at is not null"
+        )[0]["n"]
         held = len(self.in_station())
         total = self.store.query("select count(*) as n from batteries")[0]["n"]
         return {"seeded": seeded, "arrived": arrived, "departed": departed, "held": held, "total": total}

@@ -142,7 +142,7 @@ class Station:
         self.inventory.seed()
         self.swaps = SwapCoordinator(
             self.store, self.inventory, self.missions, self.stations, self.supervisor.send,
-            sim=settings.sim, robot_pid=lambda: self.supervisor.pid,
+            sim=settings.sim, robot_pid=lambda: self.supervisor.pid, estop_latched=lambda: self.estop_latched,
         )
         self.supervisor.state_listeners.append(self.swaps.on_state)
         self.missions.listeners.append(self._on_mission_change)
@@ -227,6 +227,7 @@ class Station:
         del self.robot_events[:-50]
         if kind == "died":
             self.missions.robot_died(message)
+            self.swaps.robot_died(message)
             self.store.audit("robot", "system", "robot_process_died", "robot", {"reason": message})
         elif kind == "restarted":
             if self.estop_latched:  # a crash never releases an e-stop

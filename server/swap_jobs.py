@@ -91,6 +91,7 @@ class SwapCoordinator:
         send: Any,  # Command -> None (raises when the robot process is down)
         sim: bool = True,
         robot_pid: Any = lambda: None,
+        estop_latched: Any = lambda: False,
     ) -> None:
         self.store = store
         self.inv = inventory
@@ -99,6 +100,7 @@ class SwapCoordinator:
         self.send = send
         self.sim = sim
         self.robot_pid = robot_pid
+        self.estop_latched = estop_latched
         self._lock = threading.RLock()
         self._phase_of: dict[int, tuple[int, int, str]] = {}  # mission id -> (job, phase row id, name)
         self._ended: set[int] = set()  # missions of phases that ended (seen by the listener)
@@ -134,6 +136,7 @@ class SwapCoordinator:
             "depleted_slot": j["depleted_slot"],
             "charged_slot": j["charged_slot"],
             "abort_slot": j["abort_slot"],
+            "abort_battery_id": j["abort_battery_id"],
             "reason": j["reason"],
             "eta_s": j["eta_s"],
             "created_at": j["created_at"],
@@ -244,7 +247,7 @@ class SwapCoordinator:
                     f"swap job {job_id} is {j['status']}: only an interrupted job can be resumed"
                 )
             s = self.last_state
-            if s is not None and s.estop:
+            if self.estop_latched() or (s is not None and s.estop):
                 raise StationConflict("the e-stop is pressed: release it (reset) before resuming the swap")
             pending = self.store.query(
                 "select id, name from swap_phases where job_id = ? and status in ('pending', 'failed') "
@@ -296,9 +299,9 @@ class SwapCoordinator:
             )
             self._append_phases(db, job_id, names)
             db.execute(
-                "update swap_jobs set status = 'running', mode = 'abort', abort_slot "
-                "= ?, reason = ? where id = ?",
-                [slot, reason, job_id],
+                "update swap_jobs set status = 'running', mode = 'abort', abort_slot = ?, "
+                "abort_battery_id = ?, reason = ? where id = ?",
+                [slot, forks["id"] if forks else None, reason, job_id],
             )
             audit_in(
                 db,
@@ -403,12 +406,43 @@ class SwapCoordinator:
                 self._phase_ended(mid, state)
             j = self.active()
             if j is not None:
-                if j["status"] == "running" and self._running_mission(j["id"]) is None:
+                held = self.missions.hold_for(state)
+                if j["status"] == "running" and held:
+                    self._held(j, held)
+                elif j["status"] == "running" and self._running_mission(j["id"]) is None:
                     self._next_phase(j, state)
                 return
             if self.missions.busy() or self.missions.hold_for(state):
                 return
             self._maybe_start(state)
+
+    def robot_died(self, reason: str) -> None:
+        """The robot process died: a running job is interrupted (its phase failed with that reason)."""
+        with self._lock:
+            j = self.active()
+            if j is None or j["status"] != "running":
+                return
+            mid = self._running_mission(j["id"])
+            if mid is None:
+                return
+            _, pid, name = self._phase_of.pop(mid)
+            m = self.store.get("missions", mid)
+            if m is not None and m["status"] not in ("succeeded", "failed", "canceled"):
+                with contextlib.suppress(MissionError):
+                    self.missions.cancel(mid, reason)
+            self._interrupt(j["id"], pid, f"phase {name}: {reason}")
+
+    def _held(self, j: dict[str, Any], why: str) -> None:
+        """The queue holds a phase that had not started yet (its mission queued: an e-stop, a
+        restarted robot not localized): the job is interrupted like one whose phase failed."""
+        mid = self._running_mission(j["id"])
+        m = self.store.get("missions", mid) if mid is not None else None
+        if m is None or m["status"] != "queued":
+            return
+        _, pid, name = self._phase_of.pop(mid)
+        with contextlib.suppress(MissionError):
+            self.missions.cancel(mid, why)
+        self._interrupt(j["id"], pid, f"phase {name} could not start: {why}")
 
     def _on_mission(self, mission_id: int) -> None:
         if mission_id in self._phase_of:
@@ -454,7 +488,9 @@ class SwapCoordinator:
                 )
                 self._notify(j["id"])
             return
-        charged = good[0]
+        best = good[0]["soc"]  # the best charged; of packs as good (within 1 %), the nearest
+        charged = min((b for b in good if b["soc"] >= best - 1.0),
+                      key=lambda b: self._distance(b["slot"], j["bay"]))
         with self.store.tx() as db:
             db.execute(
                 "update swap_jobs set status = 'running', depleted_battery_id = "
@@ -486,12 +522,12 @@ class SwapCoordinator:
         j = self.store.get("swap_jobs", j["id"])
         self._next_phase(j, state)
 
-    def _nearest(self, slots: list[str], bay: str) -> str:
+    def _distance(self, a: str, b: str) -> float:
         st = self.stations()
-        b = st.get(bay)
-        if b is None:
-            return slots[0]
-        return min(slots, key=lambda s: st[s].distance_to(b) if s in st else math.inf)
+        return st[a].distance_to(st[b]) if a in st and b in st else math.inf
+
+    def _nearest(self, slots: list[str], bay: str) -> str:
+        return min(slots, key=lambda s: self._distance(s, bay))
 
     def _next_phase(self, j: dict[str, Any], state: RobotState) -> None:
         rows = self.store.query(
@@ -664,14 +700,14 @@ class SwapCoordinator:
         if name == "lower_forks":
             return {"type": "lift", "height": 0.0}
         if name in ABORT_PHASES:
-            forks = self.inv.on_forks()
-            if forks is None or ab is None:
-                raise ValueError("nothing on the forks to set down")
+            bid = j["abort_battery_id"]
+            if bid is None or ab is None:
+                raise ValueError("no pack to set down")
             return {
-                "abort_pick": lambda: pick(forks["id"], "forks", "forks"),
+                "abort_pick": lambda: pick(bid, "forks", "forks"),
                 "abort_carry": lambda: nav(f"{ab}_entry"),
                 "abort_dock": lambda: dock_at(ab),
-                "abort_drop": lambda: drop(forks["id"], ab, "slot", ab),
+                "abort_drop": lambda: drop(bid, ab, "slot", ab),
                 "abort_back_out": lambda: nav(f"{ab}_entry"),
             }[name]()
         table = {
