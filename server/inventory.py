@@ -105,17 +105,27 @@ class Inventory:
                         [name, f"{name}_entry", name.split("_")[0]],
                     )
 
-    def seed(self) -> int:
-        """At the very first start: ``seed_packs`` charged packs into the first slots (once)."""
+    def seed(self, stations: dict[str, Pose2D]) -> int:
+        """At the very first start: ``seed_packs`` charged packs into the slots (once). The slot
+        nearest a bay stays free (the first depleted pack goes there) and the packs fill the next
+        nearest ones, so the first swaps have short rounds; the farthest slots stay free."""
         if self.store.kv_get(SEEDED_KEY):
             return 0
+        bays = [stations[b] for b in self.bays() if b in stations]
+
+        def reach(name: str) -> float:
+            p = stations.get(name)
+            return min((p.distance_to(b) for b in bays), default=0.0) if p is not None else float("inf")
+
         slots = sorted((r["name"] for r in self.store.query("select name from slots")), key=_natural)
+        slots.sort(key=reach)
         n = min(self.figures.seed_packs, len(slots))
+        order = slots[1:] + slots[:1] if n < len(slots) else slots
         with self.store.tx() as db:
-            for name in slots[:n]:
+            for name in order[:n]:
                 self._new_battery(db, self.figures.seed_soc, slot=name)
             db.execute("insert or replace into kv (key, value) values (?, ?)", [SEEDED_KEY, str(n)])
-            audit_in(db, "station", "system", "station_seed", "inventory", {"packs": n, "slots": slots[:n]})
+            audit_in(db, "station", "system", "station_seed", "inventory", {"packs": n, "slots": order[:n]})
         return n
 
     def _new_battery(self, db: Any, soc: float, slot: str | None = None, van_id: int | None = None) -> str:

@@ -123,8 +123,7 @@ class Station:
             sim=settings.sim,
             **robot_figures(settings),
             can=CanBusConfig(settings.can_interface, settings.can_channel, settings.can_bitrate),
-            sim_speed=settings.sim_speed,
-            **{**stack_choices(settings), **(runtime_overrides or {})},
+            **{"sim_speed": settings.sim_speed, **stack_choices(settings), **(runtime_overrides or {})},
         )
         self.supervisor = RobotSupervisor(
             config, robot_target, restart_delay_s=settings.restart_delay_s, lock_dir=settings.data_dir
@@ -139,7 +138,7 @@ class Station:
         charger = ChargerModel(settings.station_charger_kw)
         self.inventory = Inventory(self.store, station_figures(settings), charger)
         self.inventory.sync_from_map(self.stations())
-        self.inventory.seed()
+        self.inventory.seed(self.stations())
         self.swaps = SwapCoordinator(
             self.store, self.inventory, self.missions, self.stations, self.supervisor.send,
             sim=settings.sim, robot_pid=lambda: self.supervisor.pid, estop_latched=lambda: self.estop_latched,
@@ -340,6 +339,9 @@ class Station:
                 "charging": bool(s.charging),
             },
             "collision": bool(s.collision),
+            # the load as the robot senses it (lift drive current 0x6078), VDA 5050's load handling
+            "load": {"lift_current_a": round(float(s.lift_current_a), 3),
+                     "load_detected": bool(s.load_detected), "loaded": bool(s.loaded)},
             "map_yaml": s.map_yaml or None,  # the map file the robot says it runs on
             "sim_speedup": {"max": s.sim_speedup_max, "actual": s.sim_speedup_actual},
             "process": process,
@@ -366,6 +368,9 @@ class Station:
         d["acknowledged_errors"] += server_acked
         if s.sim_truth is not None:
             d["sim_truth"] = _pose(s.sim_truth)
+        if s.sim_packs is not None:  # simulation only: every pack's true pose
+            d["sim_packs"] = [{"id": p.pack_id, **(_pose(p.pose) or {}), "on_forks": bool(p.on_forks)}
+                              for p in s.sim_packs]
         return d, s
 
     def stations(self) -> dict[str, Pose2D]:

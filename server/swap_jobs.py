@@ -76,6 +76,7 @@ NAVIGATE_PHASES = (
 )
 NAV_TOL = (0.05, 0.035)
 DOCK_TOL = (0.01, 0.02)  # the dock goal: the place error it leaves is the pack's place error
+SOC_BAND = 5.0  # % below the best charged pack that still counts as "best" (the route decides)
 WAIT_CHECK_S = 2.0  # station-clock seconds between looks for a charged pack while waiting
 
 
@@ -472,7 +473,6 @@ class SwapCoordinator:
                 self._end(db, j["id"], "failed", f"van {j['plate']} carries no battery")
             self._notify(j["id"])
             return
-        slot = self._nearest(free, j["bay"])
         minimum = self.inv.figures.min_swap_soc
         cands = self.inv.charged_candidates()
         good = [b for b in cands if b["soc"] >= minimum]
@@ -488,9 +488,18 @@ class SwapCoordinator:
                 )
                 self._notify(j["id"])
             return
-        best = good[0]["soc"]  # the best charged; of packs as good (within 1 %), the nearest
-        charged = min((b for b in good if b["soc"] >= best - 1.0),
-                      key=lambda b: self._distance(b["slot"], j["bay"]))
+        # the best charged packs (within SOC_BAND of the best), and of those with a free slot the
+        # pair with the shortest round: bay -> free slot -> charged pack -> bay
+        best = good[0]["soc"]
+        bay = j["bay"]
+        slot, charged = min(
+            ((s, b) for s in free for b in good if b["soc"] >= best - SOC_BAND),
+            key=lambda sb: (
+                self._distance(bay, sb[0])
+                + self._distance(sb[0], sb[1]["slot"])
+                + self._distance(sb[1]["slot"], bay)
+            ),
+        )
         with self.store.tx() as db:
             db.execute(
                 "update swap_jobs set status = 'running', depleted_battery_id = "
@@ -525,9 +534,6 @@ class SwapCoordinator:
     def _distance(self, a: str, b: str) -> float:
         st = self.stations()
         return st[a].distance_to(st[b]) if a in st and b in st else math.inf
-
-    def _nearest(self, slots: list[str], bay: str) -> str:
-        return min(slots, key=lambda s: self._distance(s, bay))
 
     def _next_phase(self, j: dict[str, Any], state: RobotState) -> None:
         rows = self.store.query(
@@ -767,6 +773,14 @@ class SwapCoordinator:
         for j in self.store.query("select * from swap_jobs where status = 'running'"):
             reason = "server stopped while it ran"
             with self.store.tx() as db:
+                # a phase whose mission was still queued: that mission ends too (the operator
+                # decides what runs next: resume or abort)
+                db.execute(
+                    "update missions set status = 'canceled', reason = ?, ended_at = ? "
+                    "where status = 'queued' "
+                    "and id in (select mission_id from swap_phases where job_id = ? and status = 'running')",
+                    [reason, utcnow(), j["id"]],
+                )
                 db.execute(
                     "update swap_phases set status = 'failed', ended_at = ? where "
                     "job_id = ? and status = 'running'",

@@ -70,18 +70,20 @@ class ServeProcess:
     """``python -m server.cli serve`` as a subprocess, its output collected by a thread."""
 
     def __init__(self, data_dir: Path, *, sim_speed: float = 1.0, backend: str = "can",
-                 port: int | None = None) -> None:
+                 port: int | None = None, env: dict[str, str] | None = None) -> None:
         self.data_dir = Path(data_dir)
         self.port = port or free_port()
         self.sim_speed = sim_speed
         self.backend = backend
         self.proc: subprocess.Popen | None = None
         self.lines: list[str] = []
+        self.extra_env = dict(env or {})  # FORKLIFT_* settings for this server
 
     def start(self) -> ServeProcess:
         env = {k: v for k, v in os.environ.items() if not k.startswith("FORKLIFT_")}
         env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
         env["FORKLIFT_ADMIN_TOKEN"] = TOKEN
+        env.update(self.extra_env)
         cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port),
                "--data-dir", str(self.data_dir), "--viser-port", "0", "--sim-speed", str(self.sim_speed),
                "--backend", self.backend, "--log-level", "info"]

@@ -88,7 +88,9 @@ def test_first_start_seeds_packs_into_slots_and_leaves_free_ones(station):
     slots = station.inventory.slots()
     names = ["rack_1", "rack_2", "rack_3", "rack_4", "shelf_1", "shelf_2", "shelf_3"]
     assert [s["name"] for s in slots] == names
-    assert [s["battery_id"] is not None for s in slots] == [True] * 5 + [False] * 2
+    # the slot nearest a bay (rack_3, 5.67 m from bay_2) and a farthest one (shelf_1) stay free
+    free = [s["name"] for s in slots if s["battery_id"] is None]
+    assert free == ["rack_3", "shelf_1"]
     assert station.inventory.bays() == ["bay_1", "bay_2", "bay_3"]
     assert station.inventory.conserved()
 
@@ -111,8 +113,9 @@ def test_the_schema_allows_exactly_one_location(station):
         db.execute("update batteries set on_forks = 1 where id = 'PK-0001'")
     with pytest.raises(sqlite3.IntegrityError):  # nowhere
         db.execute("update batteries set slot = NULL where id = 'PK-0001'")
+    first = station.inventory.battery("PK-0001")["slot"]
     with pytest.raises(sqlite3.IntegrityError):  # two packs in one slot
-        db.execute("update batteries set slot = 'rack_1' where id = 'PK-0002'")
+        db.execute("update batteries set slot = ? where id = 'PK-0002'", [first])
     db.execute("update batteries set slot = NULL, on_forks = 1 where id = 'PK-0001'")
     with pytest.raises(sqlite3.IntegrityError):  # two packs on the forks
         db.execute("update batteries set slot = NULL, on_forks = 1 where id = 'PK-0002'")
@@ -124,9 +127,9 @@ def test_a_failing_write_in_a_move_leaves_the_database_as_it_was(station):
     before = locations(station)
     audits = station.store.query("select count(*) as n from audit")[0]["n"]
     with pytest.raises(sqlite3.IntegrityError), station.store.tx() as db:
-        station.inventory.move(db, "PK-0001", "slot", name="shelf_3")  # fine on its own
+        station.inventory.move(db, "PK-0001", "slot", name="rack_3")  # fine on its own
         db.execute("insert into audit (at, who, role, action) values ('x', 'y', 'z', 'battery_moved')")
-        station.inventory.move(db, "PK-0002", "slot", name="shelf_3")  # occupied now: fails
+        station.inventory.move(db, "PK-0002", "slot", name="rack_3")  # occupied now: fails
     assert locations(station) == before
     assert station.store.query("select count(*) as n from audit")[0]["n"] == audits
 
