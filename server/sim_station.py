@@ -12,8 +12,9 @@ depend on how fast the host is.
 batteries_conserved, inventory_consistent (the SQLite inventory equals the simulator's packs),
 swap_time_s {median, max}, van_wait_s {median, max} (arrival to the end of its swap),
 place_error_m {median, max} and place_error_yaw_rad {max} (every pack set down, true pose against
-its place), min_delivered_soc, throughput_per_hour, seed; plus phase_times_s (median per phase)
-and wall_s. ``--plot DIR`` draws the station with every pack's true trajectory (matplotlib).
+its place), min_delivered_soc, throughput_per_hour, seed; the median time per phase, the run's
+robot and wall time go to stderr. ``--plot DIR`` draws the station with every pack's true
+trajectory (matplotlib).
 """
 
 from __future__ import annotations
@@ -38,6 +39,21 @@ from robot.runtime.interface import RobotState
 from server.settings import REPO_ROOT, Settings
 
 DEFAULT_MAP = REPO_ROOT / "maps" / "service_station.yaml"
+JSON_KEYS = (
+    "swaps_requested",
+    "swaps_completed",
+    "swaps_failed",
+    "collisions",
+    "batteries_conserved",
+    "inventory_consistent",
+    "swap_time_s",
+    "van_wait_s",
+    "place_error_m",
+    "place_error_yaw_rad",
+    "min_delivered_soc",
+    "throughput_per_hour",
+    "seed",
+)
 CONSISTENT_M = 0.03  # a pack counts as where the inventory says within this (the drop tolerance)
 
 
@@ -149,8 +165,9 @@ def inventory_consistent(station: Any, state: RobotState) -> tuple[bool, list[st
         if p is None:
             continue
         loc = inv.location(b)
-        if loc["kind"] == "forks":
-            if not p.on_forks:
+        if loc["kind"] == "forks":  # riding, or (a restarted robot's fresh world) under its lowered forks
+            under = pack_pose_for_dock(state.sim_truth or state.pose)
+            if not p.on_forks and p.pose.distance_to(under) > CONSISTENT_M:
                 problems.append(f"{b['id']}: inventory says forks, the world has it at {p.pose}")
             continue
         dock = (
@@ -286,6 +303,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "robot_time_s": round(station.inventory.clock - t0, 1),
             "wall_s": round(time.monotonic() - wall0, 1),
             "vans_not_served": [v.arrival.plate for v in vans if v.status != "succeeded"],
+            "swap_times": [j["robot_t1"] - j["robot_t0"] for j in done],
+            "place_errors": [e[0] for e in places],
+            "phase_samples": phase_times,
         }
         if args.plot:
             plot(station, watch, Path(args.plot))
@@ -382,11 +402,17 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"forklift sim station: {exc}", file=sys.stderr)
         return 2
+    extra = {k: result.pop(k) for k in list(result) if k not in JSON_KEYS}
     if args.json:
         print(json.dumps(result))
+        print(
+            json.dumps({k: extra[k] for k in ("phase_times_s", "robot_time_s", "wall_s", "vans_not_served")}),
+            file=sys.stderr,
+        )
     else:
-        for k, v in result.items():
-            print(f"{k:>22}: {v}")
+        for k, v in {**result, **extra}.items():
+            if k not in ("swap_times", "place_errors", "phase_samples"):
+                print(f"{k:>22}: {v}")
     ok = result["swaps_failed"] == 0 and result["batteries_conserved"] and result["inventory_consistent"]
     return 0 if ok else 1
 

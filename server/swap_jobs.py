@@ -264,8 +264,11 @@ class SwapCoordinator:
                 while i > 0 and plan[i] not in NAVIGATE_PHASES:
                     i -= 1  # back to the leg's start: a dock, pick or drop starts from its approach
                 names = plan[i:]
-            if self.inv.on_forks() is None and j["mode"] == "swap":
+            forks = self.inv.on_forks()
+            if forks is None and j["mode"] == "swap":
                 names = ["lower_forks", *names]
+            elif forks is not None and j["mode"] == "swap" and not (s is not None and s.load_detected):
+                names = ["recover_pick", *names]  # a restarted robot's forks are down: lift the pack again
             with self.store.tx() as db:
                 db.execute(
                     "update swap_phases set status = 'canceled', ended_at = ? where "
@@ -703,6 +706,11 @@ class SwapCoordinator:
 
         ds, cs, ab = j["depleted_slot"], j["charged_slot"], j["abort_slot"]
         dep, chg = j["depleted_battery_id"], j["charged_battery_id"]
+        if name == "recover_pick":
+            forks = self.inv.on_forks()
+            if forks is None:
+                raise ValueError("nothing on the forks to lift again")
+            return pick(forks["id"], "forks", "forks")
         if name == "lower_forks":
             return {"type": "lift", "height": 0.0}
         if name in ABORT_PHASES:

@@ -21,7 +21,7 @@ from robot.mapfile import load_map
 from robot.payload import pack_pose_for_dock
 from server.settings import REPO_ROOT
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 STATIONS = load_map(str(REPO_ROOT / "maps" / "service_station.yaml")).stations
 ENV = {"FORKLIFT_STATION_SEED_PACKS": "1"}
 
@@ -29,15 +29,18 @@ ENV = {"FORKLIFT_STATION_SEED_PACKS": "1"}
 def consistent(c) -> bool:
     """GET /api/inventory against the simulator's packs in GET /api/robot/state."""
     inv = c.get("/api/inventory").json()
-    world = {p["id"]: p for p in c.get("/api/robot/state").json().get("sim_packs") or []}
+    state = c.get("/api/robot/state").json()
+    world = {p["id"]: p for p in state.get("sim_packs") or []}
     held = {b["id"]: b["location"] for b in inv["batteries"]}
     if sorted(world) != sorted(held):
         return False
     bay_of = {v["plate"]: v["bay"] for v in inv["vans"]}
     for bid, loc in held.items():
         p = world[bid]
-        if loc["kind"] == "forks":
-            if not p["on_forks"]:
+        if loc["kind"] == "forks":  # riding, or (a restarted robot's fresh world) under its lowered forks
+            t = state["sim_truth"]
+            under = pack_pose_for_dock(Pose2D(t["x"], t["y"], t["yaw"]))
+            if not p["on_forks"] and Pose2D(p["x"], p["y"], p["yaw"]).distance_to(under) > 0.03:
                 return False
             continue
         dock = loc["name"] if loc["kind"] == "slot" else f"{bay_of[loc['name']]}_dock"
