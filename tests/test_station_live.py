@@ -3,7 +3,7 @@ service-station map, simulated packs): a swap succeeds and the inventory equals 
 packs; then ``kill -9`` of the server mid-carry and a restart leave the job ``interrupted`` with the
 packs conserved, and abort sets the carried pack down in a slot (checked against the simulator).
 
-It drives about 9 min of robot time (4 min wall on this 2-core machine, more than the suite's
+It drives about 9 min of robot time (2 to 4 min wall on this 2-core machine, more than the suite's
 budget for the station's tests), so it runs only with ``FORKLIFT_STATION_LIVE=1`` in the environment;
 tests/test_station_swaps.py covers the same paths against the fake robot in the default suite.
 
@@ -29,7 +29,7 @@ pytestmark = [
     pytest.mark.slow,
     pytest.mark.timeout(900),
     pytest.mark.skipif(os.environ.get("FORKLIFT_STATION_LIVE") != "1",
-                       reason="a 4 min live run: set FORKLIFT_STATION_LIVE=1"),
+                       reason="a 2-4 min live run: set FORKLIFT_STATION_LIVE=1"),
 ]
 STATIONS = load_map(str(REPO_ROOT / "maps" / "service_station.yaml")).stations
 ENV = {"FORKLIFT_STATION_SEED_PACKS": "1"}
