@@ -25,14 +25,17 @@ from robot.runtime.config import CanBusConfig, RuntimeConfig
 from robot.runtime.interface import EStop, RobotState
 from robot.vda5050.protocol import VdaConfig
 from server.auth import TokenStore
+from server.charging import ChargerModel
 from server.db import Store
 from server.errors import ErrorBook
+from server.inventory import Inventory, StationFigures
 from server.maps import MapStore
 from server.missions import MissionExecutor
 from server.pidlock import ROBOT_LOCK, ROBOT_LOCK_GRACE_S, SERVER_LOCK, PidLock, check_free
 from server.runs import RunRecorder
 from server.settings import Settings
 from server.supervisor import DEFAULT_TARGET, RobotSupervisor, RobotUnavailable
+from server.swap_jobs import SwapCoordinator
 
 log = logging.getLogger("forklift.station")
 NAV_ACTIVE = ("planning", "following", "recovering", "paused")  # a global path is shown only in these
@@ -80,6 +83,19 @@ def vda_config(settings: Settings, mqtt_url: str = "") -> VdaConfig | None:
                      manufacturer=settings.vda5050_manufacturer, version=settings.vda5050_version,
                      interface_name=settings.vda5050_interface, tls_ca_file=settings.mqtt_tls_ca_file,
                      tls_insecure=settings.mqtt_tls_insecure)
+def station_figures(settings: Settings) -> StationFigures:
+    """The station model's figures from the settings (all *assumed*)."""
+    return StationFigures(
+        seed_packs=settings.station_seed_packs,
+        seed_soc=settings.station_seed_soc,
+        pack_kwh=settings.station_pack_kwh,
+        van_soc_min=settings.station_van_soc_min,
+        van_soc_max=settings.station_van_soc_max,
+        min_swap_soc=settings.station_min_swap_soc,
+        drop_tolerance_m=settings.station_drop_tolerance_m,
+        drop_tolerance_rad=settings.station_drop_tolerance_rad,
+        seed=settings.station_seed,
+    )
 
 
 class Station:
@@ -119,10 +135,9 @@ class Station:
             sim=settings.sim,
             **robot_figures(settings),
             can=CanBusConfig(settings.can_interface, settings.can_channel, settings.can_bitrate),
-            sim_speed=settings.sim_speed,
             vda5050=vda_config(settings, mqtt_url),
             publish_scans=settings.record_runs,  # the run recorder's raw scans
-            **{**stack_choices(settings), **(runtime_overrides or {})},
+            **{"sim_speed": settings.sim_speed, **stack_choices(settings), **(runtime_overrides or {})},
         )
         self.supervisor = RobotSupervisor(
             config, robot_target, restart_delay_s=settings.restart_delay_s, lock_dir=settings.data_dir
@@ -140,6 +155,15 @@ class Station:
         self.errors = ErrorBook()
         self.supervisor.state_listeners.append(self._observe_errors)
         self.supervisor.state_listeners.append(self.missions.on_state)
+        charger = ChargerModel(settings.station_charger_kw)
+        self.inventory = Inventory(self.store, station_figures(settings), charger)
+        self.inventory.sync_from_map(self.stations())
+        self.inventory.seed(self.stations())
+        self.swaps = SwapCoordinator(
+            self.store, self.inventory, self.missions, self.stations, self.supervisor.send,
+            sim=settings.sim, robot_pid=lambda: self.supervisor.pid, estop_latched=lambda: self.estop_latched,
+        )
+        self.supervisor.state_listeners.append(self.swaps.on_state)
         self.missions.listeners.append(self._on_mission_change)
         self.mission_seq = 0  # counts mission changes; WebSocket clients push the ones they missed
         self._mission_changes: collections.deque[tuple[int, int]] = collections.deque(maxlen=200)
@@ -227,6 +251,7 @@ class Station:
         del self.robot_events[:-50]
         if kind == "died":
             self.missions.robot_died(message)
+            self.swaps.robot_died(message)
             self.store.audit("robot", "system", "robot_process_died", "robot", {"reason": message})
         elif kind == "restarted":
             if self.estop_latched:  # a crash never releases an e-stop
@@ -339,6 +364,9 @@ class Station:
                 "charging": bool(s.charging),
             },
             "collision": bool(s.collision),
+            # the load as the robot senses it (lift drive current 0x6078), VDA 5050's load handling
+            "load": {"lift_current_a": round(float(s.lift_current_a), 3),
+                     "load_detected": bool(s.load_detected), "loaded": bool(s.loaded)},
             "map_yaml": s.map_yaml or None,  # the map file the robot says it runs on
             "sim_speedup": {"max": s.sim_speedup_max, "actual": s.sim_speedup_actual},
             "process": process,
@@ -365,6 +393,9 @@ class Station:
         d["acknowledged_errors"] += server_acked
         if s.sim_truth is not None:
             d["sim_truth"] = _pose(s.sim_truth)
+        if s.sim_packs is not None:  # simulation only: every pack's true pose
+            d["sim_packs"] = [{"id": p.pack_id, **(_pose(p.pose) or {}), "on_forks": bool(p.on_forks)}
+                              for p in s.sim_packs]
         return d, s
 
     def stations(self) -> dict[str, Pose2D]:
