@@ -8,12 +8,13 @@ import { act, toast } from "./ui.js";
 import * as dashboard from "./views/dashboard.js";
 import * as livemap from "./views/livemap.js";
 import * as missions from "./views/missions.js";
+import * as station from "./views/station.js";
 import * as teleop from "./views/teleop.js";
 import * as editor from "./views/editor.js";
 import * as history from "./views/history.js";
 import * as access from "./views/access.js";
 
-const VIEWS = { dashboard, map: livemap, missions, teleop, editor, history, access };
+const VIEWS = { dashboard, map: livemap, station, missions, teleop, editor, history, access };
 const RANK = { viewer: 0, operator: 1, admin: 2 };
 const $ = (id) => document.getElementById(id);
 
