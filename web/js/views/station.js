@@ -180,7 +180,7 @@ export function mount(el, ctx) {
       }
       return h("div.bay", { class: `bay${b.van ? " occupied" : ""}`, dataset: { bay: b.name, van: b.van || "", phase: job?.phase || "", status: job?.status || "" } },
         h("div.row", h("b", b.name), h("span.spacer"), job ? badge(words(job.status), job.status) : null),
-        h("div.bay-van", b.van ? h("a.van-link", { href: "#/station", onclick: (ev) => { ev.preventDefault(); selectVan(b.van); } }, `🚐 ${b.van}`) : h("span.muted", "no van")),
+        h("div.bay-van", b.van ? h("a.van-link", { href: "#/station", onclick: (ev) => { ev.preventDefault(); selectVan(b.van); } }, `van ${b.van}`) : h("span.muted", "no van")),
         job ? h("div.bay-phase", `#${job.id} · ${words(job.phase) || "—"}`) : null,
         actions.length ? h("div.row.tight", actions) : null);
     }) : h("div.empty", "The map has no bays."));
