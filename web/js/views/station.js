@@ -361,7 +361,7 @@ export function mount(el, ctx) {
   async function refresh() {
     let i, s;
     try {
-      [i, s] = await Promise.all([get("/api/inventory"), get("/api/swaps")]);
+      [i, s] = await Promise.all([get("/api/inventory"), get("/api/swaps?limit=50")]);
     } catch (e) {
       offline = true;
       clock.textContent = "";
