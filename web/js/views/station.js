@@ -14,6 +14,15 @@ const CANCELABLE = ["queued", "waiting_battery", "running"];
 
 const words = (s) => (s ? String(s).replaceAll("_", " ") : "—");
 const enc = encodeURIComponent;
+/** A duration in robot seconds, compact ("45 s", "12 min", "1 h 05 min"). */
+function dur(sec) {
+  if (sec === null || sec === undefined || !Number.isFinite(sec)) return "—";
+  const v = Math.max(0, sec);
+  if (v < 90) return `${Math.round(v)} s`;
+  if (v < 3600) return `${Math.round(v / 60)} min`;
+  const hrs = Math.floor(v / 3600);
+  return `${hrs} h ${String(Math.round((v - 3600 * hrs) / 60)).padStart(2, "0")} min`;
+}
 const pct = (v) => (v === null || v === undefined ? "—" : `${Number(v).toFixed(0)} %`); // SOC and health are percent
 
 /** A SOC (percent, 0..100) as a bar with its figure; colour by charge. */
@@ -28,7 +37,7 @@ function socBar(soc) {
 
 function chargeNote(b) {
   if (!b) return null;
-  if (b.charging) return h("span.charging", { title: "charging in its slot" }, "⚡ charging", b.eta_full_s !== null && b.eta_full_s !== undefined ? ` · full in ${fmt.s(b.eta_full_s)}` : "");
+  if (b.charging) return h("span.charging", { title: "charging in its slot" }, "⚡ charging", b.eta_full_s !== null && b.eta_full_s !== undefined ? ` · full in ${dur(b.eta_full_s)}` : "");
   if (b.location?.kind === "slot" && b.soc >= 99.95) return h("span.muted", "full");
   return null;
 }
@@ -149,6 +158,7 @@ export function mount(el, ctx) {
       throw e;
     }
     plateInput.value = "";
+    form.bay.value = "";  // the next van: the first free bay (chosen when the bays are drawn)
     toast(`Van ${body.plate} at ${body.bay}: swap #${job.id} ${words(job.status)}`, "ok");
     return job;
   }
@@ -158,7 +168,10 @@ export function mount(el, ctx) {
     const keep = form.bay.value;
     clear(form.bay, list.map((b) => h("option", { value: b.name, selected: b.name === keep },
       b.van ? `${b.name} (van ${b.van})` : `${b.name} (free)`)));
-    if (!keep) { const free = list.find((b) => !b.van); if (free) form.bay.value = free.name; }
+    if (!list.some((b) => b.name === keep)) {
+      const free = list.find((b) => !b.van);
+      if (free) form.bay.value = free.name;
+    }
   }
 
   function jobOf(id) { return swaps.find((j) => j.id === id) || null; }
@@ -232,8 +245,14 @@ export function mount(el, ctx) {
   function phaseChips(j) {
     return h("div.phases", (j.phases || []).map((p) => h("span.phase", {
       class: `phase ${p.status}`, dataset: { phase: p.name, status: p.status },
-      title: `${words(p.name)}: ${p.status}${p.robot_t0 !== null && p.robot_t0 !== undefined && p.robot_t1 !== null && p.robot_t1 !== undefined ? ` · ${fmt.s(p.robot_t1 - p.robot_t0)}` : ""}`,
+      title: `${words(p.name)}: ${p.status}${p.robot_t0 !== null && p.robot_t0 !== undefined && p.robot_t1 !== null && p.robot_t1 !== undefined ? ` · ${dur(p.robot_t1 - p.robot_t0)}` : ""}`,
     }, words(p.name))));
+  }
+
+  function phaseCount(j) {
+    const list = j.phases || [];
+    const i = list.findIndex((p) => p.name === j.phase && ["running", "failed"].includes(p.status));
+    return ACTIVE.includes(j.status) && list.length && i >= 0 ? h("span.muted", ` (${i + 1}/${list.length})`) : null;
   }
 
   function renderJobs() {
@@ -242,7 +261,7 @@ export function mount(el, ctx) {
     const row = (j) => [
       h("tr", { class: `job ${j.status}`, dataset: { id: j.id, status: j.status, phase: j.phase || "" } },
         h("td", `#${j.id}`), h("td", j.bay), h("td", j.van),
-        h("td", badge(words(j.status), j.status)), h("td.job-phase", words(j.phase)),
+        h("td", badge(words(j.status), j.status)), h("td.job-phase", words(j.phase), phaseCount(j)),
         h("td.mono.job-eta", { dataset: { eta: j.id } }, ""),
         h("td", j.depleted_battery_id ? `${j.depleted_battery_id} → ${j.depleted_slot || "?"}` : "—"),
         h("td", j.charged_battery_id ? `${j.charged_battery_id} ← ${j.charged_slot || "?"}` : "—"),
@@ -258,13 +277,23 @@ export function mount(el, ctx) {
       active.length || done.length ? [active.map(row), done.map(row)] : h("tr", h("td.empty", { colSpan: 10 }, "No swap jobs yet.")));
   }
 
-  /** ETAs change every second: written in place, so the rows (and their buttons) stay. */
+  /** ETAs change every second: written in place, so the rows (and their buttons) stay. The ETA
+   * is the server's (a waiting job: when a charged pack is ready); a queued job names the one it
+   * waits for; a running one shows how long it has run (robot clock). */
   function updateEtas() {
+    const open = swaps.filter((j) => ACTIVE.includes(j.status)).sort((a, b) => a.id - b.id);
     for (const td of jobs.querySelectorAll("td[data-eta]")) {
       const j = jobOf(Number(td.dataset.eta));
-      const eta = j?.eta_s;
-      td.textContent = !j || !ACTIVE.includes(j.status) || eta === null || eta === undefined ? "—"
-        : j.status === "waiting_battery" ? `charged pack in ${fmt.s(eta)}` : fmt.s(eta);
+      let text = "—";
+      if (j && ACTIVE.includes(j.status)) {
+        const eta = j.eta_s;
+        const t0 = (j.phases || []).find((p) => p.robot_t0 !== null && p.robot_t0 !== undefined)?.robot_t0;
+        if (j.status === "waiting_battery") text = eta === null || eta === undefined ? "no pack charging" : `charged pack in ${dur(eta)}`;
+        else if (eta !== null && eta !== undefined) text = dur(eta);
+        else if (j.status === "queued") { const ahead = open.filter((x) => x.id < j.id); text = ahead.length ? `after #${ahead[ahead.length - 1].id}` : "next"; }
+        else if (j.status === "running" && t0 !== undefined && inv?.robot_time !== undefined) text = `running ${dur(inv.robot_time - t0)}`;
+      }
+      td.textContent = text;
     }
   }
 
@@ -304,7 +333,7 @@ export function mount(el, ctx) {
           h("td", who === "van" ? j.bay : j.van),
           h("td", who === "van" ? (j.depleted_battery_id || "—") : out ? "taken out of the van" : "put into the van"),
           h("td", who === "van" ? (j.charged_battery_id || "—") : (out ? j.depleted_slot : j.charged_slot) || "—"),
-          h("td.muted", fmt.short(j.created_at)), h("td", took === null ? "—" : fmt.s(took)), h("td.muted", j.reason || ""));
+          h("td.muted", fmt.short(j.created_at)), h("td", took === null ? "—" : dur(took)), h("td.muted", j.reason || ""));
       }) : h("tr", h("td.empty", { colSpan: 8 }, who === "van" ? "No swaps of this van." : "No swaps of this battery.")));
   }
 
