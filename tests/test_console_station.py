@@ -194,6 +194,104 @@ def test_operator_registers_a_van_and_sees_the_swap_phase_change(session, server
     assert not s.errors, s.errors
 
 
+def job(server, jid: int) -> dict:
+    return server.http.get(f"/api/swaps/{jid}").json()
+
+
+def estop_and_release(server, jid: int) -> dict:
+    """E-stop, wait until the job is no longer running, release: the job as the e-stop left it."""
+    assert server.http.post("/api/robot/estop").status_code == 200
+    j = wait_for(lambda: (j := job(server, jid))["status"] != "running" and j, 10, f"job {jid} stopped")
+    assert server.http.post("/api/robot/reset").status_code == 200
+    wait_for(lambda: not server.state()["estop"], 10, "the e-stop released on the robot")
+    return j
+
+
+def interrupt_by_estop(server, pg, jid: int) -> None:
+    """The running job is interrupted by an e-stop; the release (reset) starts nothing by itself."""
+    j = estop_and_release(server, jid)
+    assert j["status"] == "interrupted" and "e-stop" in j["reason"], j
+    pg.wait_for_selector(f"#jobs tr.job[data-id='{jid}'][data-status='interrupted']", timeout=5000)
+
+
+def running_job(server) -> int:
+    """The running swap; if none, a new one for the van at bay_1 (registered if need be)."""
+    running = server.http.get("/api/swaps", params={"status": "running"}).json()
+    if running:
+        jid = running[0]["id"]
+        wait_for(lambda: moving(server, jid) or job(server, jid)["status"] != "running", 10, "its mission")
+        if moving(server, jid):
+            return jid
+    van = present_van(server, "bay_1")
+    if van is None:
+        r = server.http.post("/api/vans", json={"plate": "G-ST 111", "bay": "bay_1"})
+        assert r.status_code == 201, r.text
+        van = present_van(server, "bay_1")
+    r = server.http.post("/api/swaps", json={"bay": "bay_1", "van": van["plate"]})
+    assert r.status_code == 201, r.text
+    jid = r.json()["id"]
+    wait_for(lambda: moving(server, jid), 10, "the swap's mission running")
+    return jid
+
+
+def moving(server, jid: int) -> bool:
+    """The job runs and so does its phase's mission on the robot (a job whose mission has not
+    started yet is not interrupted by an e-stop: the mission is held in the queue)."""
+    j = job(server, jid)
+    m = server.state().get("mission") or {}
+    current = [p for p in j["phases"] if p["status"] == "running"]
+    return j["status"] == "running" and bool(current) and m.get("id") == current[0]["mission_id"] \
+        and m.get("status") == "running"
+
+
+def interrupted_job(server) -> int:
+    """A swap interrupted by an e-stop (released again): the running one or, when that one ends by
+    itself as the e-stop lands (a pick that senses no load fails its job), a new one."""
+    for _ in range(3):
+        jid = running_job(server)
+        j = estop_and_release(server, jid)
+        if j["status"] == "interrupted":
+            assert "e-stop" in j["reason"], j
+            return jid
+        server.http.post("/api/missions/resume-queue")  # the operator's start after the release
+    raise AssertionError(f"no swap was interrupted by the e-stop (last {j})")
+
+
+def test_operator_resumes_and_aborts_an_interrupted_swap(session, server):
+    """A running swap is interrupted by an e-stop twice: the operator resumes it from the page the
+    first time and aborts it to a safe state the second."""
+    jid = interrupted_job(server)
+    s = session("operator")
+    pg = s.page
+    row = f"#jobs tr.job[data-id='{jid}']"
+    pg.wait_for_selector(f"{row}[data-status='interrupted']", timeout=5000)
+    assert pg.locator(f"{row} button[data-action='abort']").is_visible()
+    assert pg.locator(f"{row} button[data-action='cancel']").count() == 0
+    reason = job(server, jid)["reason"]
+    assert reason in pg.text_content(f"#jobs tr.job-detail[data-for='{jid}']")
+    shot(pg, "35_station_interrupted")
+    n_phases = len(job(server, jid)["phases"])
+    pg.wait_for_selector("#estop-banner", state="hidden", timeout=5000)
+    pg.click(f"{row} button[data-action='resume']")
+    wait_for(lambda: audited(server, "swap_resume", f"swap/{jid}"), 10, "the resume in the audit log")
+    resumed = job(server, jid)
+    assert resumed["status"] == "running" and len(resumed["phases"]) > n_phases, (
+        resumed["reason"], resumed["phases"][n_phases - 2:])
+    pg.wait_for_selector(f"{row}[data-status='running']", timeout=5000)
+
+    interrupt_by_estop(server, pg, jid)
+    pg.wait_for_selector("#estop-banner", state="hidden", timeout=5000)
+    pg.click(f"{row} button[data-action='abort']")
+    wait_for(lambda: audited(server, "swap_abort", f"swap/{jid}"), 10, "the abort in the audit log")
+    aborted = job(server, jid)
+    # to the safe state: the abort's phases run (a pack on the forks is set down in a slot), then canceled
+    assert aborted["mode"] == "abort" and aborted["status"] in ("running", "canceled"), aborted
+    assert "aborted by the operator" in aborted["reason"], aborted
+    detail = f"#jobs tr.job-detail[data-for='{jid}']"
+    wait_for(lambda: "aborted by the operator" in pg.text_content(detail), 5, "the reason on the page")
+    assert not s.errors, s.errors
+
+
 def test_viewer_sees_no_action_buttons(session, server):
     plate = "G-ST 202"
     if present_van(server, "bay_2") is None:
