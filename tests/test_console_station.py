@@ -47,9 +47,10 @@ def token(server, role: str) -> str:
 
 
 class Session:
-    """A browser context signed in with one role, on the Station page; closed by the test."""
+    """A browser context signed in with one role (the token kept in the tab's sessionStorage)."""
 
     def __init__(self, browser, server, role: str):
+        self.server = server
         self.ctx = browser.new_context(viewport={"width": 1440, "height": 1000})
         self.page = pg = self.ctx.new_page()
         self.errors: list[str] = []
@@ -59,25 +60,33 @@ class Session:
         pg.click("#signin-submit")
         pg.wait_for_selector("#shell:not([hidden])")
         assert pg.text_content("#user-role") == role
-        pg.goto(f"{server.url}/#/station")
-        pg.wait_for_selector("#view[data-view='station'] #slots .slot", timeout=10000)
 
-    def close(self) -> None:
-        self.ctx.close()
+    def station(self) -> Session:
+        """A freshly loaded Station page (no state left from an earlier test)."""
+        self.errors.clear()
+        self.page.goto(f"{self.server.url}/#/station")
+        self.page.reload()
+        self.page.wait_for_selector("#view[data-view='station'] #slots .slot", timeout=10000)
+        return self
+
+
+@pytest.fixture(scope="module")
+def sessions(browser, server):
+    """One signed-in context per role for the module (signing in costs more than a reload)."""
+    opened: dict[str, Session] = {}
+    yield opened
+    for s in opened.values():
+        s.ctx.close()
 
 
 @pytest.fixture
-def session(browser, server):
-    opened: list[Session] = []
-
+def session(browser, server, sessions):
     def open_(role: str) -> Session:
-        s = Session(browser, server, role)
-        opened.append(s)
-        return s
+        if role not in sessions:
+            sessions[role] = Session(browser, server, role)
+        return sessions[role].station()
 
-    yield open_
-    for s in opened:
-        s.close()
+    return open_
 
 
 def inventory(server) -> dict:
