@@ -215,9 +215,13 @@ export function mount(el, ctx) {
     }) : h("div.empty", "The map has no racks or shelves."));
   }
 
-  function renderForks() {
+  // the inventory follows the load sensor one confirmation later: a mismatch is flagged only when
+  // it outlasts a pick or drop (MISMATCH_POLLS reads in a row)
+  const MISMATCH_POLLS = 3;
+  let mismatchPolls = 0;
+
+  function renderForks(mismatch) {
     const f = inv.forks || {};
-    const mismatch = !!f.battery_id !== !!f.load_detected;
     clear(forks,
       h("div.row", { dataset: { battery: f.battery_id || "", load: String(!!f.load_detected) } },
         h("b", f.battery_id ? `battery ${f.battery_id}` : "empty"), h("span.spacer"),
@@ -405,7 +409,10 @@ export function mount(el, ctx) {
     const jobView = swaps.map((j) => ({ ...j, eta_s: undefined }));
     section("bays", [inv.bays, jobView.filter((j) => inv.bays.some((b) => b.job_id === j.id)).map((j) => [j.id, j.status, j.phase])], renderBays);
     section("slots", [inv.slots, inv.batteries], renderSlots);
-    section("forks", inv.forks, renderForks);
+    const f = inv.forks || {};
+    mismatchPolls = !!f.battery_id !== !!f.load_detected ? mismatchPolls + 1 : 0;
+    const flagged = mismatchPolls >= MISMATCH_POLLS;
+    section("forks", [f, flagged], () => renderForks(flagged));
     section("jobs", jobView, renderJobs);
     updateEtas();
     section("batteries", inv.batteries, renderBatteries);
