@@ -200,6 +200,12 @@ def test_operator_registers_a_van_and_sees_the_swap_phase_change(session, server
     pg.select_option("#van-select", a)
     pg.wait_for_selector(f"#van-history tr[data-id='{ja}']", timeout=5000)
     assert pg.locator("#van-history tr[data-id]").count() == 1
+    # and the van's pack's history lists it too (the job chose it as the depleted pack)
+    pack = job["depleted_battery_id"]
+    assert pack, job
+    pg.select_option("#battery-select", pack)
+    pg.wait_for_selector(f"#battery-history tr[data-id='{ja}']", timeout=5000)
+    assert "taken out of the van" in pg.text_content(f"#battery-history tr[data-id='{ja}']")
     assert not s.errors, s.errors
 
 
