@@ -216,7 +216,15 @@ def job(server, jid: int) -> dict:
 def estop_and_release(server, jid: int) -> dict:
     """E-stop, wait until the job is no longer running, release: the job as the e-stop left it."""
     assert server.http.post("/api/robot/estop").status_code == 200
-    j = wait_for(lambda: (j := job(server, jid))["status"] != "running" and j, 10, f"job {jid} stopped")
+    try:
+        j = wait_for(lambda: (j := job(server, jid))["status"] != "running" and j, 10, f"job {jid} stopped")
+    except AssertionError as e:
+        st = server.state()
+        j = job(server, jid)
+        raise AssertionError(
+            f"{e}: job {j['status']} {j['phase']} {j['reason']!r}; robot estop {st['estop']} "
+            f"mission {st.get('mission')} nav {st['navigation']}"
+        ) from None
     assert server.http.post("/api/robot/reset").status_code == 200
     wait_for(lambda: not server.state()["estop"], 10, "the e-stop released on the robot")
     return j
