@@ -194,7 +194,7 @@ export function mount(el, ctx) {
       return h("div.bay", { class: `bay${b.van ? " occupied" : ""}`, dataset: { bay: b.name, van: b.van || "", phase: job?.phase || "", status: job?.status || "" } },
         h("div.row", h("b", b.name), h("span.spacer"), job ? badge(words(job.status), job.status) : null),
         h("div.bay-van", b.van ? h("a.van-link", { href: "#/station", onclick: (ev) => { ev.preventDefault(); selectVan(b.van); } }, `van ${b.van}`) : h("span.muted", "no van")),
-        job ? h("div.bay-phase", `#${job.id} · ${words(job.phase) || "—"}`) : null,
+        job ? h("div.bay-phase", `#${job.id} · ${job.phase ? words(job.phase) : words(job.status)}`) : null,
         actions.length ? h("div.row.tight", actions) : null);
     }) : h("div.empty", "The map has no bays."));
   }
@@ -306,7 +306,7 @@ export function mount(el, ctx) {
       h("tr", h("th", "battery"), h("th", "where"), h("th", "SOC"), h("th", ""), h("th", "cycles"), h("th", "health")),
       inv.batteries.map((b) => h("tr.click", {
         class: `click${b.id === chosen.battery ? " sel" : ""}`, dataset: { battery: b.id }, onclick: () => selectBattery(b.id),
-      }, h("td", h("b", b.id), h("div.muted", b.serial)), h("td", where(b.location)), h("td", socBar(b.soc)),
+      }, h("td", { title: `serial ${b.serial}` }, h("b", b.id)), h("td", where(b.location)), h("td", socBar(b.soc)),
       h("td", chargeNote(b)), h("td", Number(b.charge_cycles).toFixed(1)), h("td", pct(b.health)))));
     const keepB = chosen.battery;
     clear(batterySelect, h("option", { value: "" }, "— battery —"),
