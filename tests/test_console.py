@@ -148,10 +148,12 @@ def test_sign_in_with_token_and_role(page, server):
 
 
 def test_set_initial_pose_by_drag(page, server):
-    # knock the estimate off first (through the API), so that only the drag can put it back
-    r = server.http.post("/api/robot/initial-pose", json={"x": 3.6, "y": 7.0, "yaw": 0.6})
+    # knock the estimate off first (through the API), so that only the drag can put it back; far
+    # enough (4 m) that the robot's scan matching of an initial pose cannot pull it back itself
+    truth = server.state()["sim_truth"]
+    r = server.http.post("/api/robot/initial-pose", json={"x": truth["x"] + 4.0, "y": truth["y"], "yaw": 0.6})
     assert r.status_code == 200, r.text
-    wait_for(lambda: dist(server.state()["pose"], (3.6, 7.0)) < 0.2, 20, "estimate moved off")
+    wait_for(lambda: dist(server.state()["pose"], (truth["x"], truth["y"])) > 1.0, 20, "estimate moved off")
 
     goto(page, server, "map")
     wait_map(page, "#live-map")

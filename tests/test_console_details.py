@@ -80,7 +80,8 @@ def test_localization_chip_is_red_for_a_confident_prior_16_m_off(page, server):
     assert s["localized"] is False and s["localization_level"] == "lost", s["localization_score"]
     assert s["localization_score"] < 0.4, s["localization_score"]
     assert "not localized" in page.text_content("#chip-loc")
-    assert "does not match" in page.get_attribute("#chip-loc", "title")
+    # the scan matching of the initial pose finds no place near it that fits, and says so
+    assert "cannot localize" in page.get_attribute("#chip-loc", "title")
     assert "Lost" in page.text_content("#kpi-loc .value")
     shot(page, "details_01_chip_lost")
 
