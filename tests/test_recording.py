@@ -18,12 +18,25 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
+from slam_support import alignment, ate
 
 from robot.geometry import Pose2D
+from robot.grid import OCCUPIED
+from robot.mapfile import load_map
 from robot.messages import LaserScan
-from robot.recording.mcap_log import CHANNELS, DEFAULT_CHUNK_BYTES, McapRunWriter, read_mcap, recording_path
+from robot.recording import foxglove as fx
+from robot.recording.mcap_log import (
+    CHANNELS,
+    DEFAULT_CHUNK_BYTES,
+    McapRunWriter,
+    _odom_at,
+    read_mcap,
+    recording_path,
+)
 from robot.runtime.interface import RobotState
 from robot.scenario.cli import main_run
+from robot.sim.world import World
+from robot.slam.cli import main_build
 from robot.slam.logs import LogError
 from server.db import Store
 from server.runs import RunRecorder, recording_of
@@ -108,6 +121,40 @@ def test_read_mcap_gives_every_scan_with_its_odometry(recorded):
     assert r.laser_pose.x == pytest.approx(0.12) and r.angle_increment == pytest.approx(math.radians(0.5))
     end = msgs["/odom"][-1]["pose"]["position"]
     assert math.hypot(r.odom.x - end["x"], r.odom.y - end["y"]) < 0.05  # within a cycle of motion
+
+
+def _truth_at_scans(msgs: dict[str, list[dict]], records) -> list[Pose2D]:
+    """The recorded ground truth (``/sim/truth``) interpolated at each scan's stamp."""
+    tt = np.array([m["timestamp"]["sec"] + m["timestamp"]["nsec"] * 1e-9 for m in msgs["/sim/truth"]])
+    tp = np.array([fx.pose2d_from(m["pose"]).as_tuple() for m in msgs["/sim/truth"]])
+    return [_odom_at(tt, tp, r.timestamp) for r in records]
+
+
+def test_map_build_of_a_sim_run_recording_follows_the_truth(recorded, tmp_path, capsys):
+    """``forklift map build run.mcap`` on a 25 Hz ``sim run`` recording: the trajectory follows the
+    recorded truth and the occupied cells lie on the scenario map's walls (a matcher fed every scan,
+    centimetres apart, drifted in heading and drew a doubled, rotated map)."""
+    _, path = recorded
+    msgs = messages(path)
+    records = read_mcap(path)
+    truth = _truth_at_scans(msgs, records)
+    out = tmp_path / "map"
+    assert main_build([str(path), "--format", "mcap", "--out", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["scans"] == len(records)
+    rows = [ln.split() for ln in (out / "trajectory.tsv").read_text().splitlines() if not ln.startswith("#")]
+    est = [Pose2D(float(r[1]), float(r[2]), float(r[3])) for r in rows]
+    assert len(est) == len(records)
+    assert ate(est, truth) < 0.04  # every scan matched: 7 cm
+    # the heading stays true: the turn from the first scan to every later one, as the truth's
+    turn = [math.remainder((e.yaw - est[0].yaw) - (t.yaw - truth[0].yaw), math.tau)
+            for e, t in zip(est, truth, strict=True)]
+    assert max(abs(d) for d in turn) < math.radians(4.0)  # every scan matched: 7.7 deg
+    grid = load_map(out / "map.yaml").grid
+    world = World(load_map(SCENARIO.parent / "../institute_floor.yaml").grid)
+    rows_, cols_ = np.nonzero(grid.data == OCCUPIED)
+    xy = alignment(est, truth)(np.column_stack(grid.cell_to_world(cols_, rows_)))
+    assert len(xy) > 200
+    assert np.mean([world.clearance_at(x, y) < 0.1 for x, y in xy]) > 0.95
 
 
 def _write(path: Path, n_scans: int = 5, odom: bool = True) -> list[tuple[LaserScan, Pose2D]]:

@@ -3,7 +3,13 @@
 ``GraphSlam`` takes scans one at a time (``add_scan``, so the same object serves offline logs and
 live mapping) and keeps one pose-graph node per scan:
 
-* Front end: the scan is matched (correlative, ``scanmatch.match``) against the submap of the
+* Motion filter: a scan becomes a node only once the odometry has moved ``min_travel`` or turned
+  ``min_turn`` since the last node (as Cartographer's motion filter and GMapping's linear/angular
+  update). A 25 Hz recording has dozens of scans per metre; matching each against a submap of
+  scans a few centimetres apart chains dozens of small matching errors per metre into a heading
+  drift (a doubled, rotated map), where one match per ``min_travel`` has a real baseline. The
+  scans in between keep their odometry relative to the nodes around them (``finish``).
+* Front end: the node's scan is matched (correlative, ``scanmatch.match``) against the submap of the
   last ``local_scans`` scans at their current estimates, in a window around the odometry
   prediction that grows with the motion since the previous scan. The match gives the edge from
   the previous node; a scan that matches nothing falls back to odometry with a wide sigma.
@@ -25,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot.geometry import Pose2D
+from robot.geometry import Pose2D, wrap_angle
 from robot.slam.logs import ScanRecord
 from robot.slam.posegraph import Edge, PoseGraph
 from robot.slam.scanmatch import LikelihoodField, match, voxel_filter
@@ -36,6 +42,8 @@ class SlamConfig:
     """Tuning, in SI units (radians); the defaults fit indoor SICK-type logs at ~1 scan a metre."""
 
     resolution: float = 0.05  # likelihood field cell, m
+    min_travel: float = 0.2  # a scan becomes a node after this much odometry motion, m, ...
+    min_turn: float = math.radians(10.0)  # ... or this much turn since the last node
     sigma: float = 0.07  # likelihood field spread, m
     match_range: float = 30.0  # beams beyond this are not used for matching, m
     scan_voxel: float = 0.10  # one point per cell of a scan being matched, m
@@ -139,6 +147,10 @@ class GraphSlam:
         self._xy_version = -1
         self._solves = 0
         self._pending_since: int | None = None  # first node with a closure not yet solved
+        self._scan_node: list[int] = []  # per scan: the node at or before it
+        self._scan_odom: list[Pose2D] = []  # per scan: its odometry
+        self._node_scan: list[int] = []  # per node: its scan's index
+        self._path = 0.0  # odometry path driven up to the last scan, m
 
     @property
     def poses(self) -> list[Pose2D]:
@@ -165,11 +177,23 @@ class GraphSlam:
         return LikelihoodField(pts, c.resolution, c.sigma, bounds=(lo[0], lo[1], hi[0], hi[1]))
 
     def add_scan(self, rec: ScanRecord) -> int:
-        """Add one scan; returns its node index."""
+        """Add one scan; returns the index of its node, or of the node before it when the robot
+        has not moved enough since that node for the scan to become one (motion filter)."""
         c = self.config
+        if self._scan_odom:
+            step = rec.odom.relative_to(self._scan_odom[-1])
+            self._path += math.hypot(step.x, step.y)
+        self._scan_odom.append(rec.odom)
+        if self.nodes:
+            moved = rec.odom.relative_to(self.nodes[-1].odom)
+            if math.hypot(moved.x, moved.y) < c.min_travel and abs(moved.yaw) < c.min_turn:
+                self._scan_node.append(len(self.nodes) - 1)
+                return len(self.nodes) - 1
+        self._scan_node.append(len(self.nodes))
+        self._node_scan.append(len(self._scan_odom) - 1)
         pts = rec.points_base(c.match_range)
         node = _Node(rec.timestamp, rec.odom, voxel_filter(pts, c.map_voxel), voxel_filter(pts, c.scan_voxel),
-                     0.0)
+                     self._path)
         if not self.nodes:
             self.nodes.append(node)
             self.graph.add_node(rec.odom)
@@ -177,7 +201,6 @@ class GraphSlam:
         prev = len(self.nodes) - 1
         delta = rec.odom.relative_to(self.nodes[prev].odom)
         dist = math.hypot(delta.x, delta.y)
-        node.path = self.nodes[prev].path + dist
         prior = self.graph.poses[prev].compose(delta)
         self.nodes.append(node)
         k = self.graph.add_node(prior)
@@ -286,7 +309,8 @@ class GraphSlam:
             self.graph.optimize(robust=True)
 
     def finish(self) -> list[Pose2D]:
-        """Refine and solve the whole graph; the final trajectory, one pose per scan in order.
+        """Refine and solve the whole graph; the final trajectory, one pose per scan in order
+        (``scan_poses``).
 
         Refinement (as Cartographer's final optimisation): every scan is matched in a small
         window against the submap of all scans around it that lie further along the path, the
@@ -301,7 +325,26 @@ class GraphSlam:
                 if e is not None:
                     self.graph.add_edge(e)
             self._solve()
-        return list(self.graph.poses)
+        return self.scan_poses()
+
+    def scan_poses(self) -> list[Pose2D]:
+        """Every scan's pose, in order: a node's own estimate; a scan between two nodes its
+        odometry relative to each of them, blended by its place between them (the last nodes'
+        scans follow the last node)."""
+        poses = self.graph.poses
+        out = []
+        for s, (a, odo) in enumerate(zip(self._scan_node, self._scan_odom, strict=True)):
+            sa = self._node_scan[a]
+            pa = poses[a].compose(odo.relative_to(self.nodes[a].odom))
+            if s == sa or a + 1 >= len(self.nodes):
+                out.append(poses[a] if s == sa else pa)
+                continue
+            sb = self._node_scan[a + 1]
+            pb = poses[a + 1].compose(odo.relative_to(self.nodes[a + 1].odom))
+            f = (s - sa) / (sb - sa)
+            out.append(Pose2D(pa.x + f * (pb.x - pa.x), pa.y + f * (pb.y - pa.y),
+                              wrap_angle(pa.yaw + f * wrap_angle(pb.yaw - pa.yaw))))
+        return out
 
     def _refine_edge(self, k: int) -> Edge | None:
         c = self.config
