@@ -144,11 +144,11 @@ def test_map_build_of_a_sim_run_recording_follows_the_truth(recorded, tmp_path, 
     rows = [ln.split() for ln in (out / "trajectory.tsv").read_text().splitlines() if not ln.startswith("#")]
     est = [Pose2D(float(r[1]), float(r[2]), float(r[3])) for r in rows]
     assert len(est) == len(records)
-    assert ate(est, truth) < 0.04  # every scan matched: 7 cm
+    assert ate(est, truth) < 0.02  # 0.6 cm; every scan matched: 7 cm
     # the heading stays true: the turn from the first scan to every later one, as the truth's
     turn = [math.remainder((e.yaw - est[0].yaw) - (t.yaw - truth[0].yaw), math.tau)
             for e, t in zip(est, truth, strict=True)]
-    assert max(abs(d) for d in turn) < math.radians(4.0)  # every scan matched: 7.7 deg
+    assert max(abs(d) for d in turn) < math.radians(1.5)  # 0.3 deg; every scan matched: 7.7 deg
     grid = load_map(out / "map.yaml").grid
     world = World(load_map(SCENARIO.parent / "../institute_floor.yaml").grid)
     rows_, cols_ = np.nonzero(grid.data == OCCUPIED)

@@ -9,9 +9,11 @@ live mapping) and keeps one pose-graph node per scan:
   scans a few centimetres apart chains dozens of small matching errors per metre into a heading
   drift (a doubled, rotated map), where one match per ``min_travel`` has a real baseline. The
   scans in between keep their odometry relative to the nodes around them (``finish``).
-* Front end: the node's scan is matched (correlative, ``scanmatch.match``) against the submap of the
-  last ``local_scans`` scans at their current estimates, in a window around the odometry
-  prediction that grows with the motion since the previous scan. The match gives the edge from
+* Front end: the node's scan, less the points none of the submap's scans could have seen (outside
+  their field of view or behind what their beams hit), is matched (correlative,
+  ``scanmatch.match``) against the submap of the last ``local_scans`` scans at their current
+  estimates, in a window around the odometry prediction that grows with the motion since the
+  previous scan. The match gives the edge from
   the previous node; a scan that matches nothing falls back to odometry with a wide sigma.
 * Loop closures: nodes far back along the path (``loop_min_path_m``) but near in the current
   estimate (a radius that grows with the distance driven since the last closure) are grouped in
@@ -44,6 +46,8 @@ class SlamConfig:
     resolution: float = 0.05  # likelihood field cell, m
     min_travel: float = 0.2  # a scan becomes a node after this much odometry motion, m, ...
     min_turn: float = math.radians(10.0)  # ... or this much turn since the last node
+    overlap_only: bool = True  # front end: match only the scan points the submap could have seen,
+    overlap_margin: float = 0.2  # up to this far behind what a submap scan's beam hit, m
     sigma: float = 0.07  # likelihood field spread, m
     match_range: float = 30.0  # beams beyond this are not used for matching, m
     scan_voxel: float = 0.10  # one point per cell of a scan being matched, m
@@ -111,6 +115,7 @@ class _Node:
     points: np.ndarray  # submap points (base_link), map_voxel filtered
     scan: np.ndarray  # matching points (base_link), scan_voxel filtered
     path: float  # distance driven from the first scan (odometry), m
+    record: ScanRecord  # the scan itself (its beams tell what it could see)
 
 
 def _match_info(c: SlamConfig, info: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray | None:
@@ -193,7 +198,7 @@ class GraphSlam:
         self._node_scan.append(len(self._scan_odom) - 1)
         pts = rec.points_base(c.match_range)
         node = _Node(rec.timestamp, rec.odom, voxel_filter(pts, c.map_voxel), voxel_filter(pts, c.scan_voxel),
-                     self._path)
+                     self._path, rec)
         if not self.nodes:
             self.nodes.append(node)
             self.graph.add_node(rec.odom)
@@ -213,8 +218,10 @@ class GraphSlam:
         pth = c.prior_sigma_th + c.prior_sigma_th_per_rad * abs(delta.yaw) + c.prior_sigma_th_per_m * dist
         odo = np.diag([1 / pxy**2, 1 / pxy**2, 1 / pth**2])
         res = None
-        if lf is not None and len(node.scan):
-            res = match(lf, node.scan, prior, win_xy, win_th, prior_info=odo if c.use_info else None)
+        local = range(max(0, prev - c.local_scans + 1), prev + 1)
+        scan = self._seen_by(local, node.scan, prior) if c.overlap_only else node.scan
+        if lf is not None and len(scan):
+            res = match(lf, scan, prior, win_xy, win_th, prior_info=odo if c.use_info else None)
         if res is not None and res.score >= c.seq_min_score:
             self.graph.poses[k] = res.pose
             rel = res.pose.relative_to(self.graph.poses[prev])
@@ -224,6 +231,33 @@ class GraphSlam:
             self.graph.add_edge(Edge(prev, k, delta, sxy, sth, kind="odom"))
         self._close_loops(k)
         return k
+
+    def _seen_by(self, idx, scan: np.ndarray, pose: Pose2D) -> np.ndarray:
+        """The points of ``scan`` (base_link, placed at ``pose``) that at least one node of ``idx``
+        could have seen: inside its field of view and not behind what its beam there hit.
+
+        Why: a point in a place the submap never saw has nothing to match, yet the likelihood
+        field's tails pull it towards the nearest mapped wall; points newly seen at the edge of
+        the view then drag every match back towards the submap's own pose (less motion than
+        there was), which over a drive adds up to a heading drift."""
+        world = pose.transform_points(scan)
+        seen = np.zeros(len(scan), dtype=bool)
+        for m in idx:
+            rec = self.nodes[m].record
+            lp = self.graph.poses[m].compose(rec.laser_pose)
+            d = world - (lp.x, lp.y)
+            rho = np.hypot(d[:, 0], d[:, 1])
+            bearing = np.arctan2(d[:, 1], d[:, 0]) - lp.yaw
+            bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
+            beam = np.rint((bearing - rec.angle_min) / rec.angle_increment).astype(np.int64)
+            inside = (beam >= 0) & (beam < len(rec.ranges))
+            r = rec.ranges[np.clip(beam, 0, len(rec.ranges) - 1)]
+            hit = np.isfinite(r) & (r > 0.0) & (r < rec.range_max)
+            reach = np.where(hit, r, min(rec.range_max, self.config.match_range))
+            seen |= inside & (rho <= reach + self.config.overlap_margin)
+        if np.count_nonzero(seen) < max(20, len(scan) // 4):
+            return scan
+        return scan[seen]
 
     def _xy(self, k: int) -> np.ndarray:
         """Positions of nodes 0..k-1 (cached between solves: a 5,000-scan log stays linear)."""
