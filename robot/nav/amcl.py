@@ -38,7 +38,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
+from scipy.ndimage import binary_dilation, distance_transform_edt
 
 from robot.geometry import Pose2D, wrap_angle, wrap_angles
 from robot.grid import OccupancyGrid
@@ -53,8 +53,15 @@ from robot.nav.amcl_sampling import (
     sample_free_poses,
     weighted_mean_and_cov,
 )
-from robot.nav.amcl_sensor import BeamModel, Beams, LikelihoodFieldModel, select_beams
+from robot.nav.amcl_sensor import BeamModel, Beams, LikelihoodFieldModel, RangeTracer, select_beams
+from robot.nav.localization import LOST_BELOW_SCORE
 from robot.params import DEFAULT_PARAMS, RobotParams
+
+
+def ndimage_dilate(mask: np.ndarray, k: int) -> np.ndarray:
+    """``mask`` grown by a disk of ``k`` cells."""
+    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
+    return binary_dilation(mask, structure=(xx * xx + yy * yy) <= k * k)
 
 
 @dataclass(frozen=True)
@@ -95,6 +102,33 @@ class AmclConfig:
     # still explains half the beams must not be shielded from the evidence against it.
     beam_skip_error_threshold: float = 0.5
     beam_skip_max_std_m: float = 0.15  # ... and only while the belief is concentrated
+    # Unexpected obstacles (the beam model's short readings, Thrun et al. 6.3): while the belief is
+    # concentrated, a beam that ends more than short_reading_margin_m before the map's wall along it
+    # (ray cast at the predicted estimate) may have hit something the map does not have. It is left
+    # out of the weights and of augmented MCL's fit, whatever share of the scan it is: a narrow view
+    # (the depth camera) filled by a box must not push the pose onto a place where the box looks
+    # like a wall. A beam reading *longer* than the map allows is never left out: no unmapped object
+    # explains it, so it stays the evidence against a wrong pose.
+    short_reading_skip: bool = True
+    short_reading_margin_m: float = 0.3
+    # ... unless more than this share of the beams reads *longer* than the map allows at the
+    # estimate: then the belief is what is wrong, and every beam counts again.
+    short_reading_max_long_share: float = 0.3
+    # Beams ending this close to a cell the costmap marks as an unmapped obstacle (``unmapped``
+    # argument of ``update``) are left out the same way, and out of the score.
+    unmapped_mark_radius_m: float = 0.1
+    # Jump check: a filter step that moves the pose by more than this against odometry's motion,
+    # out of a pose that still explains the scan (no beam reads through a mapped wall), is not
+    # trusted: the pose is held (odometry carries it) and the estimate says ``jump_pending``
+    # (judged lost: the robot stops) until jump_confirm_scans scans in a row confirm the new pose
+    # (the held one stopped explaining the scan) or reject it (the held one explains the scan; the
+    # particles are put back around it). 0 disables.
+    jump_max_m: float = 0.2
+    jump_max_yaw_rad: float = math.radians(10.0)
+    jump_confirm_scans: int = 5
+    jump_timeout_s: float = 2.0  # undecided this long: the pose that explains more of the scan wins
+    # A pose "explains" a scan when at most this share of its beams reads longer than the map allows.
+    jump_max_long_share: float = 0.15
     # Global localization: draw the set from the first scan's likelihood over a candidate grid.
     global_from_scan: bool = True
     global_grid_step_m: float = 0.25
@@ -141,6 +175,14 @@ class AmclConfig:
             raise ValueError("recovery_alpha_fast must exceed recovery_alpha_slow")
         if not (0 < self.score_smoothing <= 1.0):
             raise ValueError("score_smoothing must be in (0, 1]")
+        if not (self.short_reading_margin_m > 0 and self.unmapped_mark_radius_m >= 0
+                and 0 <= self.short_reading_max_long_share <= 1):
+            raise ValueError("short readings: need short_reading_margin_m > 0, unmapped_mark_radius_m >= 0, "
+                             "short_reading_max_long_share in [0, 1]")
+        if not (self.jump_max_m >= 0 and self.jump_max_yaw_rad >= 0 and self.jump_confirm_scans >= 1
+                and self.jump_timeout_s > 0 and 0 <= self.jump_max_long_share < 1):
+            raise ValueError("jump check: need jump_max_m, jump_max_yaw_rad >= 0, jump_confirm_scans >= 1, "
+                             "jump_timeout_s > 0, jump_max_long_share in [0, 1)")
 
 
 @dataclass
@@ -160,6 +202,22 @@ class AmclEstimate:
     cluster_weight: float = 1.0  # weight share of the cluster the pose comes from
     cluster_covariance: np.ndarray | None = None  # 3x3 of the heaviest cluster alone (never the cloud's)
     scored: bool = True  # False: no scan with returns since the pose was set (``score`` means nothing)
+    # Non-empty while a jump of the filter's pose is being re-checked (see AmclConfig.jump_max_m):
+    # ``pose`` is then the held one, carried by odometry; the text says how far the filter jumped.
+    jump_pending: str = ""
+    unexpected_beams: int = 0  # beams of the last filter step left out as unmapped obstacles
+
+
+@dataclass
+class _Jump:
+    """A jump of the filter's pose under re-check: the pose held meanwhile and the votes so far."""
+
+    held_map_to_odom: Pose2D
+    distance_m: float
+    yaw_rad: float
+    since: float
+    confirm: int = 0
+    reject: int = 0
 
 
 class Amcl:
@@ -175,8 +233,14 @@ class Amcl:
         if c.laser_model == "likelihood_field":
             self.model: LikelihoodFieldModel | BeamModel = LikelihoodFieldModel(
                 grid, c.z_hit, c.z_rand, c.sigma_hit, c.likelihood_max_dist)
+            self._tracer = RangeTracer(self.model.frame)
         else:
             self.model = BeamModel(grid, c.z_hit, c.z_short, c.z_max, c.z_rand, c.sigma_hit, c.lambda_short)
+            self._tracer = self.model.tracer
+        self._unmapped: np.ndarray | None = None  # costmap's unmapped-obstacle cells, dilated
+        self._unmapped_src: np.ndarray | None = None
+        self._jump: _Jump | None = None
+        self._unexpected = 0
         free = np.argwhere(grid.data == 0)  # (row, col) of known free cells
         fx, fy = grid.cell_to_world(free[:, 1], free[:, 0])
         self._free_xy = np.column_stack([fx, fy])
@@ -290,14 +354,18 @@ class Amcl:
         self._pose, self._covariance, self._cluster_covariance = pose, cov, cov
         self._score, self._random_fraction, self._cluster_weight = 0.0, 0.0, 1.0
         self._scored = False
+        self._jump = None
         if self._odom_at_update is not None:
             self.map_to_odom = pose.compose(self._odom_at_update.inverse())
         self._odom_at_update = None  # the next scan's odometry becomes the reference
 
     # --- the filter ----------------------------------------------------------------------
-    def update(self, odom: Odometry, scan: LaserScan | None, now: float) -> AmclEstimate | None:
+    def update(self, odom: Odometry, scan: LaserScan | None, now: float,
+               unmapped: np.ndarray | None = None) -> AmclEstimate | None:
         """Feed the odometry at the scan's time and the scan; see the module docstring.
 
+        ``unmapped``: optional bool (H, W) over the map's grid, the cells the costmap marks as
+        obstacles the map does not have; beams ending on them do not count against a pose.
         Returns None when there is nothing to estimate (no scan, or neither an initial pose nor
         global localization yet), else the estimate for this scan.
         """
@@ -311,6 +379,7 @@ class Amcl:
             raise ValueError("odometry pose must be finite")
         if scan is None or not self.initialized:
             return None
+        self._set_unmapped(unmapped)
         stamp = float(scan.stamp)
         if stamp < self._last_stamp:
             raise ValueError(f"scan stamp {stamp} is older than the previous one ({self._last_stamp})")
@@ -323,11 +392,17 @@ class Amcl:
         moved = d.trans >= self.config.update_min_d or abs(wrap_angle(cur.yaw - self._odom_at_update.yaw)) \
             >= self.config.update_min_a
         if moved or self._force_update:
+            tracking = self._tracking()
+            before = self.map_to_odom
             self._filter_step(self._odom_at_update, cur, scan)
             self._odom_at_update = cur
             self._force_update = False
             updated = True
             self.map_to_odom = self._pose.compose(cur.inverse())
+            if self._jump is None and tracking:
+                self._check_jump(before, cur, scan, stamp)
+        if self._jump is not None:
+            self._recheck_jump(cur, scan, stamp)
         pose = self.map_to_odom.compose(cur)
         self._update_score(pose, scan)
         est = AmclEstimate(
@@ -344,9 +419,135 @@ class Amcl:
             random_fraction=self._random_fraction,
             cluster_weight=self._cluster_weight,
             cluster_covariance=self._cluster_covariance.copy(),
+            jump_pending=self._jump_text(),
+            unexpected_beams=self._unexpected,
         )
         self.last_estimate = est
         return est
+
+    # --- unexpected obstacles and the jump check -------------------------------------------
+    def _set_unmapped(self, unmapped: np.ndarray | None) -> None:
+        """Keep the costmap's unmapped-obstacle cells, grown by ``unmapped_mark_radius_m``."""
+        if unmapped is None:
+            self._unmapped = self._unmapped_src = None
+            return
+        m = np.asarray(unmapped, dtype=bool)
+        if m.shape != self.grid.data.shape:
+            raise ValueError(f"unmapped mask has shape {m.shape}, the map {self.grid.data.shape}")
+        if self._unmapped_src is not None and np.array_equal(m, self._unmapped_src):
+            return
+        self._unmapped_src = m.copy()
+        k = math.ceil(self.config.unmapped_mark_radius_m / self.grid.resolution - 1e-9)
+        self._unmapped = ndimage_dilate(m, k) if (k > 0 and m.any()) else m.copy()
+
+    def _on_unmapped(self, pose: Pose2D, beams: Beams) -> np.ndarray:
+        """Per beam with a return: does it end on a (grown) unmapped-obstacle cell at ``pose``?"""
+        assert self._unmapped is not None
+        ep = pose.transform_points(beams.endpoints_base)
+        col, row = self.grid.world_to_cell(ep[:, 0], ep[:, 1])
+        h, w = self._unmapped.shape
+        inb = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        on = np.zeros(len(ep), dtype=bool)
+        on[inb] = self._unmapped[row[inb], col[inb]]
+        return on
+
+    def _fit_at(self, pose: Pose2D, beams: Beams) -> float:
+        """The scan's fit at ``pose`` (the score's input), beams on unmapped-obstacle cells left out:
+        the costmap has seen what they hit. Short readings not (yet) in the costmap still count
+        against the fit: a partial match (uncertain) is what an operator should be shown, and a
+        wrong pose mostly reads short too."""
+        if self._unmapped is not None and beams.valid.any():
+            on = self._on_unmapped(pose, beams)
+            if on.any() and not on.all():
+                valid = beams.valid.copy()
+                valid[np.flatnonzero(valid)[on]] = False
+                beams = Beams(beams.sensor_pose, beams.angles, beams.ranges, valid, beams.range_max)
+        return float(self.model.hit_fraction(np.array([pose.as_tuple()]), beams)[0])
+
+    def _tracking(self) -> bool:
+        """Is the belief one concentrated, checked pose (not converging, not searching)?"""
+        c = self.config
+        cov = self._cluster_covariance
+        return (self._scored and not self._global_pending and self._cluster_weight >= 0.5
+                and math.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)) <= c.beam_skip_max_std_m)
+
+    def _classify(self, pose: Pose2D, beams: Beams) -> tuple[np.ndarray, np.ndarray]:
+        """Per beam with a return at ``pose``: (unexpected, long). Unexpected: it ends well before
+        the map's wall along it, or on an unmapped-obstacle cell; long: well beyond the wall."""
+        c = self.config
+        r = beams.ranges[beams.valid]
+        exp = self._tracer.expected_ranges(np.array([pose.as_tuple()]), beams)[0][beams.valid]
+        short = r < exp - c.short_reading_margin_m
+        long_ = (r > exp + c.short_reading_margin_m) & (exp < beams.range_max - 1e-6)
+        if self._unmapped is not None:
+            on = self._on_unmapped(pose, beams)
+            short |= on
+            long_ &= ~on
+        return short, long_
+
+    def _long_share(self, pose: Pose2D, beams: Beams) -> float:
+        if not beams.valid.any():
+            return 0.0
+        return float(self._classify(pose, beams)[1].mean())
+
+    def _check_jump(self, before: Pose2D, cur: Pose2D, scan: LaserScan, stamp: float) -> None:
+        """After a filter step: did the pose jump against odometry out of a pose that still fits?"""
+        c = self.config
+        held = before.compose(cur)
+        d = held.distance_to(self._pose)
+        dyaw = abs(wrap_angle(held.yaw - self._pose.yaw))
+        if not (c.jump_max_m > 0 and (d > c.jump_max_m or dyaw > c.jump_max_yaw_rad)):
+            return
+        if self._score < LOST_BELOW_SCORE:
+            return  # the held pose had stopped matching: a jump out of it is a recovery
+        beams = select_beams(scan, c.max_beams, valid_only=True)
+        if self._long_share(held, beams) > c.jump_max_long_share:
+            return  # the scan reads through the held pose's walls: it is the pose that is wrong
+        self._jump = _Jump(before, d, dyaw, stamp)
+        self.map_to_odom = before
+
+    def _recheck_jump(self, cur: Pose2D, scan: LaserScan, stamp: float) -> None:
+        """Vote on the pending jump with this scan: held pose explains it (reject) or not (confirm)."""
+        c = self.config
+        j = self._jump
+        assert j is not None
+        held = j.held_map_to_odom.compose(cur)
+        beams = select_beams(scan, c.max_beams, valid_only=True)
+        long_held = self._long_share(held, beams)
+        long_new = self._long_share(self._pose, beams)
+        if long_held <= c.jump_max_long_share:
+            j.reject, j.confirm = j.reject + 1, 0
+        elif long_new < long_held:
+            j.confirm, j.reject = j.confirm + 1, 0
+        timed_out = stamp - j.since > c.jump_timeout_s
+        if j.confirm >= c.jump_confirm_scans or (timed_out and long_new < long_held):
+            self._jump = None  # confirmed: the filter's pose stands
+            self.map_to_odom = self._pose.compose(cur.inverse())
+        elif j.reject >= c.jump_confirm_scans or timed_out:
+            self._jump = None  # rejected: back to the held pose, the particles around it
+            self._reseed(held)
+            self.map_to_odom = held.compose(cur.inverse())
+        else:
+            self.map_to_odom = j.held_map_to_odom
+
+    def _reseed(self, pose: Pose2D) -> None:
+        """Put the particle set back around ``pose`` (a rejected jump), tracking as before."""
+        cov = np.diag([0.03**2, 0.03**2, math.radians(1.5) ** 2])
+        n = max(self.config.min_particles, min(len(self.particles), self.config.max_particles))
+        p = self.rng.multivariate_normal(np.array(pose.as_tuple()), cov, size=n, method="eigh")
+        p[:, 2] = wrap_angles(p[:, 2])
+        self.particles = p
+        self.weights = np.full(n, 1.0 / n)
+        self._pose, self._covariance, self._cluster_covariance = pose, cov, cov
+        self._cluster_weight = 1.0
+        self._w_fast = self._w_slow  # no injection on the strength of the rejected evidence
+
+    def _jump_text(self) -> str:
+        j = self._jump
+        if j is None:
+            return ""
+        return (f"the estimate jumped {j.distance_m:.2f} m / {math.degrees(j.yaw_rad):.0f} deg without "
+                f"matching motion: holding the pose, re-checking")
 
     def _update_score(self, pose: Pose2D, scan: LaserScan) -> None:
         """Blend this scan's fit at ``pose`` into the score (every scan, filter step or not).
@@ -360,7 +561,7 @@ class Amcl:
                                  valid_only=(self.config.laser_model == "likelihood_field"))
             if not beams.valid.any():
                 return  # nothing in range: no evidence either way
-            fit = float(self.model.hit_fraction(np.array([pose.as_tuple()]), beams)[0])
+            fit = self._fit_at(pose, beams)
         a = self.config.score_smoothing
         self._score = fit if not self._scored else self._score + a * (fit - self._score)
         self._scored = True
@@ -380,9 +581,14 @@ class Amcl:
             self._global_pending = False
             self._draw_from_scan(beams)
             self._pose, self._covariance = self._estimate(self.weights)
-            self._scan_fit = float(self.model.hit_fraction(np.array([self._pose.as_tuple()]), beams)[0])
+            self._scan_fit = self._fit_at(self._pose, beams)
             return
         loglik_all = self.model.beam_log_likelihood(self.particles, beams)  # (N, B)
+        loglik_all = self._drop_unexpected(loglik_all, beams, prev, cur)
+        if loglik_all.shape[1] == 0:
+            # Every return is explained by something the map does not have: prediction only.
+            self._pose, self._covariance = self._estimate(self.weights)
+            return
         loglik = self._skip_beams(loglik_all)
         total = loglik.sum(axis=1)
         w = self._tempered_weights(np.log(np.maximum(self.weights, 1e-300)), total)
@@ -394,7 +600,7 @@ class Amcl:
         fit = float(w @ np.exp(loglik_all).mean(axis=1))
         # 3. estimate
         self._pose, self._covariance = self._estimate(w)
-        self._scan_fit = float(self.model.hit_fraction(np.array([self._pose.as_tuple()]), beams)[0])
+        self._scan_fit = self._fit_at(self._pose, beams)
         # 4. augmented MCL averages
         if c.recovery_alpha_slow > 0:
             if self._w_slow == 0.0:
@@ -408,6 +614,24 @@ class Amcl:
             self._resample(w, beams)
         else:
             self.weights = w
+
+    def _drop_unexpected(self, loglik: np.ndarray, beams: Beams, prev: Pose2D, cur: Pose2D) -> np.ndarray:
+        """Leave out the beams that hit unexpected (unmapped) obstacles at the predicted estimate
+        (see ``AmclConfig.short_reading_skip``); columns of ``loglik`` follow the model's beams."""
+        c = self.config
+        self._unexpected = 0
+        if not (c.short_reading_skip and self._tracking()) or not beams.valid.any():
+            return loglik
+        predicted = self.map_to_odom.compose(cur)  # the last correction applied to the new odometry
+        short, long_ = self._classify(predicted, beams)
+        if not short.any() or long_.mean() > c.short_reading_max_long_share:
+            return loglik
+        self._unexpected = int(short.sum())
+        if loglik.shape[1] == int(beams.valid.sum()):  # likelihood field: columns are the returns
+            return loglik[:, ~short]
+        keep = np.ones(loglik.shape[1], dtype=bool)
+        keep[np.flatnonzero(beams.valid)[short]] = False
+        return loglik[:, keep]
 
     def _skip_beams(self, loglik: np.ndarray) -> np.ndarray:
         """Drop beams the current belief as a whole cannot explain (Nav2's ``do_beamskip``).

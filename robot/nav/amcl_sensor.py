@@ -179,19 +179,19 @@ class LikelihoodFieldModel:
         return np.take(self._log_table(beams.range_max), idx)
 
 
-class BeamModel:
-    """Beam ("ray cast") model with the z_hit / z_short / z_max / z_rand mixture."""
+class RangeTracer:
+    """Expected ranges over a map: sphere tracing on a ``_GridFrame``'s distance field.
 
-    def __init__(self, grid: OccupancyGrid, z_hit: float = 0.8, z_short: float = 0.05, z_max: float = 0.05,
-                 z_rand: float = 0.1, sigma_hit: float = 0.08, lambda_short: float = 0.1,
-                 max_iterations: int = 64, upsample: int = 2) -> None:
-        if min(z_hit, z_short, z_max, z_rand) < 0 or z_hit <= 0 or sigma_hit <= 0 or lambda_short <= 0:
-            raise ValueError("beam model weights must be >= 0 (z_hit > 0), sigma_hit and lambda_short > 0")
-        self.z_hit, self.z_short, self.z_max, self.z_rand = z_hit, z_short, z_max, z_rand
-        self.sigma_hit, self.lambda_short, self.max_iterations = sigma_hit, lambda_short, max_iterations
-        self.frame = _GridFrame(grid, upsample=upsample)
-        pad = np.zeros((self.frame.height + 2, self.frame.width + 2), dtype=np.float32)
-        pad[1:-1, 1:-1] = np.where(self.frame.occupied, -1.0, self.frame.dist)  # < 0: inside a wall
+    Each step advances a ray by the clearance to the nearest obstacle, so a ray needs tens of
+    lookups rather than range / resolution. Shared by the beam model (every particle's beams) and
+    AMCL's short-reading test (the beams at the estimate only).
+    """
+
+    def __init__(self, frame: _GridFrame, max_iterations: int = 64) -> None:
+        self.frame = frame
+        self.max_iterations = max_iterations
+        pad = np.zeros((frame.height + 2, frame.width + 2), dtype=np.float32)
+        pad[1:-1, 1:-1] = np.where(frame.occupied, -1.0, frame.dist)  # < 0: inside a wall
         self._dist = pad.ravel()
         inside = np.zeros_like(pad, dtype=bool)
         inside[1:-1, 1:-1] = True
@@ -200,8 +200,8 @@ class BeamModel:
     def expected_ranges(self, poses: np.ndarray, beams: Beams) -> np.ndarray:
         """(N, B) range to the first occupied cell along each beam (range_max if none).
 
-        Sphere tracing, vectorised over all rays; each iteration only touches the rays still
-        travelling (most end within a few steps), so the cost follows the open space in view.
+        Vectorised over all rays; each iteration only touches the rays still travelling (most
+        end within a few steps), so the cost follows the open space in view.
         """
         f = self.frame
         sx, sy, th = f.sensor_rays(poses, beams)
@@ -227,6 +227,24 @@ class BeamModel:
                 break
             t[active] = ta[keep] + np.maximum(d[keep] - 0.75 * res, 0.5 * res)
         return np.minimum(t, rmax).reshape(shape)
+
+
+class BeamModel:
+    """Beam ("ray cast") model with the z_hit / z_short / z_max / z_rand mixture."""
+
+    def __init__(self, grid: OccupancyGrid, z_hit: float = 0.8, z_short: float = 0.05, z_max: float = 0.05,
+                 z_rand: float = 0.1, sigma_hit: float = 0.08, lambda_short: float = 0.1,
+                 max_iterations: int = 64, upsample: int = 2) -> None:
+        if min(z_hit, z_short, z_max, z_rand) < 0 or z_hit <= 0 or sigma_hit <= 0 or lambda_short <= 0:
+            raise ValueError("beam model weights must be >= 0 (z_hit > 0), sigma_hit and lambda_short > 0")
+        self.z_hit, self.z_short, self.z_max, self.z_rand = z_hit, z_short, z_max, z_rand
+        self.sigma_hit, self.lambda_short, self.max_iterations = sigma_hit, lambda_short, max_iterations
+        self.frame = _GridFrame(grid, upsample=upsample)
+        self.tracer = RangeTracer(self.frame, max_iterations)
+
+    def expected_ranges(self, poses: np.ndarray, beams: Beams) -> np.ndarray:
+        """(N, B) range to the first occupied cell along each beam (range_max if none)."""
+        return self.tracer.expected_ranges(poses, beams)
 
     def beam_log_likelihood(self, poses: np.ndarray, beams: Beams) -> np.ndarray:
         """(N, B) log(p / p_best) of all selected beams for each pose."""

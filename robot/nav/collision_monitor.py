@@ -17,6 +17,13 @@ base_link) and the commanded twist (v, w), as Nav2's collision monitor does:
 - Stale data: no scan, or the newest one older than ``scan_timeout_s``: stop ("stale_scan").
 - Reversing into the laser's blind area (the LMS100 sees 270 deg from the front, not behind the
   chassis): the reverse speed is capped at ``blind_reverse_speed_mps`` ("slow").
+- Memory (``robot.nav.obstacle_memory``, fed by ``observe`` with each scan and the odometry
+  pose): points seen earlier and now out of view or in the sensor's blind zone (the depth camera's
+  58 deg and 0.7 m minimum range leave the tines, the chassis' sides and the rear unseen) count
+  like scan points, so a pivot or a reverse move is checked against what was seen; and motion
+  whose swept footprint reaches space no beam has ever looked at is capped at
+  ``unobserved_speed_mps`` / ``unobserved_yaw_rate_rad_s`` ("slow"). Reversing with the forward
+  camera relies entirely on that memory.
 
 ``limit`` returns ``(v, w, action)``; ``action`` is a ``str`` ("none", "slow", "stop",
 "stale_scan") that also carries ``.reason``, a sentence for logs and the operator.
@@ -33,7 +40,9 @@ import numpy as np
 from numba import njit
 
 from robot.footprint import footprint_parts
+from robot.geometry import Pose2D
 from robot.messages import LaserScan
+from robot.nav.obstacle_memory import ObstacleMemory
 from robot.params import DEFAULT_PARAMS, RobotParams
 
 NONE, SLOW, STOP, STALE = "none", "slow", "stop", "stale_scan"
@@ -79,10 +88,14 @@ class CollisionMonitorConfig:
     blind_reverse_speed_mps: float = 0.2  # cap when reversing where no scan looks; inf disables
     sweep_step_m: float = 0.05  # spacing of the sampled poses along the arc (at the footprint rim)
     speed_candidates: tuple[float, ...] = (0.75, 0.5, 0.35, 0.25, 0.15, 0.1)
+    memory: bool = True  # remember what the scans showed (see the module docstring)
+    unobserved_speed_mps: float = 0.15  # cap when the swept footprint reaches never-observed space
+    unobserved_yaw_rate_rad_s: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("stop_margin_m", "slow_margin_m", "reaction_time_s", "slow_horizon_s",
-                     "slow_speed_mps", "slow_yaw_rate_rad_s", "blind_reverse_speed_mps"):
+                     "slow_speed_mps", "slow_yaw_rate_rad_s", "blind_reverse_speed_mps",
+                     "unobserved_speed_mps", "unobserved_yaw_rate_rad_s"):
             val = getattr(self, name)
             if not val >= 0 or math.isnan(val):
                 raise ValueError(f"collision monitor {name} must be >= 0, got {val!r}")
@@ -156,6 +169,13 @@ class CollisionMonitor:
         # Axis-aligned boxes in base_link: (x0, x1, y0, y1) per part.
         self._boxes = np.array([[p[:, 0].min(), p[:, 0].max(), p[:, 1].min(), p[:, 1].max()] for p in parts])
         self._rim = float(max(np.hypot(p[:, 0], p[:, 1]).max() for p in parts))
+        self.memory = ObstacleMemory() if self.config.memory else None
+        self._cover, self._outline = _box_samples(self._boxes, 0.05)
+
+    def observe(self, scan: LaserScan, odom_pose: Pose2D) -> None:
+        """Feed one scan and base_link's odometry pose at its time into the memory."""
+        if self.memory is not None:
+            self.memory.observe(scan, odom_pose, self._cover)
 
     # --- zones ---------------------------------------------------------------------------
     def stop_time(self, v: float, w: float) -> float:
@@ -219,7 +239,7 @@ class CollisionMonitor:
                     STALE, f"{sc.frame_id} scan is {age:.2f} s old (timeout {c.scan_timeout_s:.2f} s)"))
         if v == 0.0 and w == 0.0:
             return Limit(0.0, 0.0, MonitorAction(NONE, "standing"))
-        points = np.vstack([sc.points_in_base() for sc in scans])
+        points = np.vstack([sc.points_in_base() for sc in scans] + self._remembered(scans))
 
         def stop_clear(sv: float, sw: float) -> tuple[bool, int]:
             n = int(self.points_in_zone(points, sv, sw, 0.0, self.stop_time(sv, sw), c.stop_margin_m,
@@ -244,11 +264,42 @@ class CollisionMonitor:
             f = self._slow_scale(v, w)
             if f < 1.0:
                 return Limit(v * f, w * f, MonitorAction(SLOW, f"{n_slow} scan points in the slow zone"))
+        unseen = self._unobserved_cap(v, w)
+        if unseen < 1.0:
+            return Limit(v * unseen, w * unseen,
+                         MonitorAction(SLOW, "the footprint would sweep space no scan has seen"))
         if v < 0 and abs(v) > c.blind_reverse_speed_mps and not self._sees_behind(scans):
             f = c.blind_reverse_speed_mps / abs(v)
             return Limit(v * f, w * f,
                          MonitorAction(SLOW, "reversing where no scan looks (behind the chassis)"))
         return Limit(v, w, MonitorAction(NONE, "clear"))
+
+    def _remembered(self, scans: list[LaserScan]) -> list[np.ndarray]:
+        """Memory points not returned by the newest scan (out of view, or too close to be seen)."""
+        m = self.memory
+        if m is None or m.odom_pose is None or m.stamp < max(sc.stamp for sc in scans):
+            return []  # the memory is not at the newest scan's pose (no observe): scans alone
+        return [m.points_in_base(older_than=m.stamp)]
+
+    def _unobserved_cap(self, v: float, w: float) -> float:
+        """Speed share allowed when the footprint swept until standstill reaches unobserved cells."""
+        c = self.config
+        m = self.memory
+        if m is None or m.odom_pose is None:
+            return 1.0
+        poses = self._sweep_poses(v, w, 0.0, self.stop_time(v, w))
+        cs, sn = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        ox, oy = self._outline[:, 0], self._outline[:, 1]
+        pts = np.column_stack([(poses[:, 0, None] + cs[:, None] * ox - sn[:, None] * oy).ravel(),
+                               (poses[:, 1, None] + sn[:, None] * ox + cs[:, None] * oy).ravel()])
+        if not m.unobserved(pts).any():
+            return 1.0
+        f = 1.0
+        if abs(v) > c.unobserved_speed_mps:
+            f = min(f, c.unobserved_speed_mps / abs(v))
+        if abs(w) > c.unobserved_yaw_rate_rad_s:
+            f = min(f, c.unobserved_yaw_rate_rad_s / abs(w))
+        return f
 
     def _slow_scale(self, v: float, w: float) -> float:
         c = self.config
@@ -274,3 +325,18 @@ class CollisionMonitor:
             else:
                 return True
         return False
+
+
+def _box_samples(boxes: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points filling the (x0, x1, y0, y1) boxes, and points on their edges, ``step`` apart."""
+    fill, rim = [], []
+    for x0, x1, y0, y1 in boxes:
+        xs = np.linspace(x0, x1, max(2, math.ceil((x1 - x0) / step) + 1))
+        ys = np.linspace(y0, y1, max(2, math.ceil((y1 - y0) / step) + 1))
+        gx, gy = np.meshgrid(xs, ys)
+        fill.append(np.column_stack([gx.ravel(), gy.ravel()]))
+        rim.append(np.vstack([np.column_stack([xs, np.full_like(xs, y0)]),
+                              np.column_stack([xs, np.full_like(xs, y1)]),
+                              np.column_stack([np.full_like(ys, x0), ys]),
+                              np.column_stack([np.full_like(ys, x1), ys])]))
+    return np.vstack(fill), np.vstack(rim)

@@ -418,17 +418,23 @@ class Costmap:
                           self.config.unknown_is_lethal)
 
     # --- updates ----------------------------------------------------------------------------
-    def update_from_scan(self, scan: LaserScan, sensor_pose_map: Pose2D, now: float) -> None:
+    def update_from_scan(self, scan: LaserScan, sensor_pose_map: Pose2D, now: float,
+                         wall_margin_m: float = 0.0) -> None:
         """Clear along every beam, then mark the returns, then re-inflate around the obstacles.
 
         ``sensor_pose_map``: the laser's pose in the map frame (robot pose composed with the
         scan's ``sensor_pose``). ``now``: the current time (s), for mark expiry.
+        ``wall_margin_m``: returns within this distance of a mapped wall are not marked (beyond
+        ``static_tolerance_m``): a scan placed by a pose a few cm uncertain still marks a box in
+        the open, but cannot paint a ghost wall in front of a real one.
         """
         if len(scan.ranges) == 0:
             return
         before = self._obs_bbox
         clear, marks = beam_cells(self._geometry, scan, sensor_pose_map, self.config, clear_box=before)
         marks = marks[~self._no_mark.ravel()[marks]]  # walls (and returns taken for them) are not marked
+        if wall_margin_m > 0 and len(marks):
+            marks = marks[self._wall_distance().ravel()[marks] > wall_margin_m]
         self._obstacle.ravel()[clear] = False
         self._obstacle.ravel()[marks] = True
         self._mark_time.ravel()[marks] = now
@@ -436,11 +442,25 @@ class Costmap:
         self._refresh(before)
         self.last_update = now
 
-    def mark_points(self, points_map: np.ndarray, now: float) -> None:
-        """Mark obstacle cells at (N, 2) map-frame points (e.g. from another sensor), no clearing."""
+    def mark_points(self, points_map: np.ndarray, now: float, wall_margin_m: float | None = None) -> None:
+        """Mark obstacle cells at (N, 2) map-frame points (e.g. from another sensor), no clearing.
+
+        With ``wall_margin_m`` the points are treated as scan returns: none on or within that
+        distance of a mapped wall (nor within ``static_tolerance_m``), and nothing is rebuilt when
+        every remaining cell is marked already (cheap to call every cycle).
+        """
         pts = np.asarray(points_map, dtype=float).reshape(-1, 2)
         col, row = self.world_to_cell(pts[:, 0], pts[:, 1])
         inb = self.in_bounds(col, row)
+        if wall_margin_m is not None:
+            col, row = col[inb], row[inb]
+            keep = ~self._no_mark[row, col] & ~self._obstacle[row, col]
+            if wall_margin_m > 0:
+                keep &= self._wall_distance()[row, col] > wall_margin_m
+            col, row = col[keep], row[keep]
+            if len(col) == 0:
+                return
+            inb = np.ones(len(col), dtype=bool)
         before = self._obs_bbox
         self._obstacle[row[inb], col[inb]] = True
         self._mark_time[row[inb], col[inb]] = now
@@ -461,6 +481,13 @@ class Costmap:
             return
         self._obstacle[r0:r1, c0:c1][inside] = False
         self._refresh(before)
+
+    def _wall_distance(self) -> np.ndarray:
+        """Distance (m) of every cell centre to the nearest mapped wall cell's centre (built once)."""
+        if getattr(self, "_wall_dist", None) is None:
+            self._wall_dist = (ndimage.distance_transform_edt(~self._static_lethal) * self.resolution
+                               if self._static_lethal.any() else np.full(self._shape, np.inf))
+        return self._wall_dist
 
     def _corner(self, col: int, row: int) -> tuple[float, float]:
         """Map-frame outer corner (origin side) of cell (col, row)."""

@@ -60,9 +60,14 @@ POSE_UNCHECKED = LocalizationJudgement("uncertain", "pose set; no scan has check
 def judge_localization(est: Any) -> LocalizationJudgement:
     """Judge one AMCL estimate (``robot.nav.amcl.AmclEstimate``); see the module docstring.
 
-    Reads ``cluster_covariance`` (falls back to ``covariance``), ``cluster_weight``, ``score`` and
-    ``scored`` (False: no scan has been weighed since the pose was set; the score means nothing).
+    Reads ``cluster_covariance`` (falls back to ``covariance``), ``cluster_weight``, ``score``,
+    ``scored`` (False: no scan has been weighed since the pose was set; the score means nothing)
+    and ``jump_pending`` (non-empty: the filter's pose jumped without matching motion and is being
+    re-checked; lost, so the navigator stops, until confirmed or rejected).
     """
+    jump = getattr(est, "jump_pending", "")
+    if jump:  # the filter's pose jumped; the robot stands until the scans confirm or reject it
+        return LocalizationJudgement("lost", jump)
     cov = est.cluster_covariance if getattr(est, "cluster_covariance", None) is not None else est.covariance
     spread = math.sqrt(max(float(cov[0, 0] + cov[1, 1]), 0.0))
     share = float(getattr(est, "cluster_weight", 1.0))

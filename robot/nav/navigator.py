@@ -341,7 +341,8 @@ class Navigator:
     # --- the cycle -----------------------------------------------------------------------------
     def update(self, now: float, pose_map: Pose2D, v: float, w: float, steering_rad: float,
                scan: LaserScan | Sequence[LaserScan] | None = None, *, localized: bool = True,
-               estop: bool = False, mark_obstacles: bool = True) -> NavOutput:
+               estop: bool = False, mark_obstacles: bool = True,
+               mark_wall_margin_m: float = 0.0) -> NavOutput:
         """One control cycle. ``pose_map``: base_link in the map frame (AMCL, or truth in tests).
 
         ``scan``: the newest scan(s) (laser, depth pseudo-scan); each new one (by stamp and frame)
@@ -349,6 +350,8 @@ class Navigator:
         ``mark_obstacles``: False while the pose is too uncertain to place a scan in the map (a
         scan placed 6 cm off paints a ghost wall 6 cm in front of every real one, beyond the
         wall halo; in a 90 cm door that closes the door): such scans reach only the monitor.
+        ``mark_wall_margin_m``: while the pose is a few cm uncertain, scans are marked only where
+        they land this far from any mapped wall (see ``Costmap.update_from_scan``).
         """
         vals = (now, pose_map.x, pose_map.y, pose_map.yaw, v, w, steering_rad)
         if not all(math.isfinite(a) for a in vals):
@@ -357,7 +360,11 @@ class Navigator:
         for sc in scans if mark_obstacles else ():
             if self._seen_scans.get(sc.frame_id) != sc.stamp:
                 self._seen_scans[sc.frame_id] = sc.stamp
-                self.costmap.update_from_scan(sc, pose_map.compose(sc.sensor_pose), now)
+                if mark_wall_margin_m > 0:
+                    self.costmap.update_from_scan(sc, pose_map.compose(sc.sensor_pose), now,
+                                                  wall_margin_m=mark_wall_margin_m)
+                else:
+                    self.costmap.update_from_scan(sc, pose_map.compose(sc.sensor_pose), now)
         if scans:
             self._last_scan = scans[0] if len(scans) == 1 else scans
         if estop:

@@ -51,6 +51,14 @@ off paints ghost obstacles that far in front of every wall, and the wall halo th
 returns on mapped walls from the planners is one 5 cm cell wide."""
 
 
+MARKING_LOOSE_MAX_STD_M = 0.10
+MARKING_LOOSE_MAX_STD_YAW_RAD = math.radians(3.0)
+MARKING_LOOSE_RANGE_M = 4.5
+"""Beyond MARKING_MAX_STD_M but within these, scans mark only away from mapped walls (see
+``RobotStack.marking_wall_margin_m``); the range is the depth camera's, over which a heading
+error moves a return sideways."""
+
+
 ALIGN_STOP_RAD = math.radians(30.0)
 
 
@@ -270,6 +278,9 @@ class RobotStack:
         scan = self.scan_source()
         if scan is not None:
             self._last_scan = scan
+            observe = getattr(self.collision_monitor, "observe", None)
+            if callable(observe):  # what the scan showed stays with the monitor once out of view
+                observe(scan, odom.pose)
             if self.amcl is not None:
                 self._update_amcl(odom, scan, now)
         cmd = self._decide(now, scan, fb)
@@ -298,7 +309,10 @@ class RobotStack:
         self.advance(self.config.control_period_s)
 
     def _update_amcl(self, odom: Odometry, scan: LaserScan, now: float) -> None:
-        est = self.amcl.update(odom, scan, now)
+        # The costmap's unmapped-obstacle cells: beams ending on them do not count against the pose.
+        costmap = getattr(self.navigator, "costmap", None) if not self.warming_up else None
+        marks = getattr(costmap, "obstacles", None)
+        est = self.amcl.update(odom, scan, now, unmapped=marks)
         if est is None:
             return
         self._map_to_odom = est.map_to_odom
@@ -325,13 +339,27 @@ class RobotStack:
             self._nav_state, self._nav_reason = "aborted", f"drive fault: {faults}"
             return WheelCommand(0.0, fb.steering_angle_rad)
         if self.navigator is not None and self._navigating:
+            margin = self.marking_wall_margin_m
+            if scan is not None and margin is not None:
+                self._mark_remembered(now, margin)
             mv, mw = wheel_to_twist(fb.wheel_speed_mps, fb.steering_angle_rad, self.params)
             out = self.navigator.update(now, self.pose, mv, mw, fb.steering_angle_rad, scan,
                                         localized=self._localization.localized,
-                                        mark_obstacles=self.pose_settled)
+                                        mark_obstacles=margin is not None, mark_wall_margin_m=margin or 0.0)
             self._nav_state, self._nav_reason = out.state, out.reason
             return WheelCommand(out.wheel_speed, out.steering_rad)
         return WheelCommand(0.0, fb.steering_angle_rad)
+
+    def _mark_remembered(self, now: float, margin: float) -> None:
+        """Put what the collision monitor remembers but the newest scan no longer shows (out of
+        view, or in the camera's blind zone) into the costmap, so plans keep clear of it too."""
+        memory = getattr(self.collision_monitor, "memory", None)
+        costmap = getattr(self.navigator, "costmap", None)
+        if memory is None or costmap is None or memory.odom_pose is None or not len(memory):
+            return
+        pts = memory.points_in_base(older_than=memory.stamp)  # base_link at this cycle's scan
+        if len(pts):
+            costmap.mark_points(self.pose.transform_points(pts), now, wall_margin_m=margin)
 
     @property
     def warming_up(self) -> bool:
@@ -550,6 +578,22 @@ class RobotStack:
         c = self._covariance
         return bool(self.localized and math.sqrt(max(c[0, 0] + c[1, 1], 0.0)) <= MARKING_MAX_STD_M
                     and math.sqrt(max(c[2, 2], 0.0)) <= MARKING_MAX_STD_YAW_RAD)
+
+    @property
+    def marking_wall_margin_m(self) -> float | None:
+        """How far from mapped walls scans may mark the costmap: 0 when the pose is settled; while
+        it is localized but a few cm uncertain (the depth camera's narrow view often keeps it at
+        4-6 cm), three standard deviations of the position plus the heading's at the camera's
+        range, so a box in the open is still marked but no wall gets a ghost; None: no marking."""
+        if self.pose_settled:
+            return 0.0
+        c = self._covariance
+        std_xy = math.sqrt(max(c[0, 0] + c[1, 1], 0.0))
+        std_yaw = math.sqrt(max(c[2, 2], 0.0))
+        if not (self.localized and std_xy <= MARKING_LOOSE_MAX_STD_M
+                and std_yaw <= MARKING_LOOSE_MAX_STD_YAW_RAD):
+            return None
+        return 3.0 * (std_xy + std_yaw * MARKING_LOOSE_RANGE_M)
 
     @property
     def measured_twist(self) -> tuple[float, float]:
