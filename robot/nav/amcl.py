@@ -11,7 +11,10 @@ an initial pose / global localization) it runs one filter step:
    Two guards keep one scan from doing too much: beams that the (concentrated) belief as a whole
    cannot explain are skipped (unmapped objects, as Nav2's beam skipping), and the power is
    lowered for that update if it would leave fewer than ``min_effective_fraction`` effective
-   particles (likelihood tempering: no collapse onto the first look-alike);
+   particles (likelihood tempering: no collapse onto the first look-alike). Before both, beams
+   that read much shorter than the map predicts at the estimate (ray cast; something unmapped is
+   in the way), or end on cells the costmap marks as unmapped obstacles, are left out: the beam
+   model's short-reading term, applied at the estimate whatever share of the scan they are;
 3. estimate: weighted mean and covariance of the heaviest cluster (or of all particles);
 4. augmented MCL: short- and long-term averages of the mean beam fit (alpha_fast / alpha_slow);
    when the short-term one drops below the long-term one, that share of the new set is injected:
@@ -24,6 +27,10 @@ an initial pose / global localization) it runs one filter step:
 
 ``global_localization`` spreads the particles over the free space; with ``global_from_scan`` the
 next scan redraws them from its likelihood over a grid of candidate poses (0.25 m, 10 deg).
+
+Jump check: a filter step that moves the estimate more than ``jump_max_m`` / ``jump_max_yaw_rad``
+against the odometry, out of a pose that still explains the scan, is held back (``jump_pending``)
+until the next scans confirm or reject it (see ``AmclConfig``).
 
 Without a filter step a scan still yields an estimate (the last correction applied to the new
 odometry pose), so the output runs at the laser rate; so does the score (the scan's fit to the map
@@ -58,7 +65,7 @@ from robot.nav.localization import LOST_BELOW_SCORE
 from robot.params import DEFAULT_PARAMS, RobotParams
 
 
-def ndimage_dilate(mask: np.ndarray, k: int) -> np.ndarray:
+def _dilate_disk(mask: np.ndarray, k: int) -> np.ndarray:
     """``mask`` grown by a disk of ``k`` cells."""
     yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
     return binary_dilation(mask, structure=(xx * xx + yy * yy) <= k * k)
@@ -438,7 +445,7 @@ class Amcl:
             return
         self._unmapped_src = m.copy()
         k = math.ceil(self.config.unmapped_mark_radius_m / self.grid.resolution - 1e-9)
-        self._unmapped = ndimage_dilate(m, k) if (k > 0 and m.any()) else m.copy()
+        self._unmapped = _dilate_disk(m, k) if (k > 0 and m.any()) else m.copy()
 
     def _on_unmapped(self, pose: Pose2D, beams: Beams) -> np.ndarray:
         """Per beam with a return: does it end on a (grown) unmapped-obstacle cell at ``pose``?"""

@@ -11,6 +11,8 @@ Two models, both vectorised over (particles x beams):
   needs tens of lookups rather than range/resolution), then the four-part mixture
   z_hit / z_short / z_max / z_rand scores the measured range. Slower; an option.
 
+``RangeTracer`` (the sphere tracing) also serves AMCL's short-reading test at the estimate.
+
 Both return ``log(p / p_best)`` per particle and beam: 0 for a perfectly explained beam, negative
 otherwise. That keeps sums over beams in a sane numeric range and gives a per-beam "fit" that is
 comparable across scans (used by the localization score and augmented MCL).

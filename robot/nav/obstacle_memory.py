@@ -48,7 +48,7 @@ class ObstacleMemoryConfig:
     cell_m: float = 0.05  # one remembered point per cell of this size
     clear_margin_m: float = 0.10  # a beam clears a point only if it reaches this much beyond it
     observed_cell_m: float = 0.10  # resolution of the observed-space record
-    observed_range_m: float = 2.5  # beams record observed space this far (the monitor's sweeps reach ~2 m)
+    observed_range_m: float = 4.0  # beams record observed space this far (a sweep at 1 m/s reaches 3 m)
 
     def __post_init__(self) -> None:
         for name in ("radius_m", "cell_m", "clear_margin_m", "observed_cell_m", "observed_range_m"):
@@ -127,9 +127,9 @@ class ObstacleMemory:
     def _observe_cells(self, sensor: Pose2D, ang: np.ndarray, reach: np.ndarray, odom_pose: Pose2D,
                        footprint_base: np.ndarray | None, increment: float) -> None:
         c = self.config
-        step = 0.5 * c.observed_cell_m
-        # every k-th beam: neighbours at most half a cell apart at the recorded range
-        k = max(1, int(step / max(abs(increment) * c.observed_range_m, 1e-9)))
+        step = 0.7 * c.observed_cell_m  # samples along a beam
+        # every k-th beam: neighbours at most a cell apart at the recorded range
+        k = max(1, int(c.observed_cell_m / max(abs(increment) * c.observed_range_m, 1e-9)))
         ang, reach = ang[::k], np.minimum(reach[::k], c.observed_range_m)
         ok = np.isfinite(reach)
         rr = reach[ok]
