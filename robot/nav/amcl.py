@@ -121,6 +121,10 @@ class AmclConfig:
     # ... unless more than this share of the beams reads *longer* than the map allows at the
     # estimate: then the belief is what is wrong, and every beam counts again.
     short_reading_max_long_share: float = 0.3
+    # Only for sensors with a view narrower than this (the depth camera's 58 deg): a wide scan (the
+    # laser's 270 deg) sees enough mapped walls around a box for the consensus beam skipping below,
+    # and short readings everywhere are then what a kidnap into a smaller room looks like.
+    short_reading_max_fov_rad: float = math.radians(180.0)
     # Beams ending this close to a cell the costmap marks as an unmapped obstacle (``unmapped``
     # argument of ``update``) are left out the same way, and out of the score.
     unmapped_mark_radius_m: float = 0.1
@@ -591,7 +595,10 @@ class Amcl:
             self._scan_fit = self._fit_at(self._pose, beams)
             return
         loglik_all = self.model.beam_log_likelihood(self.particles, beams)  # (N, B)
-        loglik_all = self._drop_unexpected(loglik_all, beams, prev, cur)
+        if abs(scan.angle_increment) * (len(scan.ranges) - 1) < c.short_reading_max_fov_rad:
+            loglik_all = self._drop_unexpected(loglik_all, beams, prev, cur)
+        else:
+            self._unexpected = 0
         if loglik_all.shape[1] == 0:
             # Every return is explained by something the map does not have: prediction only.
             self._pose, self._covariance = self._estimate(self.weights)
