@@ -1,8 +1,9 @@
 """The mission queue: missions run one after the other, step by step, driven by robot states.
 
 A mission is an ordered list of resolved steps (VDA 5050 would call them nodes with actions):
-``navigate`` and ``dock`` send ``NavigateTo`` and wait for the navigator to report the outcome
-*for that goal*; ``lift`` sends ``SetLift`` and waits until the forks are there; ``wait`` waits on
+``navigate`` and ``dock`` send ``NavigateTo`` with a fresh ``command_id`` and wait for the robot to
+report the outcome *of that command* (``RobotState.nav_command_id``); ``lift`` sends ``SetLift``
+and waits until the forks are there; ``wait`` waits on
 the robot's clock (so a fast simulation waits fast too). ``pick`` and ``drop`` (VDA 5050's load
 actions, with its parameters ``loadId``, ``stationName``, ``stationType``) lift or lower the forks
 and then *confirm* with the robot's load sensor (``RobotState.load_detected``, judged from the lift
@@ -24,10 +25,12 @@ Everything is persisted at each transition; the run recorder appends the traject
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -53,10 +56,6 @@ NAV_TERMINAL = ("succeeded", "aborted", "canceled")
 LIFT_TOLERANCE_M = 0.005
 LOAD_SETTLE_S = 0.5  # robot seconds at the pick/drop height before the load sensor is believed
 LOAD_WAIT_S = 3.0  # robot seconds at that height for the sensor to confirm, else the step fails
-# A terminal navigation state for the step's goal counts once the goal was seen active, or after
-# this many snapshots: the snapshots queued before the robot took the command still show the
-# previous outcome, which matters when two steps share a goal.
-STALE_STATES = 10
 HOLD_ESTOP = "e-stop is active (after its release an operator must resume the queue)"
 HOLD_RESUME = "the e-stop was released: an operator must resume the queue"
 HOLD_SERVER_START = "the server (re)started with missions queued: an operator must resume the queue"
@@ -81,8 +80,7 @@ class _Active:
     paused_since: float | None = None
     paused_total: float = 0.0
     goal: Pose2D | None = None
-    seen_goal: bool = False  # a non-terminal navigation state for this step's goal was seen
-    states_since_send: int = 0
+    nav_id: int = 0  # the NavigateTo this step sent: only a state echoing it reports its outcome
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -118,16 +116,6 @@ def drop_refusal(step: dict[str, Any], state: RobotState) -> str:
     )
 
 
-def _same_pose(a: Pose2D | None, b: Pose2D | None) -> bool:
-    return (
-        a is not None
-        and b is not None
-        and abs(a.x - b.x) < 1e-6
-        and abs(a.y - b.y) < 1e-6
-        and abs(math.remainder(a.yaw - b.yaw, 2 * math.pi)) < 1e-6
-    )
-
-
 class MissionExecutor:
     """Feed it every ``RobotState`` (``on_state``); call the instant actions from any thread."""
 
@@ -143,6 +131,8 @@ class MissionExecutor:
         self.recorder = recorder
         self.map_version = map_version
         self._lock = threading.RLock()
+        # NavigateTo command ids, unique across server starts too (a robot process may outlive one)
+        self._nav_ids = itertools.count(time.time_ns() // 1_000_000 % 2**31 * 1000 + 1)
         self._active: _Active | None = None
         self._last_state: RobotState | None = None
         self.listeners: list[Callable[[int], None]] = []  # called with a mission id on every change
@@ -214,6 +204,16 @@ class MissionExecutor:
             "steps": len(a.steps),
             "status": "paused" if a.paused_since is not None else "running",
         }
+
+    @property
+    def lock(self) -> threading.RLock:
+        """Held while a state is handled: what is checked under it stays true until released."""
+        return self._lock
+
+    def estop_active(self) -> bool:
+        """The last robot state reports the e-stop pressed."""
+        s = self._last_state
+        return s is not None and s.estop
 
     def busy(self) -> bool:
         """True while a mission is running or paused, or one is queued and about to start."""
@@ -362,7 +362,6 @@ class MissionExecutor:
                 return
             if a.paused_since is not None:
                 return
-            a.states_since_send += 1
             if a.index < 0:
                 self._start_step(0, state)
                 return
@@ -402,7 +401,7 @@ class MissionExecutor:
             self._finish("succeeded", "")
             return
         a.index, a.step_started_t, a.paused_total = index, state.stamp, 0.0
-        a.goal, a.seen_goal, a.extra, a.states_since_send = None, False, {}, 0
+        a.goal, a.nav_id, a.extra = None, 0, {}
         step = a.steps[index]
         self.store.update("mission_steps", a.step_ids[index], {"status": "running", "started_at": utcnow()})
         self.store.update("missions", a.mission_id, {"current_step": index})
@@ -410,12 +409,14 @@ class MissionExecutor:
         if step["type"] in ("navigate", "dock"):
             g = step["goal"]
             a.goal = Pose2D(float(g["x"]), float(g["y"]), float(g["yaw"]))
+            a.nav_id = next(self._nav_ids)
             self.send(
                 NavigateTo(
                     a.goal,
                     xy_tolerance=float(step["xy_tolerance"]),
                     yaw_tolerance=float(step["yaw_tolerance"]),
                     docking=step["type"] == "dock",
+                    command_id=a.nav_id,
                 )
             )
         elif step["type"] == "lift" or step["type"] == "pick":
@@ -434,10 +435,9 @@ class MissionExecutor:
         elapsed = state.stamp - a.step_started_t - a.paused_total
         done, failure = False, ""
         if step["type"] in ("navigate", "dock"):
-            same = _same_pose(state.goal, a.goal)
-            if same and state.nav_state not in NAV_TERMINAL and state.nav_state != "idle":
-                a.seen_goal = True
-            if same and (a.seen_goal or a.states_since_send >= STALE_STATES):
+            # only the outcome of this step's own command counts: an earlier navigation's result
+            # (to the same pose, say, before an e-stop) is never taken for this one's
+            if state.nav_command_id == a.nav_id and state.nav_state in NAV_TERMINAL:
                 if state.nav_state == "succeeded":
                     done = True
                 elif state.nav_state == "aborted":

@@ -226,7 +226,9 @@ class SwapCoordinator:
                     audit_in(db, who, role, "swap_cancel", f"swap/{job_id}")
                 self._notify(job_id)
                 return self.get(job_id)
-            self._start_abort(j, who, role, "canceled by the operator", "swap_cancel")
+            with self.missions.lock:  # no state between the check and the writes
+                self._refuse_under_estop("canceling the swap (its pack is set down in a slot)")
+                self._start_abort(j, who, role, "canceled by the operator", "swap_cancel")
         return self.get(job_id)
 
     def abort(self, job_id: int, who: str, role: str) -> dict[str, Any]:
@@ -236,7 +238,9 @@ class SwapCoordinator:
                 raise StationConflict(
                     f"swap job {job_id} is {j['status']}: only an interrupted job can be aborted"
                 )
-            self._start_abort(j, who, role, "aborted by the operator", "swap_abort")
+            with self.missions.lock:  # no state between the check and the writes
+                self._refuse_under_estop("aborting the swap")
+                self._start_abort(j, who, role, "aborted by the operator", "swap_abort")
         return self.get(job_id)
 
     def resume(self, job_id: int, who: str, role: str) -> dict[str, Any]:
@@ -247,40 +251,47 @@ class SwapCoordinator:
                 raise StationConflict(
                     f"swap job {job_id} is {j['status']}: only an interrupted job can be resumed"
                 )
-            s = self.last_state
-            if self.estop_latched() or (s is not None and s.estop):
-                raise StationConflict("the e-stop is pressed: release it (reset) before resuming the swap")
-            pending = self.store.query(
-                "select id, name from swap_phases where job_id = ? and status in ('pending', 'failed') "
-                "and idx >= (select coalesce(max(idx), -1) from swap_phases where "
-                "job_id = ? and status = 'succeeded') "
-                "order by idx",
-                [job_id, job_id],
-            )
-            names = [p["name"] for p in pending]
-            plan = list(ABORT_PHASES if j["mode"] == "abort" else SWAP_PHASES)
-            if names:
-                i = plan.index(names[0])
-                while i > 0 and plan[i] not in NAVIGATE_PHASES:
-                    i -= 1  # back to the leg's start: a dock, pick or drop starts from its approach
-                names = plan[i:]
-            forks = self.inv.on_forks()
-            if forks is None and j["mode"] == "swap":
-                names = ["lower_forks", *names]
-            elif forks is not None and j["mode"] == "swap" and not (s is not None and s.load_detected):
-                names = ["recover_pick", *names]  # a restarted robot's forks are down: lift the pack again
-            with self.store.tx() as db:
-                db.execute(
-                    "update swap_phases set status = 'canceled', ended_at = ? where "
-                    "job_id = ? and status = 'pending'",
-                    [utcnow(), job_id],
+            with self.missions.lock:  # no state between the check and the writes
+                self._refuse_under_estop("resuming the swap")
+                s = self.last_state
+                pending = self.store.query(
+                    "select id, name from swap_phases where job_id = ? and status in ('pending', 'failed') "
+                    "and idx >= (select coalesce(max(idx), -1) from swap_phases where "
+                    "job_id = ? and status = 'succeeded') "
+                    "order by idx",
+                    [job_id, job_id],
                 )
-                self._append_phases(db, job_id, names)
-                db.execute("update swap_jobs set status = 'running', reason = '' where id = ?", [job_id])
-                audit_in(db, who, role, "swap_resume", f"swap/{job_id}", {"phases": names})
-            self.missions.resume_queue()  # the operator's explicit start (as resume-queue)
+                names = [p["name"] for p in pending]
+                plan = list(ABORT_PHASES if j["mode"] == "abort" else SWAP_PHASES)
+                if names:
+                    i = plan.index(names[0])
+                    while i > 0 and plan[i] not in NAVIGATE_PHASES:
+                        i -= 1  # back to the leg's start: a dock, pick or drop starts from its approach
+                    names = plan[i:]
+                forks = self.inv.on_forks()
+                if forks is None and j["mode"] == "swap":
+                    names = ["lower_forks", *names]
+                elif forks is not None and j["mode"] == "swap" and not (s is not None and s.load_detected):
+                    names = ["recover_pick", *names]  # a restarted robot's forks are down: lift it again
+                with self.store.tx() as db:
+                    db.execute(
+                        "update swap_phases set status = 'canceled', ended_at = ? where "
+                        "job_id = ? and status = 'pending'",
+                        [utcnow(), job_id],
+                    )
+                    self._append_phases(db, job_id, names)
+                    db.execute("update swap_jobs set status = 'running', reason = '' where id = ?", [job_id])
+                    audit_in(db, who, role, "swap_resume", f"swap/{job_id}", {"phases": names})
+                self.missions.resume_queue()  # the operator's explicit start (as resume-queue)
         self._notify(job_id)
         return self.get(job_id)
+
+    def _refuse_under_estop(self, what: str) -> None:
+        """Refuse (409, before anything is written) an action that needs motion while the e-stop
+        is pressed: the station's latch or the robot's last state."""
+        s = self.last_state
+        if self.estop_latched() or self.missions.estop_active() or (s is not None and s.estop):
+            raise StationConflict(f"the e-stop is pressed: release it (reset) before {what}")
 
     def _start_abort(self, j: dict[str, Any], who: str, role: str, reason: str, action: str) -> None:
         job_id = j["id"]
@@ -411,8 +422,8 @@ class SwapCoordinator:
             j = self.active()
             if j is not None:
                 held = self.missions.hold_for(state)
-                if j["status"] == "running" and held:
-                    self._held(j, held)
+                if j["status"] == "running" and held and self._held(j, held):
+                    pass
                 elif j["status"] == "running" and self._running_mission(j["id"]) is None:
                     self._next_phase(j, state)
                 return
@@ -436,17 +447,29 @@ class SwapCoordinator:
                     self.missions.cancel(mid, reason)
             self._interrupt(j["id"], pid, f"phase {name}: {reason}")
 
-    def _held(self, j: dict[str, Any], why: str) -> None:
-        """The queue holds a phase that had not started yet (its mission queued: an e-stop, a
-        restarted robot not localized): the job is interrupted like one whose phase failed."""
+    def _held(self, j: dict[str, Any], why: str) -> bool:
+        """The queue holds a phase that had not started yet (its mission queued, or not even
+        submitted: an e-stop, a restarted robot not localized): the job is interrupted like one
+        whose phase failed. False when no phase is left (the job may end: that needs no motion)."""
         mid = self._running_mission(j["id"])
-        m = self.store.get("missions", mid) if mid is not None else None
+        if mid is None:  # between two phases (the hold came before the next was submitted)
+            nxt = self.store.query(
+                "select id, name from swap_phases where job_id = ? and status = 'pending' "
+                "order by idx limit 1",
+                [j["id"]],
+            )
+            if not nxt:
+                return False
+            self._interrupt(j["id"], nxt[0]["id"], f"phase {nxt[0]['name']} could not start: {why}")
+            return True
+        m = self.store.get("missions", mid)
         if m is None or m["status"] != "queued":
-            return
+            return True
         _, pid, name = self._phase_of.pop(mid)
         with contextlib.suppress(MissionError):
             self.missions.cancel(mid, why)
         self._interrupt(j["id"], pid, f"phase {name} could not start: {why}")
+        return True
 
     def _on_mission(self, mission_id: int) -> None:
         if mission_id in self._phase_of:

@@ -8,7 +8,9 @@ run time. A goal with x or y below 0.3 m (the test map's walls) is refused (``ab
 is a goal within 0.1 m of UNMAPPED_OBSTACLE (an obstacle its sensors see that the map lacks, which
 only the robot can judge: the server's submission check passes it).
 Its battery starts at 80 % and loses BATTERY_DRAIN_PCT_S per robot second while driving; while the
-e-stop is pressed it reports an ``estop_active`` warning. A SetMap is loaded with the real map
+e-stop is pressed it reports an ``estop_active`` warning. Every NavigateTo's ``command_id`` is
+echoed as ``nav_command_id`` with its outcome (a refused one too, ``aborted``), as the real stack
+does. A SetMap is loaded with the real map
 loader and answered like the real robot does (``map_command_id``, ``map_refused``, ``map_yaml``);
 a map whose ``start`` station lies in the test map's walls (x or y below 0.3 m) is refused.
 An initial pose in those walls cannot be matched (as the real robot's scan matching refuses a pose
@@ -55,6 +57,7 @@ def run_fake_robot(config, commands, states) -> None:
     goal: Pose2D | None = None
     tol = (0.05, 0.035)
     nav_state, nav_reason = "idle", ""
+    nav_id = 0  # the NavigateTo whose outcome nav_state reports (echoed as the real stack does)
     lift, lift_target = 0.0, 0.0
     estop = False
     teleop = (0.0, 0.0)
@@ -87,6 +90,7 @@ def run_fake_robot(config, commands, states) -> None:
             elif isinstance(cmd, I.GlobalLocalization):
                 localized, cannot = True, ""
             elif isinstance(cmd, I.NavigateTo):
+                nav_id = cmd.command_id
                 if estop:
                     nav_state, nav_reason = "aborted", "e-stop is active"
                     goal = cmd.goal
@@ -203,6 +207,7 @@ def run_fake_robot(config, commands, states) -> None:
                 errors=errors,
                 estop=estop,
                 nav_state=nav_state,
+                nav_command_id=nav_id,
                 nav_reason=nav_reason,
                 goal=goal,
                 scan_points=np.array([[pose.x + 1.0, pose.y], [pose.x, pose.y + 1.0]]),

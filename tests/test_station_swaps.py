@@ -265,3 +265,43 @@ def test_server_stopped_mid_swap_leaves_it_interrupted_and_abort_ends_in_a_slot(
     finally:
         c.close()
         st.stop()
+
+
+def test_estop_between_two_phases_interrupts_and_refused_actions_change_nothing(api, station):
+    """The e-stop comes just as a phase succeeded, before the next one was submitted: the job is
+    interrupted (not left running with nothing to run); abort, cancel and resume under the e-stop
+    answer 409 and write nothing."""
+    from robot.runtime.interface import EStop
+
+    jid = new_swap(api, "G-EB 1", "bay_1")
+
+    def press_at_dock_bay(mid: int) -> None:
+        entry = station.swaps._phase_of.get(mid)
+        m = station.store.get("missions", mid)
+        if entry and entry[2] == "dock_bay" and m["status"] == "succeeded" and not station.estop_latched:
+            station.estop_latched = True  # as robot_service.press_estop, from the state thread
+            station.missions.estop()
+            station.supervisor.send(EStop())
+
+    station.missions.listeners.append(press_at_dock_bay)
+    try:
+        j = wait_job(api, jid, ("interrupted", "succeeded", "failed", "canceled"), timeout=30)
+    finally:
+        station.missions.listeners.remove(press_at_dock_bay)
+    assert j["status"] == "interrupted" and j["confirmed_phase"] == "dock_bay", j
+    assert "pick_depleted could not start" in j["reason"] and "e-stop" in j["reason"]
+    station.supervisor.wait_for_state(lambda s: s.estop, timeout=5)
+    before = (job(api, jid), locations(station), station.store.query("select count(*) n from audit")[0]["n"])
+    for action in ("abort", "cancel", "resume"):
+        r = api.post(f"/api/swaps/{jid}/{action}")
+        assert r.status_code == 409 and "e-stop" in r.json()["detail"], (action, r.text)
+        after = (job(api, jid), locations(station),
+                 station.store.query("select count(*) n from audit")[0]["n"])
+        assert after == before, action  # a refused request changed nothing
+    assert api.post("/api/robot/reset").status_code == 200
+    wait_until(lambda: not station.supervisor.latest().estop, what="released")
+    assert api.post(f"/api/swaps/{jid}/resume").status_code == 200
+    j = wait_job(api, jid, ("succeeded", "failed", "canceled"))
+    assert j["status"] == "succeeded", j["reason"]
+    world_matches_inventory(station)
+    depart(api, "G-EB 1")

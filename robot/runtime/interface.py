@@ -33,6 +33,8 @@ class NavigateTo:
     xy_tolerance: float = 0.05
     yaw_tolerance: float = 0.035
     docking: bool = False  # final approach: straight, slow, no overshoot
+    # echoed as ``RobotState.nav_command_id``: tells whose outcome ``nav_state`` reports (0: unnumbered)
+    command_id: int = 0
 
 
 @dataclass
@@ -159,6 +161,9 @@ class RobotState:
     map_yaml: str = ""  # the map YAML the robot runs on ("" : not reported)
     map_command_id: int = 0  # the last SetMap the robot answered (0: none yet)
     map_refused: str = ""  # why that SetMap was refused; "" : accepted
+    # the NavigateTo (its ``command_id``) whose outcome ``nav_state``/``nav_reason`` report, also
+    # when it was refused (then ``aborted`` with the reason): a result is never mistaken for another's
+    nav_command_id: int = 0
     # robot.nav.localization's judgement, the one the navigator drives by ("localized" | "uncertain"
     # | "lost") and why; ``localized`` is False exactly when the level is "lost".
     localization_level: str = ""

@@ -192,6 +192,7 @@ class RobotStack:
         background = warm_up_in_background and config.sim and not self._synchronous_planning
         self._warm_up: _WarmUp | None = None
         self._pending_goal: ri.NavigateTo | None = None  # asked for during the warm-up
+        self._nav_command_id = 0  # the NavigateTo whose outcome _nav_state reports
         if self.navigator is not None and not background:
             self.navigator.warm_up(config.start_pose or self.bundle.station("start"))
             self._prepare_loaded()
@@ -757,6 +758,18 @@ class RobotStack:
         self._score = 0.0
 
     def _navigate(self, command: ri.NavigateTo) -> None:
+        self._nav_command_id = command.command_id
+        try:
+            self._accept_navigation(command)
+        except ValueError as exc:  # refused: the outcome of *this* command (its id says so)
+            if self._navigating:  # the goal it replaces does not drive on unreported
+                self._cancel_navigation()
+            why = str(exc)
+            self._nav_state = "aborted"
+            self._nav_reason = why if why.startswith("navigation refused") else f"navigation refused: {why}"
+            raise
+
+    def _accept_navigation(self, command: ri.NavigateTo) -> None:
         g = command.goal
         if not all(math.isfinite(c) for c in g.as_tuple()):
             raise ValueError(f"goal must be finite, got {g}")
@@ -905,6 +918,7 @@ class RobotStack:
             v=v, w=w,
             steering_rad=fb.steering_angle_rad, lift_height_m=fb.lift_height_m,
             drives_ok=fb.ok, homed=fb.homed, estop=self._estop, nav_state=self._nav_state,
+            nav_command_id=self._nav_command_id,
             nav_reason=self._nav_reason, goal=self._goal, errors=errors,
             global_path=None if nav is None or nav.global_path is None else np.asarray(nav.global_path.poses),
             local_path=None if nav is None or nav.local_path is None else np.asarray(nav.local_path),
