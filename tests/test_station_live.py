@@ -3,17 +3,18 @@ service-station map, simulated packs): a swap succeeds and the inventory equals 
 packs; then ``kill -9`` of the server mid-carry and a restart leave the job ``interrupted`` with the
 packs conserved, and abort sets the carried pack down in a slot (checked against the simulator).
 
-It drives about 9 min of robot time (2 to 4 min wall on this 2-core machine, more than the suite's
-budget for the station's tests), so it runs only with ``FORKLIFT_STATION_LIVE=1`` in the environment;
-tests/test_station_swaps.py covers the same paths against the fake robot in the default suite.
-
-One pack is seeded (into rack_4; rack_3 stays free) so the swap's round is short: bay_3 -> rack_3
--> rack_4 -> bay_3.
+Kept cheap without asserting less: the service-station map with its ``start`` moved into the aisle
+between bay_3 and rack_4 (no drive across the station first), two packs seeded (into rack_4 and
+rack_1; rack_3 stays free: the first round is bay_3 -> rack_3 -> rack_4 -> bay_3, and the second
+swap finds a charged pack at once instead of waiting for one to charge), the robot at the highest speed-up the
+stepped clock allows (it never outruns the stack, so the run is as fast as the host computes it),
+and the kill as soon as the pick is confirmed.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 
 import pytest
@@ -25,14 +26,24 @@ from robot.mapfile import load_map
 from robot.payload import pack_pose_for_dock
 from server.settings import REPO_ROOT
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.timeout(900),
-    pytest.mark.skipif(os.environ.get("FORKLIFT_STATION_LIVE") != "1",
-                       reason="a 2-4 min live run: set FORKLIFT_STATION_LIVE=1"),
-]
-STATIONS = load_map(str(REPO_ROOT / "maps" / "service_station.yaml")).stations
-ENV = {"FORKLIFT_STATION_SEED_PACKS": "1"}
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+MAP = REPO_ROOT / "maps" / "service_station.yaml"
+STATIONS = load_map(str(MAP)).stations
+START = "start: {x: 14.0, y: 5.4, yaw: 1.570796}"  # in the aisle, facing bay_3
+SIM_SPEED = 1000.0  # a maximum: the stepped clock waits for the stack, never runs ahead of it
+
+
+def station_map(folder) -> str:
+    """The service-station map with its start beside bay_3 (the rest as it is)."""
+    folder.mkdir()
+    for f in MAP.parent.glob("service_station.*"):
+        shutil.copy(f, folder / f.name)
+    st = folder / "service_station.stations.yaml"
+    lines = st.read_text().splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.strip().startswith("start:"))
+    lines[i] = "  " + START
+    st.write_text("\n".join(lines) + "\n")
+    return str(folder / MAP.name)
 
 
 def consistent(c) -> bool:
@@ -66,7 +77,8 @@ def wait_job(c, jid, statuses, timeout=600.0) -> dict:
 
 def test_live_swap_then_kill_9_mid_carry_and_abort_to_a_slot(tmp_path):
     data = tmp_path / "data"
-    srv = ServeProcess(data, sim_speed=20.0, backend="direct", env=ENV).start()
+    env = {"FORKLIFT_STATION_SEED_PACKS": "2", "FORKLIFT_MAP": station_map(tmp_path / "map")}
+    srv = ServeProcess(data, sim_speed=SIM_SPEED, backend="direct", env=env).start()
     try:
         srv.wait_ready()
         with srv.client() as c:
@@ -80,6 +92,7 @@ def test_live_swap_then_kill_9_mid_carry_and_abort_to_a_slot(tmp_path):
             wait_until(lambda: consistent(c), timeout=10, what="inventory equals the world")
             inv = c.get("/api/inventory").json()
             assert inv["vans"][0]["battery_id"] == j["charged_battery_id"] == "PK-0001"
+            assert inv["slots"][[x["name"] for x in inv["slots"]].index("rack_4")]["battery_id"] is None
             assert c.post("/api/vans/G-LV%201/depart").status_code == 200
             # the second swap: the server is killed while the forks carry the van's pack
             assert c.post("/api/vans", json={"plate": "G-LV 2", "bay": "bay_3", "soc": 25}).status_code == 201
@@ -91,7 +104,7 @@ def test_live_swap_then_kill_9_mid_carry_and_abort_to_a_slot(tmp_path):
         srv.wait_exit()
     finally:
         srv.stop()
-    srv = ServeProcess(data, sim_speed=20.0, backend="direct", env=ENV).start()
+    srv = ServeProcess(data, sim_speed=SIM_SPEED, backend="direct", env=env).start()
     try:
         srv.wait_ready()
         with srv.client() as c:
