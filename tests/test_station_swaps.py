@@ -13,7 +13,7 @@ from server_support import ADMIN, FAKE_TARGET, SyncASGIClient, wait_until
 
 from robot.geometry import Pose2D
 from robot.payload import pack_pose_for_dock
-from robot.runtime.interface import SetInitialPose, SimRemovePack
+from robot.runtime.interface import GlobalLocalization, SetInitialPose, SimRemovePack
 from server.app import create_app
 from server.settings import REPO_ROOT, Settings
 from server.station import Station
@@ -173,6 +173,46 @@ def test_estop_during_a_carry_interrupts_and_resume_finishes(api, station):
     depart(api, "G-ES 1")
 
 
+def test_estop_between_two_phases_interrupts_and_refused_actions_change_nothing(api, station):
+    """The e-stop comes just as a phase succeeded, before the next one was submitted: the job is
+    interrupted (not left running with nothing to run); abort, cancel and resume under the e-stop
+    answer 409 and write nothing."""
+    from robot.runtime.interface import EStop
+
+    jid = new_swap(api, "G-EB 1", "bay_1")
+
+    def press_at_dock_bay(mid: int) -> None:
+        entry = station.swaps._phase_of.get(mid)
+        m = station.store.get("missions", mid)
+        if entry and entry[2] == "dock_bay" and m["status"] == "succeeded" and not station.estop_latched:
+            station.estop_latched = True  # as robot_service.press_estop, from the state thread
+            station.missions.estop()
+            station.supervisor.send(EStop())
+
+    station.missions.listeners.append(press_at_dock_bay)
+    try:
+        j = wait_job(api, jid, ("interrupted", "succeeded", "failed", "canceled"), timeout=30)
+    finally:
+        station.missions.listeners.remove(press_at_dock_bay)
+    assert j["status"] == "interrupted" and j["confirmed_phase"] == "dock_bay", j
+    assert "pick_depleted could not start" in j["reason"] and "e-stop" in j["reason"]
+    station.supervisor.wait_for_state(lambda s: s.estop, timeout=5)
+    before = (job(api, jid), locations(station), station.store.query("select count(*) n from audit")[0]["n"])
+    for action in ("abort", "cancel", "resume"):
+        r = api.post(f"/api/swaps/{jid}/{action}")
+        assert r.status_code == 409 and "e-stop" in r.json()["detail"], (action, r.text)
+        after = (job(api, jid), locations(station),
+                 station.store.query("select count(*) n from audit")[0]["n"])
+        assert after == before, action  # a refused request changed nothing
+    assert api.post("/api/robot/reset").status_code == 200
+    wait_until(lambda: not station.supervisor.latest().estop, what="released")
+    assert api.post(f"/api/swaps/{jid}/resume").status_code == 200
+    j = wait_job(api, jid, ("succeeded", "failed", "canceled"))
+    assert j["status"] == "succeeded", j["reason"]
+    world_matches_inventory(station)
+    depart(api, "G-EB 1")
+
+
 def test_cancel_during_a_carry_sets_the_pack_down_in_a_slot(api, station):
     jid = new_swap(api, "G-CA 1", "bay_2")
     wait_until(lambda: carrying(station), what="carrying")
@@ -224,7 +264,9 @@ def test_robot_process_crash_during_a_carry_then_abort_to_a_slot(api, station):
     held = len(station.inventory.in_station())
     state = sup.wait_for_state(lambda s: len(s.sim_packs or []) == held, timeout=30)
     assert any(p.pack_id == j["depleted_battery_id"] for p in state.sim_packs)
-    station.supervisor.send(SetInitialPose(state.sim_truth))
+    # the fake restarts at (0, 0), a pose it cannot match (in the test map's walls): the operator
+    # localizes it globally (it then stands localized where it is, the pack under its forks)
+    station.supervisor.send(GlobalLocalization())
     station.supervisor.wait_for_state(lambda s: s.localized, timeout=10)
     r = api.post(f"/api/swaps/{jid}/abort")
     assert r.status_code == 200, r.text
@@ -266,42 +308,3 @@ def test_server_stopped_mid_swap_leaves_it_interrupted_and_abort_ends_in_a_slot(
         c.close()
         st.stop()
 
-
-def test_estop_between_two_phases_interrupts_and_refused_actions_change_nothing(api, station):
-    """The e-stop comes just as a phase succeeded, before the next one was submitted: the job is
-    interrupted (not left running with nothing to run); abort, cancel and resume under the e-stop
-    answer 409 and write nothing."""
-    from robot.runtime.interface import EStop
-
-    jid = new_swap(api, "G-EB 1", "bay_1")
-
-    def press_at_dock_bay(mid: int) -> None:
-        entry = station.swaps._phase_of.get(mid)
-        m = station.store.get("missions", mid)
-        if entry and entry[2] == "dock_bay" and m["status"] == "succeeded" and not station.estop_latched:
-            station.estop_latched = True  # as robot_service.press_estop, from the state thread
-            station.missions.estop()
-            station.supervisor.send(EStop())
-
-    station.missions.listeners.append(press_at_dock_bay)
-    try:
-        j = wait_job(api, jid, ("interrupted", "succeeded", "failed", "canceled"), timeout=30)
-    finally:
-        station.missions.listeners.remove(press_at_dock_bay)
-    assert j["status"] == "interrupted" and j["confirmed_phase"] == "dock_bay", j
-    assert "pick_depleted could not start" in j["reason"] and "e-stop" in j["reason"]
-    station.supervisor.wait_for_state(lambda s: s.estop, timeout=5)
-    before = (job(api, jid), locations(station), station.store.query("select count(*) n from audit")[0]["n"])
-    for action in ("abort", "cancel", "resume"):
-        r = api.post(f"/api/swaps/{jid}/{action}")
-        assert r.status_code == 409 and "e-stop" in r.json()["detail"], (action, r.text)
-        after = (job(api, jid), locations(station),
-                 station.store.query("select count(*) n from audit")[0]["n"])
-        assert after == before, action  # a refused request changed nothing
-    assert api.post("/api/robot/reset").status_code == 200
-    wait_until(lambda: not station.supervisor.latest().estop, what="released")
-    assert api.post(f"/api/swaps/{jid}/resume").status_code == 200
-    j = wait_job(api, jid, ("succeeded", "failed", "canceled"))
-    assert j["status"] == "succeeded", j["reason"]
-    world_matches_inventory(station)
-    depart(api, "G-EB 1")
