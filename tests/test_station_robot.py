@@ -418,5 +418,15 @@ def test_pick_and_place_in_rack_slots_on_the_canopen_stack():
         assert err_m <= 0.01 and err_deg <= 0.5
         assert 0.2 < top["loaded"] <= DEFAULT_PARAMS.loaded_max_speed_mps + 0.01
         assert not stack.sim_collision()
+        # every navigation's outcome names its command, a refused one's too (the e-stop)
+        assert stack.state().nav_command_id == 0  # go() sent unnumbered commands
+        stack.handle(ri.NavigateTo(entry1, command_id=41))
+        stack.tick()
+        assert stack.state().nav_command_id == 41
+        stack.handle(ri.EStop())
+        with pytest.raises(ValueError):
+            stack.handle(ri.NavigateTo(entry1, command_id=42))
+        s = stack.state()
+        assert s.nav_command_id == 42 and s.nav_state == "aborted" and "e-stop" in s.nav_reason
     finally:
         stack.close()
