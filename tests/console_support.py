@@ -117,6 +117,18 @@ class ServerProcess:
         self._log.close()
 
 
+@contextlib.contextmanager
+def running_server(folder: Path, **options):
+    """A ``ServerProcess`` in ``folder`` (options as its own), ready, stopped afterwards: the
+    module-scoped ``server`` fixture of the browser tests."""
+    srv = ServerProcess(folder, **options)
+    try:
+        srv.wait_ready(timeout=90)
+        yield srv
+    finally:
+        srv.stop()
+
+
 def wait_for(predicate, timeout: float, what: str, period: float = 0.2):
     deadline = time.monotonic() + timeout
     last = None

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from console_support import ADMIN, CHROMIUM, CHROMIUM_ARGS, ServerProcess, shot, wait_for
+from console_support import ADMIN, CHROMIUM, CHROMIUM_ARGS, running_server, shot, wait_for
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 
@@ -32,12 +32,8 @@ SIM_SPEED = 6.0
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = ServerProcess(tmp_path_factory.mktemp("console"), sim_speed=SIM_SPEED, viser=True)
-    try:
-        srv.wait_ready(timeout=90)
+    with running_server(tmp_path_factory.mktemp("console"), sim_speed=SIM_SPEED, viser=True) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")

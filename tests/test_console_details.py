@@ -17,7 +17,7 @@ import math
 from pathlib import Path
 
 import pytest
-from console_support import ADMIN, CHROMIUM, CHROMIUM_ARGS, ServerProcess, shot, wait_for
+from console_support import ADMIN, CHROMIUM, CHROMIUM_ARGS, running_server, shot, wait_for
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
@@ -29,12 +29,8 @@ CONFIDENT = [[0.05**2, 0, 0], [0, 0.05**2, 0], [0, 0, 0.05**2]]
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = ServerProcess(tmp_path_factory.mktemp("console_details"), sim_speed=6.0, viser=False)
-    try:
-        srv.wait_ready(timeout=90)
+    with running_server(tmp_path_factory.mktemp("console_details"), sim_speed=6.0, viser=False) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from console_support import CHROMIUM, CHROMIUM_ARGS, ServerProcess, shot, wait_for
+from console_support import CHROMIUM, CHROMIUM_ARGS, running_server, shot, wait_for
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
@@ -24,12 +24,8 @@ SIM_SPEED = 20.0
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    srv = ServerProcess(tmp_path_factory.mktemp("console_station"), sim_speed=SIM_SPEED, viser=False)
-    try:
-        srv.wait_ready(timeout=90)
+    with running_server(tmp_path_factory.mktemp("console_station"), sim_speed=SIM_SPEED, viser=False) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture(scope="module")
