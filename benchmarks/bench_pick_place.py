@@ -42,6 +42,7 @@ from robot.payload import CARRY_HEIGHT_M, pack_pose_for_dock  # noqa: E402
 from robot.runtime import interface as ri  # noqa: E402
 from robot.runtime.config import RuntimeConfig  # noqa: E402
 from robot.runtime.stack import RobotStack  # noqa: E402
+from robot.scenario.metrics import WindowTopSpeed  # noqa: E402
 
 MAP = str(ROOT / "maps" / "service_station.yaml")
 ROUTES = {"rack_1->rack_2": ("rack_1_entry", "rack_1", "rack_2_entry", "rack_2"),
@@ -53,26 +54,18 @@ def run(route: str, seed: int, backend: str, dock_xy_m: float = 0.01, dock_yaw_d
     e1, d1, e2, d2 = (b.station(n) for n in ROUTES[route])
     cfg = RuntimeConfig(MAP, sim=True, sim_speed=None, seed=seed, backend=backend, start_pose=e1)
     stack = RobotStack(cfg)
-    top, trail, ok = 0.0, [], True
+    loaded_speed, ok = WindowTopSpeed(0.5), True
     t0 = time.perf_counter()
     try:
         stack.handle(ri.SimSpawnPack("P", pack_pose_for_dock(d1)))
 
         def go(goal: Pose2D, docking: bool) -> bool:
-            nonlocal top
             xy, yaw = (dock_xy_m, math.radians(dock_yaw_deg)) if docking else (0.05, 0.035)
             stack.handle(ri.NavigateTo(goal, xy, yaw, docking=docking))
             for _ in range(180 * 20):
                 stack.tick()
                 s = stack.state()
-                if s.loaded:
-                    trail.append((s.stamp, s.sim_truth))
-                    while trail[-1][0] - trail[0][0] > 0.5 + 1e-6:
-                        trail.pop(0)
-                    if trail[-1][0] - trail[0][0] > 0.5 - 1e-6:
-                        top = max(top, trail[-1][1].distance_to(trail[0][1]) / 0.5)
-                else:
-                    trail.clear()
+                loaded_speed.add(s.stamp, s.sim_truth, s.loaded)
                 if s.nav_state in ("succeeded", "aborted", "canceled"):
                     return s.nav_state == "succeeded"
             return False
@@ -95,7 +88,8 @@ def run(route: str, seed: int, backend: str, dock_xy_m: float = 0.01, dock_yaw_d
         return {"route": route, "seed": seed, "ok": ok and not pack.on_forks,
                 "place_error_m": pack.pose.distance_to(want),
                 "place_error_deg": math.degrees(abs(math.remainder(pack.pose.yaw - want.yaw, 2 * math.pi))),
-                "top_loaded_speed_mps": top, "collision": stack.sim_collision(), "robot_time_s": s.stamp,
+                "top_loaded_speed_mps": loaded_speed.top, "collision": stack.sim_collision(),
+                "robot_time_s": s.stamp,
                 "wall_s": time.perf_counter() - t0}
     finally:
         stack.close()

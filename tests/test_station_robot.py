@@ -39,6 +39,7 @@ from robot.runtime import interface as ri
 from robot.runtime.config import RuntimeConfig
 from robot.runtime.simbuild import build_simulation
 from robot.runtime.stack import RobotStack
+from robot.scenario.metrics import WindowTopSpeed
 from robot.sim.canopen_drives import start_simulated_drives
 from robot.sim.clock import SteppedClock
 from robot.sim.packs import PackRefused
@@ -367,8 +368,7 @@ def test_pick_and_place_in_rack_slots_on_the_canopen_stack():
             stack.handle(ri.SimSpawnPack("A", pack_pose_for_dock(dock2)))
         assert exc.value.code == "pack_refused"
         assert stack.state().lift_homed
-        top = {"loaded": 0.0}
-        trail: list[tuple[float, Pose2D]] = []  # (t, true pose) while loaded: speed over 0.5 s windows
+        loaded_speed = WindowTopSpeed(0.5)  # true speed over 0.5 s windows while loaded
 
         def go(goal: Pose2D, docking: bool) -> ri.RobotState:
             xy, yaw = (0.01, math.radians(0.5)) if docking else (0.05, 0.035)
@@ -376,14 +376,7 @@ def test_pick_and_place_in_rack_slots_on_the_canopen_stack():
             for _ in range(120 * 20):
                 stack.tick()
                 s = stack.state()
-                if s.loaded:
-                    trail.append((s.stamp, s.sim_truth))
-                    while trail[-1][0] - trail[0][0] > 0.5 + 1e-6:
-                        trail.pop(0)
-                    if trail[-1][0] - trail[0][0] > 0.5 - 1e-6:
-                        top["loaded"] = max(top["loaded"], trail[-1][1].distance_to(trail[0][1]) / 0.5)
-                else:
-                    trail.clear()
+                loaded_speed.add(s.stamp, s.sim_truth, s.loaded)
                 if s.nav_state in ("succeeded", "aborted", "canceled"):
                     break
             assert s.nav_state == "succeeded", (goal, s.nav_reason)
@@ -414,9 +407,10 @@ def test_pick_and_place_in_rack_slots_on_the_canopen_stack():
         placed, want = s.sim_packs[0].pose, pack_pose_for_dock(dock2)
         err_m = placed.distance_to(want)
         err_deg = math.degrees(abs(math.remainder(placed.yaw - want.yaw, 2 * math.pi)))
-        print(f"place error {err_m * 1000:.1f} mm, {err_deg:.2f} deg; top loaded speed {top['loaded']:.3f}")
+        print(f"place error {err_m * 1000:.1f} mm, {err_deg:.2f} deg; "
+              f"top loaded speed {loaded_speed.top:.3f}")
         assert err_m <= 0.01 and err_deg <= 0.5
-        assert 0.2 < top["loaded"] <= DEFAULT_PARAMS.loaded_max_speed_mps + 0.01
+        assert 0.2 < loaded_speed.top <= DEFAULT_PARAMS.loaded_max_speed_mps + 0.01
         assert not stack.sim_collision()
         # every navigation's outcome names its command, a refused one's too (the e-stop)
         assert stack.state().nav_command_id == 0  # go() sent unnumbered commands

@@ -60,3 +60,26 @@ def count_reversals(v: np.ndarray, threshold: float = 0.02) -> int:
 def goal_error(truth: Pose2D, goal: Pose2D) -> tuple[float, float]:
     """(position error in metres, absolute yaw error in radians) of the true pose against the goal."""
     return truth.distance_to(goal), abs(wrap_angle(goal.yaw - truth.yaw))
+
+
+class WindowTopSpeed:
+    """The highest true speed over any ``window_s`` of consecutive samples taken while a condition
+    holds (e.g. the robot is loaded): the distance between the window's end poses over its length.
+    Judging a speed cap over a window, not from one cycle to the next, keeps wheel-slip noise of
+    the truth out of it. Fed one sample per control cycle with ``add``; ``top`` is the answer."""
+
+    def __init__(self, window_s: float = 0.5) -> None:
+        self.window_s = window_s
+        self.top = 0.0
+        self._trail: list[tuple[float, Pose2D]] = []
+
+    def add(self, t: float, pose: Pose2D, active: bool = True) -> None:
+        if not active:
+            self._trail.clear()  # a window never spans a time the condition did not hold
+            return
+        trail = self._trail
+        trail.append((t, pose))
+        while trail[-1][0] - trail[0][0] > self.window_s + 1e-6:
+            trail.pop(0)
+        if trail[-1][0] - trail[0][0] > self.window_s - 1e-6:
+            self.top = max(self.top, trail[-1][1].distance_to(trail[0][1]) / self.window_s)
