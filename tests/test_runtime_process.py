@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import queue
 import threading
@@ -73,8 +74,13 @@ def test_process_exchanges_commands_and_states(room, sim_speed):
         commands.put(ri.SetLift(5.0))
         s = wait_for(states, lambda s: any(e.code == "command_refused" for e in s.errors), timeout=10.0)
         assert abs(s.sim_truth.x - x) < 0.01
-        commands.put(ri.SetInitialPose(Pose2D(1.0, 1.0, 0.0)))
-        wait_for(states, lambda s: s.pose.distance_to(Pose2D(1.0, 1.0)) < 0.2, timeout=10.0)
+        # an initial pose reaches the stack, which refines it by scan matching: the room is symmetric
+        # under a half turn about its centre, so a pose 0.2 m off the mirrored truth is refined onto
+        # the mirror (a place as good as the truth, and the one nearest the pose given)
+        t = s.sim_truth
+        mirror = Pose2D(10.0 - t.x, 6.0 - t.y, math.remainder(t.yaw + math.pi, math.tau))
+        commands.put(ri.SetInitialPose(Pose2D(mirror.x + 0.15, mirror.y - 0.12, mirror.yaw)))
+        wait_for(states, lambda s: s.pose.distance_to(mirror) < 0.05, timeout=10.0)
         commands.put(Shutdown())
         proc.join(timeout=20.0)
         assert proc.exitcode == 0
