@@ -98,10 +98,12 @@ def test_full_state_queue_keeps_the_newest(room):
     proc = ctx.Process(target=run_robot_process, args=(cfg, commands, states), daemon=True)
     proc.start()
     try:
-        states.get(timeout=60.0)
-        time.sleep(1.5)  # the queue fills up meanwhile: 30 s of robot time at 20x
+        first = states.get(timeout=60.0)
+        time.sleep(1.5)  # the queue (2 states = 0.1 s of robot time) fills up meanwhile
         s = latest(states, timeout=5.0)
-        assert s.stamp > 10.0, f"stale state from t={s.stamp}"
+        # a robot held by the full queue would stand two cycles on; at 20x it makes up to 30 s, and
+        # even a host loaded to a fraction of a core makes more than 1 s (the bound is not a speed)
+        assert s.stamp - first.stamp > 1.0, f"stale state from t={s.stamp} (first t={first.stamp})"
         commands.put(None)
         proc.join(timeout=20.0)
         assert proc.exitcode == 0
