@@ -1,8 +1,10 @@
 """``forklift can ...``: the CANopen drives from the command line.
 
-``forklift can home [--start-deg D] [--seed S] [--json]`` homes the steering against simulated
-drives on the virtual bus with a fast (stepped) clock, the wheel's unknown true start angle being
-D, and reports the found zero against the simulator's truth. ``forklift can status`` starts the
+``forklift can home [--start-deg D] [--lift-start-m H] [--seed S] [--json]`` homes the drives as
+the stack does at start, against simulated drives on the virtual bus with a fast (stepped) clock:
+the steering on its two end switches (the wheel's unknown true start angle being D), then the lift
+on its lower end switch (the forks' unknown true start height being H; its encoder is relative),
+and reports both zeros against the simulator's truth. ``forklift can status`` starts the
 drives and prints their DSP-402 and NMT states. With ``--real`` both use the bus configured by
 FORKLIFT_CAN_INTERFACE/CHANNEL/BITRATE and no simulator (then there is no truth to compare with).
 """
@@ -15,7 +17,7 @@ import math
 import uuid
 
 from robot.can.bus import CanBusConfig
-from robot.can.homing import home_steering
+from robot.can.homing import home_lift, home_steering
 from robot.can.master import DriveMaster, MasterConfig
 from robot.params import DEFAULT_PARAMS
 
@@ -23,9 +25,12 @@ from robot.params import DEFAULT_PARAMS
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="forklift can", description="CANopen drives")
     sub = p.add_subparsers(dest="cmd", required=True)
-    h = sub.add_parser("home", help="home the steering with the end switches (thesis fig. 5.10)")
+    h = sub.add_parser("home", help="home the steering with its end switches (thesis fig. 5.10), "
+                       "then the lift on its lower end switch")
     h.add_argument("--start-deg", type=float, default=0.0,
                    help="true steering angle at power-up (simulation), within +-105 deg")
+    h.add_argument("--lift-start-m", type=float, default=0.0,
+                   help="true lift height at power-up (simulation), within the stroke")
     h.add_argument("--seed", type=int, default=0)
     h.add_argument("--json", action="store_true", help="print one JSON object")
     h.add_argument("--real", action="store_true", help="use the configured bus, no simulator")
@@ -35,7 +40,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _setup(args: argparse.Namespace, start_deg: float = 0.0, seed: int = 0):
+def _setup(args: argparse.Namespace, start_deg: float = 0.0, seed: int = 0, lift_start_m: float = 0.0):
     """Master (and simulated drives unless --real) on a fresh bus; returns (master, sim or None)."""
     if args.real:
         from robot.sim.clock import RealTimeClock
@@ -53,9 +58,14 @@ def _setup(args: argparse.Namespace, start_deg: float = 0.0, seed: int = 0):
     if not abs(start_deg) < limit:
         raise ValueError(f"--start-deg must be within +-{limit:.0f} deg (the mechanical stops), "
                          f"got {start_deg}")
+    lo, hi = DEFAULT_PARAMS.lift_stroke_m
+    if not lo <= lift_start_m <= hi:
+        raise ValueError(f"--lift-start-m must be within the lift's stroke [{lo}, {hi}] m, "
+                         f"got {lift_start_m}")
     clock = SteppedClock(0.005)
     channel = f"forklift-cli-{uuid.uuid4().hex[:8]}"
-    sim = start_simulated_drives(channel, clock, math.radians(start_deg), DEFAULT_PARAMS, seed)
+    sim = start_simulated_drives(channel, clock, math.radians(start_deg), DEFAULT_PARAMS, seed,
+                                 start_height_m=lift_start_m)
     master = DriveMaster(MasterConfig(bus=CanBusConfig(channel=channel)), clock, DEFAULT_PARAMS)
     try:
         master.start()
@@ -66,10 +76,29 @@ def _setup(args: argparse.Namespace, start_deg: float = 0.0, seed: int = 0):
 
 
 def _home(args: argparse.Namespace) -> int:
-    master, sim = _setup(args, args.start_deg, args.seed)
+    master, sim = _setup(args, args.start_deg, args.seed, args.lift_start_m)
     try:
         r = home_steering(master)
         out = r.to_dict()
+        # the lift after the steering, as CanDriveTrain.home does at the stack's start
+        lift = home_lift(master) if r.ok else None
+        out["lift"] = None if lift is None else {
+            "ok": lift.ok, "offset_increments": lift.offset_increments,
+            "started_on_switch": lift.started_on_switch, "duration_s": lift.duration_s, "error": lift.error,
+        }
+        out["ok"] = bool(r.ok and lift is not None and lift.ok)
+        if lift is not None and not lift.ok:
+            out["error"] = f"lift homing failed: {lift.error}"
+        if sim is not None and out["lift"] is not None:
+            k = DEFAULT_PARAMS.lift_increments_per_m
+            out["lift"].update({
+                "start_m": args.lift_start_m,
+                "true_offset_increments": sim.lift.offset_increments_true,
+                # the bottom of the stroke the homing found, against the truth (the switch's height
+                # above the bottom is the homing's assumed figure)
+                "zero_error_m": (lift.offset_increments - sim.lift.offset_increments_true) / k,
+                "final_height_m": sim.lift.height_m_true,
+            })
         if sim is not None:
             inc_per_deg_true = DEFAULT_PARAMS.steering_increments_per_180deg / 180.0
             true_offset = sim.steering.offset_increments_true
@@ -92,6 +121,14 @@ def _home(args: argparse.Namespace) -> int:
             print(f"  zero error against the simulator: {out['zero_error_deg']:+.4f} deg")
         if out["out_of_bounds"]:
             print(f"  started out of bounds ({out['out_of_bounds_reason']}), turned back")
+        lift = out["lift"]
+        if lift is not None:
+            state = "ok" if lift["ok"] else f"FAILED: {lift['error']}"
+            print(f"lift homing {state} in {lift['duration_s']:.1f} s, zero at {lift['offset_increments']} "
+                  f"increments" + (" (started on the switch)" if lift["started_on_switch"] else ""))
+            if lift.get("zero_error_m") is not None:
+                print(f"  zero error against the simulator: {lift['zero_error_m'] * 1000:+.2f} mm, "
+                      f"forks now at {lift['final_height_m'] * 1000:.1f} mm")
     return 0 if out["ok"] else 1
 
 
