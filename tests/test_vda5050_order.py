@@ -148,12 +148,13 @@ def test_vehicle_drives_node_by_node_and_every_message_is_valid(cfg):
     nav = [c for c in cmds if isinstance(c, ri.NavigateTo)]
     assert len(nav) == 1 and nav[0].goal.x == 2.0 and nav[0].xy_tolerance == pytest.approx(0.25)
     assert nav[0].yaw_tolerance == pytest.approx(np.pi)  # no theta given: any final heading
-    veh.step(_state(stamp=2.0, v=0.4, nav_state="following", goal=nav[0].goal), 100.3)
-    cmds = veh.step(_state(stamp=3.0, pose=Pose2D(2.0, 0.0, 0.0), nav_state="succeeded", goal=nav[0].goal),
-                    100.4)
+    cid = nav[0].command_id  # a robot echoes the id of the navigation its nav_state reports
+    veh.step(_state(stamp=2.0, v=0.4, nav_state="following", goal=nav[0].goal, nav_command_id=cid), 100.3)
+    cmds = veh.step(_state(stamp=3.0, pose=Pose2D(2.0, 0.0, 0.0), nav_state="succeeded", goal=nav[0].goal,
+                           nav_command_id=cid), 100.4)
     assert veh.book.last_node_id == "n2" and cmds == [ri.SetLift(0.0)]  # the node's drop starts
-    cmds = veh.step(_state(stamp=3.1, pose=Pose2D(2.0, 0.0, 0.0), nav_state="succeeded", goal=nav[0].goal),
-                    100.5)
+    cmds = veh.step(_state(stamp=3.1, pose=Pose2D(2.0, 0.0, 0.0), nav_state="succeeded", goal=nav[0].goal,
+                           nav_command_id=cid), 100.5)
     assert veh.book.action_states["d1"]["actionStatus"] == "FINISHED" and veh.book.idle
     veh.receive("instantActions", json.dumps({**_hdr(cfg), "actions": [
         {"actionId": "f", "actionType": "factsheetRequest", "blockingType": "NONE"}]}).encode(), 100.6)
@@ -225,11 +226,13 @@ def test_a_node_pick_blocks_driving_and_cancel_holds_the_lift():
     goal = nav.goal
     assert nav.docking  # a pick node is approached as a dock
     at = Pose2D(2.0, 0.0, 0.0)
-    veh.step(_state(stamp=2.0, pose=at, nav_state="following", goal=goal), 0.3)
-    cmds = veh.step(_state(stamp=3.0, pose=at, nav_state="succeeded", goal=goal), 0.4)
+    cid = nav.command_id
+    veh.step(_state(stamp=2.0, pose=at, nav_state="following", goal=goal, nav_command_id=cid), 0.3)
+    cmds = veh.step(_state(stamp=3.0, pose=at, nav_state="succeeded", goal=goal, nav_command_id=cid), 0.4)
     assert cmds == [ri.SetLift(0.10)] and veh.book.action_states["p1"]["actionStatus"] == "RUNNING"
     # HARD: no NavigateTo to the next node while the pick runs
-    cmds = veh.step(_state(stamp=3.5, pose=at, nav_state="succeeded", goal=goal, lift_height_m=0.05), 0.5)
+    cmds = veh.step(_state(stamp=3.5, pose=at, nav_state="succeeded", goal=goal, lift_height_m=0.05,
+                           nav_command_id=cid), 0.5)
     assert not any(isinstance(c, ri.NavigateTo) for c in cmds)
     cmds = veh.receive("instantActions", json.dumps({**_hdr(V3), "actions": [
         {"actionId": "c", "actionType": "cancelOrder", "blockingType": "NONE"}]}).encode(), 0.6)

@@ -10,7 +10,11 @@ Driving. The vehicle drives node by node along the released base: one ``Navigate
 to the node's position with its ``theta`` (else the heading of the edge, any final heading
 accepted) and its ``allowedDeviationXY``/``allowedDeviationTheta`` as tolerances (never tighter
 than the robot can do); the robot's own planner plans each edge with its kinematics. A node with
-a ``pick`` or ``drop`` action is approached as a docking goal (``NavigateTo(docking=True)``). It stops at
+a ``pick`` or ``drop`` action is approached as a docking goal (``NavigateTo(docking=True)``). Each
+``NavigateTo`` carries its own ``command_id`` (negative: the server's queue numbers its own with positive
+ids, so the two never meet) and only a state echoing it (``RobotState.nav_command_id``) reports its
+outcome, as in the server's mission executor: an earlier goal's "succeeded" (to the same node, say)
+is never taken for this one's, and a state naming another command means ours was replaced. It stops at
 each node and, at the decision point, waits for an order update (``newBaseRequest`` is set once
 the last released node is the one it drives to and a horizon exists). Broker lost: nothing
 changes here; the vehicle finishes its base and waits there.
@@ -25,6 +29,7 @@ stands still.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from dataclasses import dataclass
@@ -113,8 +118,9 @@ class Vehicle:
         self.instant_errors: list[Problem] = []
         self.run_errors: list[Problem] = []  # e.g. a node the navigator could not reach
         self._ids = {"state": 0, "visualization": 0, "factsheet": 0}
-        self._tick = 0
-        self._nav: tuple[dict[str, Any], Pose2D, int] | None = None  # (node, goal, tick issued)
+        # (node, goal, command id, the robot has reported that id): the navigation in progress
+        self._nav: tuple[dict[str, Any], Pose2D, int, bool] | None = None
+        self._nav_ids = itertools.count(-1, -1)  # negative: never an id of the server's queue (> 0)
         self._nav_blocked_until = 0.0
         self._queue: list[LiftAction | Problem] = []  # node actions to run, in order
         self._running: LiftAction | None = None
@@ -268,7 +274,6 @@ class Vehicle:
     # --- the robot's state in ---------------------------------------------------------------
     def step(self, s: ri.RobotState, now: float) -> list[ri.Command]:
         """Follow the order by the newest state; queue the messages due."""
-        self._tick += 1
         self._state = s
         if not self.cfg.map_id and s.map_yaml:  # the map the robot runs on names the mapId
             self.map_id = self.book.map_id = PurePath(s.map_yaml).stem
@@ -319,16 +324,18 @@ class Vehicle:
 
     def _step_driving(self, s: ri.RobotState, now: float, cmds: list[ri.Command]) -> None:
         if self._nav is not None:
-            node, goal, tick = self._nav
-            if tick >= self._tick:
-                return
-            if s.goal is None or s.goal != goal:
+            node, goal, cid, seen = self._nav
+            if s.nav_command_id != cid:
+                if not seen:
+                    return  # not taken yet: the state predates our command
                 self._nav = None
                 self.run_errors.append(Problem(self.d.node_unreachable,
                                                f"navigation to node {node['nodeId']!r} was replaced by "
                                                "another command", level="CRITICAL",
                                                references=[("nodeId", node["nodeId"])]))
                 return
+            if not seen:
+                self._nav = (node, goal, cid, True)
             if s.nav_state == "succeeded":
                 self._nav = None
                 self._enqueue(self.book.traverse())
@@ -351,8 +358,9 @@ class Vehicle:
         # a node where the forks pick or drop is approached as a dock: straight, slow, the tines
         # (only they) allowed into the pack's space
         docking = any(a["actionType"] in ("pick", "drop") for a in node.get("actions", []))
-        cmds.append(ri.NavigateTo(goal, xy_tol, yaw_tol, docking=docking))
-        self._nav = (node, goal, self._tick)
+        cid = next(self._nav_ids)
+        cmds.append(ri.NavigateTo(goal, xy_tol, yaw_tol, docking=docking, command_id=cid))
+        self._nav = (node, goal, cid, False)
 
     def _goal(self, node: dict[str, Any], s: ri.RobotState) -> tuple[Pose2D, float, float]:
         pos = node["nodePosition"]
