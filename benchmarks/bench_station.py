@@ -33,6 +33,10 @@ def main() -> int:
     p.add_argument("--backend", default="", choices=("", "auto", "direct", "can"))
     p.add_argument("--sim-speed", default="max")
     p.add_argument("--map", default=str(DEFAULT_MAP))
+    p.add_argument("--lockstep-s", type=float, default=0.25,
+                   help="simulated time leads the last state the server handled by at most this (0: off)")
+    p.add_argument("--server-stall-ms", type=float, default=0.0,
+                   help="emulate a loaded server: its state thread stalls this long, then runs as long")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     phases: dict[str, list[float]] = {}
@@ -55,6 +59,8 @@ def main() -> int:
             plot=None,
             quiet=True,
             keep_phases=True,
+            lockstep_s=a.lockstep_s,
+            server_stall_ms=a.server_stall_ms,
         )
         r = run(args)
         failed += r["swaps_failed"]

@@ -142,6 +142,13 @@ class Inventory:
         return bid
 
     # --- the clock and charging --------------------------------------------------------------
+    def clock_at(self, stamp: float) -> float:
+        """The station clock at robot stamp ``stamp`` (a state not observed yet: the mission
+        executor confirms a step on the state before ``observe`` has seen it), without charging."""
+        with self._lock:
+            last = self._last_stamp
+            return self.clock + (stamp - last) if last is not None and stamp >= last else self.clock
+
     def observe(self, stamp: float) -> None:
         """A robot state's stamp: advance the station clock, and charge the packs in the slots."""
         with self._lock:

@@ -367,6 +367,25 @@ class MissionExecutor:
                 return
             self._progress(a, state)
 
+    def start_queued(self, state: RobotState) -> bool:
+        """Start the next queued mission now, on ``state`` (the newest, being handled), rather than
+        at the next state: a caller that just submitted the next phase of a job (the swap jobs)
+        gets its first command out before this state is acknowledged, so no robot time passes
+        between two phases for want of a state. The queue's holds apply as in ``on_state``.
+        Returns whether a mission started."""
+        with self._lock:
+            if self._active is not None:
+                return False
+            self._last_state = state
+            self.hold_reason = self.hold_for(state)
+            self._maybe_start(state)
+            a = self._active
+            if a is None:
+                return False
+            if a.index < 0 and a.paused_since is None:
+                self._start_step(0, state)
+            return True
+
     def _maybe_start(self, state: RobotState) -> None:
         if not self._maybe_queued:
             return

@@ -43,6 +43,8 @@ class Settings(BaseSettings):
     # simulation
     sim: bool = True
     sim_speed: float = Field(1.0, gt=0)
+    # simulated time leads the last state this server has handled by at most this (robot s; 0: off)
+    sim_lockstep_s: float = Field(0.25, ge=0, le=10)
     # robot stack choices (empty: the runtime's defaults); see robot.runtime.config.RuntimeConfig
     backend: str = ""  # auto | direct | can
     planner: str = ""

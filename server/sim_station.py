@@ -102,6 +102,22 @@ class Watch:
                     tr.append((p.pose.x, p.pose.y))
 
 
+class ServerStall:
+    """A state listener that stalls the server's state thread for ``stall_s`` of wall time, then
+    lets it run free for as long: a server on a loaded host (for the benchmark that shows the
+    swap times do not depend on it)."""
+
+    def __init__(self, stall_s: float) -> None:
+        self.stall_s = stall_s
+        self._free_until = 0.0
+
+    def __call__(self, _state: RobotState) -> None:
+        now = time.monotonic()
+        if now >= self._free_until:
+            time.sleep(self.stall_s)
+            self._free_until = time.monotonic() + self.stall_s
+
+
 def parse_arrivals(path: Path) -> list[Arrival]:
     """A YAML or JSON list of {t (robot s after the start), plate, bay?, soc?}; errors name the entry."""
     try:
@@ -194,6 +210,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         admin_token=secrets.token_hex(16),
         station_seed=args.seed,
         restart_delay_s=0.5,
+        sim_lockstep_s=getattr(args, "lockstep_s", 0.25),
     )
     overrides: dict[str, Any] = {"sim_speed": speed, "seed": args.seed}
     if args.backend:
@@ -201,6 +218,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     station = Station(settings, runtime_overrides=overrides)
     watch = Watch()
     station.supervisor.state_listeners.append(watch)
+    stall_s = float(getattr(args, "server_stall_ms", 0.0) or 0.0) / 1000.0
+    if stall_s > 0:  # a loaded server (benchmarks/bench_station.py): its state thread loses half its time
+        station.supervisor.state_listeners.insert(0, ServerStall(stall_s))
     wall0 = time.monotonic()
     log = (lambda *a: print(*a, file=sys.stderr, flush=True)) if not args.quiet else (lambda *a: None)
     vans = [Van(a) for a in arrivals]
@@ -386,6 +406,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--backend", choices=("auto", "direct", "can"), default="", help="drive-train backend")
     p.add_argument("--stall-s", type=float, default=1800.0, help="robot seconds without a swap ending: stop")
+    p.add_argument("--lockstep-s", type=float, default=0.25,
+                   help="simulated time leads the last state the server handled by at most this (0: off)")
     p.add_argument("--wall-limit-s", type=float, default=0.0, help="stop after this much wall time (0: none)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", metavar="DIR")
@@ -393,6 +415,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.hours <= 0 or not math.isfinite(args.hours):
         p.error(f"--hours must be positive, got {args.hours}")
+    if not (args.lockstep_s >= 0 and math.isfinite(args.lockstep_s)):
+        p.error(f"--lockstep-s must be a number >= 0, got {args.lockstep_s}")
     if args.vans < 0:
         p.error(f"--vans must not be negative, got {args.vans}")
     if not Path(args.map).is_file():

@@ -137,6 +137,8 @@ class Station:
             can=CanBusConfig(settings.can_interface, settings.can_channel, settings.can_bitrate),
             vda5050=vda_config(settings, mqtt_url),
             publish_scans=settings.record_runs,  # the run recorder's raw scans
+            # the server's executor is part of the stack: simulated time does not outrun it
+            lockstep_s=(settings.sim_lockstep_s or None) if settings.sim else None,
             **{"sim_speed": settings.sim_speed, **stack_choices(settings), **(runtime_overrides or {})},
         )
         self.supervisor = RobotSupervisor(

@@ -47,6 +47,7 @@ from robot.runtime.interface import (
     RobotState,
     SetInitialPose,
     SetMap,
+    StateAck,
 )
 from server.pidlock import ROBOT_LOCK, LockHeld, PidLock
 
@@ -181,6 +182,8 @@ class RobotSupervisor:
         self._spawn_error: BaseException | None = None
         self._stop_timeout = 5.0
         self.arrivals: collections.deque[tuple[float, float]] = collections.deque(maxlen=4000)
+        # a simulated robot in lockstep with this server acknowledges each state it handled
+        self._lockstep = bool(getattr(config, "sim", False) and getattr(config, "lockstep_s", None))
 
     # --- lifecycle ----------------------------------------------------------------------
     def start(self) -> None:
@@ -416,6 +419,13 @@ class RobotSupervisor:
                     listener(adjusted)
                 except Exception:  # a listener's bug must not stop supervision
                     log.exception("state listener failed")
+            if self._lockstep:
+                # every listener (the mission executor, the swap jobs) has handled it, and what they
+                # sent is queued before this: simulated time may go on (robot.runtime.pacing.Lockstep)
+                with contextlib.suppress(Exception):
+                    q_cmd = self._cmd_q
+                    if q_cmd is not None:
+                        q_cmd.put(StateAck(float(state.stamp)))
 
     def next_restart_delay(self) -> float:
         """``restart_delay_s``, doubled for each further consecutive death within QUICK_DEATH_S of a start."""

@@ -593,6 +593,9 @@ class SwapCoordinator:
             )
             db.execute("update swap_jobs set phase = ?, mission_id = ? where id = ?", [name, mid, j["id"]])
         self._notify(j["id"])
+        # its first command goes out on this very state, not on the next one (event-driven: no
+        # robot time passes between two phases for want of a state)
+        self.missions.start_queued(state)
 
     def _running_mission(self, job_id: int) -> int | None:
         for mid, (jid, _, _) in self._phase_of.items():
@@ -660,7 +663,7 @@ class SwapCoordinator:
                 self.inv.move(db, bid, "slot", name=step["stationName"])
                 to = {"kind": "slot", "name": step["stationName"]}
             moved = {"battery_id": bid, "from": {"kind": "forks", "name": "forks"}, "to": to}
-        self._phase_done(db, pid, "succeeded")
+        self._phase_done(db, pid, "succeeded", self.inv.clock_at(state.stamp))
         db.execute("update swap_jobs set confirmed_phase = ? where id = ?", [name, jid])
         if moved is not None:
             p = state.pose
@@ -675,10 +678,10 @@ class SwapCoordinator:
             )
             audit_in(db, "station", "system", "battery_moved", f"battery/{moved['battery_id']}", moved)
 
-    def _phase_done(self, db: Any, pid: int, status: str) -> None:
+    def _phase_done(self, db: Any, pid: int, status: str, robot_t: float | None = None) -> None:
         db.execute(
             "update swap_phases set status = ?, ended_at = ?, robot_t1 = ? where id = ?",
-            [status, utcnow(), self.inv.clock, pid],
+            [status, utcnow(), self.inv.clock if robot_t is None else robot_t, pid],
         )
 
     # --- phases as mission steps -------------------------------------------------------------

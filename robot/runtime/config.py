@@ -84,6 +84,9 @@ class RuntimeConfig:
     # the VDA 5050 vehicle side over MQTT (robot.vda5050.protocol.VdaConfig); None: off
     vda5050: VdaConfig | None = None
     publish_scans: bool = False  # raw scans in the states (RobotState.scans), for the server's recordings
+    # simulation: simulated time leads the server's last acknowledged state (StateAck) by at most
+    # this many seconds (robot.runtime.pacing.Lockstep); None: no server in the loop
+    lockstep_s: float | None = None
 
     def __post_init__(self) -> None:
         if not self.map_yaml:
@@ -94,6 +97,8 @@ class RuntimeConfig:
             raise ValueError(f"sensor must be one of {SENSORS}, got {self.sensor!r}")
         if self.sim_speed is not None and not (self.sim_speed > 0 and math.isfinite(self.sim_speed)):
             raise ValueError(f"sim_speed must be a positive number or None, got {self.sim_speed!r}")
+        if self.lockstep_s is not None and not (self.lockstep_s > 0 and math.isfinite(self.lockstep_s)):
+            raise ValueError(f"lockstep_s must be a positive number or None, got {self.lockstep_s!r}")
         if not (self.control_rate_hz > 0 and math.isfinite(self.control_rate_hz)):
             raise ValueError(f"control_rate_hz must be positive, got {self.control_rate_hz!r}")
         if self.initial_sigma_xy < 0 or self.initial_sigma_yaw < 0:

@@ -102,6 +102,14 @@ class SimRemovePack:
     pack_id: str
 
 
+@dataclass
+class StateAck:
+    """Simulation only, for the robot process' loop (not the stack): the server has handled every
+    state up to ``stamp`` (``RuntimeConfig.lockstep_s``; see ``robot.runtime.pacing.Lockstep``)."""
+
+    stamp: float
+
+
 Command = (SetInitialPose | GlobalLocalization | NavigateTo | CancelNavigation | PauseNavigation
            | ResumeNavigation | Teleop | SetLift | EStop | Reset | SetMap | SimSpawnPack | SimRemovePack)
 

@@ -7,6 +7,16 @@ running the world faster afterwards beyond one period of slack: the speed-up is 
 when the stack cannot follow, simulated time waits for it (Gazebo's real-time factor drops the
 same way). ``SpeedMeter`` reports honestly what came out, simulated seconds per wall second
 over the last few wall seconds.
+
+``Lockstep`` keeps simulated time from outrunning the robot's server, whose mission executor is
+part of the stack in a served simulation: it reacts to the states it is sent (a navigation
+succeeded: the next phase goes out), and a world stepped as fast as the robot computes would
+otherwise drive on while it does, idle robot time that depends on how loaded the host is. The
+server acknowledges each state once every listener has handled it (``StateAck``); simulated time
+may lead the newest acknowledged stamp by at most ``lead_s``, then waits for the server, bounded in
+wall time (a server that stopped acknowledging lets time run again until its next ack). Time runs
+whenever the server keeps up, so what takes robot time (a pack charging, a ``wait`` step) still
+takes it.
 """
 
 from __future__ import annotations
@@ -79,3 +89,51 @@ class SpeedMeter:
         if w1 - w0 < self.min_span_s:
             return None
         return (s1 - s0) / (w1 - w0)
+
+
+LOCKSTEP_HOLD_MAX_S = 5.0  # wall seconds simulated time waits for one acknowledgement at most
+
+
+class Lockstep:
+    """Simulated time may lead the server's newest acknowledged state by at most ``lead_s``.
+
+    ``lead_s`` None: off (no server in the loop, hardware). The lead starts counting from
+    ``start`` (the first state's stamp). ``holds(t)`` says whether the world may not advance to
+    ``t``; after ``hold_max_s`` of wall time without an acknowledgement it lets time run (``lapsed``)
+    until the next one arrives.
+    """
+
+    def __init__(self, lead_s: float | None, start: float = 0.0, hold_max_s: float = LOCKSTEP_HOLD_MAX_S,
+                 wall: WallClock = time.monotonic) -> None:
+        if lead_s is not None and not (lead_s > 0 and math.isfinite(lead_s)):
+            raise ValueError(f"lockstep lead must be a positive number of seconds or None, got {lead_s!r}")
+        if not hold_max_s > 0:
+            raise ValueError(f"hold_max_s must be positive, got {hold_max_s!r}")
+        self.lead_s = lead_s
+        self.hold_max_s = hold_max_s
+        self._wall = wall
+        self.acked = start
+        self.lapsed = False
+        self._held_since: float | None = None
+        self.holds_total = 0  # cycles held (for the record)
+
+    def ack(self, stamp: float) -> None:
+        """The server has handled every state up to ``stamp``."""
+        self.acked = max(self.acked, stamp)
+        self.lapsed = False
+        self._held_since = None
+
+    def holds(self, t: float) -> bool:
+        """True while the world may not advance to simulated time ``t`` (the server is behind)."""
+        if self.lead_s is None or self.lapsed or t - self.acked <= self.lead_s + 1e-9:
+            self._held_since = None
+            return False
+        w = self._wall()
+        if self._held_since is None:
+            self._held_since = w
+        elif w - self._held_since >= self.hold_max_s:
+            self.lapsed = True  # the server stopped acknowledging: do not freeze the world for it
+            self._held_since = None
+            return False
+        self.holds_total += 1
+        return True

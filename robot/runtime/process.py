@@ -25,6 +25,15 @@ navigator's planning budget, which is counted in robot time (the planner's own s
 CPU time, in wall seconds, as on the robot). ``PLAN_HOLD_MAX_S`` bounds that wait in wall time for
 a planner that never returns; the robot-time budget then abandons the plan.
 
+Lockstep with the server (``RuntimeConfig.lockstep_s``, simulation only): the server's mission
+executor is part of the stack, and it reacts to the states it is sent. The server acknowledges
+each state once it has handled it (``StateAck``), and simulated time leads the newest
+acknowledged stamp by at most ``lockstep_s`` (``robot.runtime.pacing.Lockstep``): at that lead
+the loop publishes its state at once (the rate cap notwithstanding, the server needs the newest
+to acknowledge) and blocks on the command queue until the acknowledgement comes, so the next
+phase the server sends meets a world that did not drive on meanwhile. Time runs as long as the
+server keeps up, so robot-time waits (a pack charging) still pass.
+
 Start-up. The first state goes out once the drives are up; the navigator's warm-up (numba
 kernels, the map's preparation) runs in a thread after that (``RobotStack``'s
 ``warm_up_in_background``), so a restarted robot reports, and takes an e-stop, within seconds. A
@@ -49,13 +58,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from robot.runtime.config import RuntimeConfig
-from robot.runtime.interface import RobotState
-from robot.runtime.pacing import Pacer, SpeedMeter
+from robot.runtime.interface import RobotState, StateAck
+from robot.runtime.pacing import Lockstep, Pacer, SpeedMeter
 
 PUBLISH_MAX_HZ = 50.0  # wall-clock cap on published snapshots (a fast sim need not flood the server)
 PLAN_HOLD_MAX_S = 5.0  # wall time simulated time waits for one asynchronous plan (planner budget: 2 s)
 PARENT_LOST_EXIT = 3  # exit code when the server died (nobody reaps it but init; for the record)
 MAX_PENDING_SCANS = 100  # scans kept for the next published state (publish_scans); older ones dropped
+ACK_WAIT_S = 0.02  # wall time one blocking look at the command queue waits for the server's ack
 
 
 @dataclass
@@ -119,19 +129,25 @@ def _stop_without_parent(stack: Any) -> None:
         os._exit(PARENT_LOST_EXIT)
 
 
-def _drain(stack: Any, commands: Any) -> bool:
-    """Apply all pending commands; False when the loop must end. The server gone: the process ends."""
+def _drain(stack: Any, commands: Any, lockstep: Lockstep | None = None, block_s: float = 0.0) -> bool:
+    """Apply all pending commands (the first waited for up to ``block_s``); False when the loop must
+    end. The server gone: the process ends. ``StateAck`` goes to ``lockstep``, not to the stack."""
     if parent_lost():
         _stop_without_parent(stack)
     while True:
         try:
-            cmd = commands.get_nowait()
+            cmd = commands.get(timeout=block_s) if block_s > 0 else commands.get_nowait()
         except queue.Empty:
             return True
         except (EOFError, OSError, ValueError):  # the queue was closed under us
             return False
+        block_s = 0.0
         if cmd is None or isinstance(cmd, Shutdown):
             return False
+        if isinstance(cmd, StateAck):
+            if lockstep is not None:
+                lockstep.ack(cmd.stamp)
+            continue
         try:
             stack.handle(cmd)
         except ValueError as exc:
@@ -163,7 +179,10 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
 
     min_publish_gap = 1.0 / PUBLISH_MAX_HZ
     last_publish = -1e9
+    last_published_stamp: float | None = None
     hold_since: float | None = None
+    lockstep = Lockstep(config.lockstep_s if config.sim else None, start=stack.now)
+    waiting_ack = False
     vehicle = None
     clean_exit = False
     if config.vda5050 is not None:  # the VDA 5050 vehicle side, beside the server's queue
@@ -174,9 +193,12 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
         if meter is not None:
             meter.sample(stack.now)
         _publish(states, snapshot())
+        last_published_stamp = stack.now
         while True:
-            if not _drain(stack, commands):
+            if not _drain(stack, commands, lockstep, ACK_WAIT_S if waiting_ack else 0.0):
                 break
+            if waiting_ack and lockstep.holds(stack.now + period):
+                continue  # still no ack: the world stands, and this stamp was computed already
             try:
                 stack.step()
             except Exception as exc:
@@ -187,10 +209,13 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
             if scans is not None:
                 scans.add(stack.last_scan)
             now_wall = time.monotonic()
-            if now_wall - last_publish >= min_publish_gap:
+            # waiting for the server's ack of this stamp: it has this stamp's state already, and
+            # the same again would only queue up in front of it
+            if now_wall - last_publish >= min_publish_gap and not (
+                    waiting_ack and last_published_stamp == stack.now):
                 s = snapshot()
                 _publish(states, s)
-                last_publish = now_wall
+                last_publish, last_published_stamp = now_wall, stack.now
                 if vehicle is not None:  # its commands take the stack's one path, as the server's
                     try:
                         vehicle.cycle(s, stack.handle)
@@ -205,9 +230,17 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
             # a goal waiting for the navigator's warm-up after a start: no robot-time budget runs
             # yet, so the world just waits for it, however long the warm-up takes
             hold = hold or (config.sim and stack.waiting_for_warm_up)
-            if not hold:
+            # the server has not handled the states of the last lockstep_s yet: wait for it
+            waiting_ack = not hold and lockstep.holds(stack.now + period)
+            if not hold and not waiting_ack:
                 stack.advance(period)
-            pacer.wait(period)  # a held cycle costs its wall slot too, so the loop does not spin
+            if waiting_ack and last_published_stamp != stack.now:
+                # the server needs this very state to acknowledge it: out at once, the rate cap
+                # notwithstanding (once per stamp)
+                _publish(states, snapshot())
+                last_publish, last_published_stamp = time.monotonic(), stack.now
+            if not waiting_ack:  # (waiting for the ack blocks on the command queue instead)
+                pacer.wait(period)  # a held cycle costs its wall slot too, so the loop does not spin
             if meter is not None:
                 meter.sample(stack.now)
         with contextlib.suppress(Exception):
