@@ -7,6 +7,11 @@ simulated stack, stepped clock) once per seed, with ``--vans`` vans spaced ``--s
 each swap has the forklift to itself, and prints per phase the median and max robot seconds over
 every completed swap, the swap's total (job start to end), and the place errors. The issue's anchor:
 a swap should take at most 4 min of robot time (commercial car battery-swap stations take 3-5 min).
+
+``--server-stall-ms D`` emulates a loaded server (its state thread stalls D ms, then runs D ms) and
+``--lockstep-s 0`` turns the lockstep off (simulated time then runs on while the server reacts):
+together they show the robot time a swap loses without the lockstep, and that with it (default
+0.25 s) the swap times do not depend on how fast the server reacts.
 """
 
 from __future__ import annotations
@@ -91,6 +96,7 @@ def main() -> int:
     if a.json:
         print(json.dumps(out))
         return 0
+    print(f"lockstep {a.lockstep_s} s, server stall {a.server_stall_ms} ms")
     print(f"{'phase':<18} {'median s':>9} {'max s':>8}")
     for n, v in out["phases_s"].items():
         print(f"{n:<18} {v['median']:>9.2f} {v['max']:>8.2f}")
