@@ -125,3 +125,19 @@ def ate(est: list[Pose2D], truth: list[Pose2D]) -> float:
     """Position RMSE after the least-squares rigid alignment (as the CARMEN benchmark scores)."""
     err = alignment(est, truth)([[p.x, p.y] for p in est]) - np.array([[p.x, p.y] for p in truth])
     return float(np.sqrt((err**2).sum(axis=1).mean()))
+
+
+def wall_distances(built: OccupancyGrid, truth: OccupancyGrid, value: int = OCCUPIED,
+                   into_walls: bool = False) -> np.ndarray:
+    """For every cell of ``built`` holding ``value``: the distance (m) from its centre to the nearest
+    occupied cell of the true world ``truth``, or with ``into_walls`` how deep inside a true wall it
+    lies (0 outside walls); cells outside the true grid count as 1 km away."""
+    from scipy import ndimage
+
+    walls = truth.data == OCCUPIED
+    dist = ndimage.distance_transform_edt(walls if into_walls else ~walls) * truth.resolution
+    rows, cols = np.nonzero(built.data == value)
+    x, y = built.cell_to_world(cols, rows)
+    c, r = truth.world_to_cell(np.asarray(x), np.asarray(y))
+    inside = (c >= 0) & (c < truth.width) & (r >= 0) & (r < truth.height)
+    return np.where(inside, dist[np.clip(r, 0, truth.height - 1), np.clip(c, 0, truth.width - 1)], 1e3)

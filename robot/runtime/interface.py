@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot.geometry import Pose2D
+from robot.grid import OccupancyGrid
 from robot.messages import LaserScan
 
 
@@ -102,8 +103,30 @@ class SimRemovePack:
     pack_id: str
 
 
+@dataclass
+class StartMapping:
+    """Map as the robot drives (``robot.slam.live``): the robot drops its map and localizes by the
+    map it builds, in the frame it is in now. Refused (``mapping.refused``) while navigating,
+    e-stopped or already mapping."""
+
+    command_id: int = 0
+    resolution: float = 0.05  # map cell, m
+
+
+@dataclass
+class StopMapping:
+    """End mapping. ``discard``: drop the map and go back to the map run on before. Else write it
+    all-or-nothing into ``out_dir`` (map.yaml, map.pgm, map.stations.yaml, trajectory.tsv) and run
+    localized on it; refused (nothing written, mapping goes on) with too few scans."""
+
+    command_id: int = 0
+    out_dir: str = ""
+    discard: bool = False
+
+
 Command = (SetInitialPose | GlobalLocalization | NavigateTo | CancelNavigation | PauseNavigation
-           | ResumeNavigation | Teleop | SetLift | EStop | Reset | SetMap | SimSpawnPack | SimRemovePack)
+           | ResumeNavigation | Teleop | SetLift | EStop | Reset | SetMap | SimSpawnPack | SimRemovePack
+           | StartMapping | StopMapping)
 
 
 class CommandRefused(ValueError):
@@ -130,6 +153,21 @@ class SimPackState:
     pack_id: str
     pose: Pose2D
     on_forks: bool
+
+
+@dataclass
+class MappingStatus:
+    """Live mapping's progress and the answer to the last StartMapping/StopMapping."""
+
+    active: bool = False
+    command_id: int = 0  # the last StartMapping/StopMapping answered
+    scans: int = 0  # scans taken while mapping
+    nodes: int = 0  # of them, scans that became pose-graph nodes (motion filter)
+    loop_closures: int = 0
+    free_area_m2: float = 0.0  # area the map marks free so far
+    saved_yaml: str = ""  # the map a StopMapping wrote ("" until saved)
+    refused: str = ""  # why the last StartMapping/StopMapping was refused ("" : it was not)
+    grid_version: int = 0  # counts the growing maps published (``RobotState.mapping_grid``)
 
 
 @dataclass
@@ -182,3 +220,8 @@ class RobotState:
     # Recording (``RuntimeConfig.publish_scans``): every scan the stack took since the previous
     # published state, raw (ranges in the laser frame), so the server's recorder misses none.
     scans: list[LaserScan] = field(default_factory=list)
+    # live mapping: None until the first StartMapping; then progress and the last answer
+    mapping: MappingStatus | None = None
+    # the growing map, in the one state after each refresh (at most ~1 Hz robot time; the status's
+    # grid_version counts them); None in the others and when not mapping
+    mapping_grid: OccupancyGrid | None = None

@@ -23,13 +23,14 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from robot.drivetrain import DriveTrain
 from robot.geometry import Pose2D
-from robot.grid import points_in_polygon
+from robot.grid import OccupancyGrid, points_in_polygon
 from robot.kinematics import WheelCommand, limit_wheel_command, twist_to_limited_wheel, wheel_to_twist
 from robot.load import LoadDetector
 from robot.mapfile import MapBundle, MapFileError, load_map
@@ -90,6 +91,7 @@ REFINE_WAIT_S = 2.0
 """An initial pose waits this long (robot time) for a scan to refine it by; without one (no laser
 yet) it is kept as given, unchecked, as before refinement existed."""
 CANNOT_LOCALIZE = "cannot_localize"
+MAPPING_LOCALIZED = LocalizationJudgement("localized", "mapping: localized by the map being built")
 REFINED_COV = np.diag([0.05**2, 0.05**2, 0.03**2])  # AMCL's spread around a scan-matched pose
 # ... around a match that is not unique or only loosely constrained (at most; a tighter pose given
 # stays tighter): wide enough for AMCL to settle, tight enough to count as localized meanwhile
@@ -138,6 +140,15 @@ def _scale_factor(v: float, w: float, v2: float, w2: float) -> float:
     return min(max((v * v2 + w * w2) / n2, 0.0), 1.0)
 
 
+def _warm_up_slam() -> None:
+    """Load (or compile) the live mapper's numba kernels, so a StartMapping does not stall the loop."""
+    from robot.slam.occupancy import warm_up as warm_up_grid
+    from robot.slam.scanmatch import warm_up
+
+    warm_up()
+    warm_up_grid()
+
+
 class _WarmUp:
     """``Navigator.warm_up`` in a daemon thread; ``error`` is why it failed ("" : it did not)."""
 
@@ -151,6 +162,7 @@ class _WarmUp:
         try:
             navigator.warm_up(pose)
             navigator.prepare_params(loaded_params(navigator.params))
+            _warm_up_slam()
         except Exception as exc:  # reported by the stack; navigation then compiles on its first plan
             self.error = f"{type(exc).__name__}: {exc}"
 
@@ -248,6 +260,10 @@ class RobotStack:
         self.last_refinement: Any = None  # robot.nav.pose_refine.Refinement of the last initial pose
         self._refiner: Any = None
         self._refiner_for: Any = None
+        self._mapping: Any = None  # robot.runtime.mapping_mode.MappingSession while mapping
+        self._mapping_status: ri.MappingStatus | None = None
+        self._grid_published = 0  # grid_version of the last mapping grid put into a state
+        self._map_before_mapping = ""  # the map YAML run on when mapping started (for a discard)
         self.cycles = 0
         self._step_odometry()
         if self._sim is not None:  # a simulated robot starts localized where it stands
@@ -413,10 +429,14 @@ class RobotStack:
             observe = getattr(self.collision_monitor, "observe", None)
             if callable(observe):  # what the scan showed stays with the monitor once out of view
                 observe(scan, odom.pose)
-            # AMCL waits for the refined pose, and rests on the last 0.5 m of a pick approach
-            if self.amcl is not None and self._refine is None and not self._final_docking():
+            # AMCL waits for the refined pose, and rests on the last 0.5 m of a pick approach;
+            # while mapping, the map being built localizes the robot instead
+            if (self.amcl is not None and self._refine is None and self._mapping is None
+                    and not self._final_docking()):
                 self._update_amcl(odom, scan, now)
             self._pack_face_correction(scan)
+        if self._mapping is not None:
+            self._mapping_step(odom, scan, now)
         cmd = self._decide(now, scan, fb)
         self._command(cmd, fb)
         self.cycles += 1
@@ -732,7 +752,14 @@ class RobotStack:
             self.drivetrain.command_lift(command.height_m)
         elif isinstance(command, ri.SimSpawnPack | ri.SimRemovePack):
             self._sim_pack_command(command)
+        elif isinstance(command, ri.StartMapping):
+            self._start_mapping(command)
+        elif isinstance(command, ri.StopMapping):
+            self._stop_mapping(command)
         elif isinstance(command, ri.SetMap):
+            if self._mapping is not None:
+                self._map_answer = (command.command_id, "mapping is active: stop or cancel it first")
+                raise ValueError("map refused: mapping is active: stop or cancel it first")
             try:
                 self._set_map(command.grid_yaml_path)
             except Exception as exc:  # any failure keeps the old map; the server is told why
@@ -813,6 +840,8 @@ class RobotStack:
         if self._estop:
             raise ValueError("navigation refused: e-stop is active")
         self._teleop = None
+        if self._mapping is not None:
+            self._navigator_on_mapped_grid()
         self._goal = g
         if self.warming_up:
             self._pending_goal = command
@@ -849,6 +878,117 @@ class RobotStack:
             self._nav_state, self._nav_reason = "canceled", "map changed"
         self.map_yaml = yaml_path
         self._set_initial_pose(keep, self._covariance, refine=False)  # the pose was the robot's own
+
+    # --- mapping mode (robot.runtime.mapping_mode) ------------------------------------------
+    @property
+    def mapping(self) -> bool:
+        """Is the robot mapping (localized by the map it builds)?"""
+        return self._mapping is not None
+
+    @property
+    def mapping_grid(self) -> Any:
+        """The growing map (refreshed at most every mapping_mode.GRID_PERIOD_S), or None."""
+        return self._mapping.grid if self._mapping is not None else None
+
+    @property
+    def live_mapper(self) -> Any:
+        """The ``robot.slam.live.LiveMapper`` of the mapping in progress, or None."""
+        return self._mapping.mapper if self._mapping is not None else None
+
+    def _mapping_refused(self, command_id: int, why: str) -> None:
+        st = self._mapping_status or ri.MappingStatus()
+        self._mapping_status = replace(st, command_id=command_id, refused=why)
+        raise ValueError(f"mapping refused: {why}")
+
+    def _start_mapping(self, command: ri.StartMapping) -> None:
+        """Drop the map and localize by the one being built, in the frame the robot is in now
+        (its map_to_odom stays: a localized robot keeps its coordinates)."""
+        from robot.runtime.mapping_mode import MAPPING_COV, MappingSession
+
+        if self._mapping is not None:
+            self._mapping_refused(command.command_id, "mapping is already active")
+        if self._estop:
+            self._mapping_refused(command.command_id, "e-stop is active")
+        if self._navigating:
+            self._mapping_refused(command.command_id, "navigation is active")
+        if not (isinstance(command.resolution, int | float) and 0.01 <= command.resolution <= 0.5):
+            self._mapping_refused(command.command_id, f"resolution must be within 0.01..0.5 m, got "
+                                  f"{command.resolution!r}")
+        _warm_up_slam()
+        self._clear_refinement()
+        self._mapping = MappingSession(command.command_id, self._map_to_odom, float(command.resolution),
+                                       self.clock.now())
+        self._map_before_mapping = self.map_yaml
+        self._covariance = MAPPING_COV.copy()
+        self._particles = None
+        self._localization = MAPPING_LOCALIZED
+        self._score = 1.0
+        self._mapping_status = self._mapping.status()
+
+    def _mapping_step(self, odom: Odometry, scan: LaserScan | None, now: float) -> None:
+        m = self._mapping
+        m.observe(scan, odom.pose, now)
+        self._map_to_odom = m.pose_of(odom.pose).compose(odom.pose.inverse())
+        self._mapping_status = m.status()
+
+    def _stop_mapping(self, command: ri.StopMapping) -> None:
+        """Save (or discard) the map being built and run localized on the result."""
+        from robot.slam.live import TooFewScans
+
+        m = self._mapping
+        if m is None:
+            self._mapping_refused(command.command_id, "mapping is not active")
+        if self._navigating:
+            self._mapping_refused(command.command_id, "navigation is active: cancel it first")
+        if command.discard:
+            self._mapping = None
+            self._mapping_status = m.status(active=False, command_id=command.command_id)
+            self._end_mapping_on(self._map_before_mapping, refine=True)
+            return
+        if not command.out_dir:
+            self._mapping_refused(command.command_id, "no output directory given")
+        try:
+            yaml_path = m.save(command.out_dir, Path(command.out_dir).name or "map")
+        except (TooFewScans, OSError, ValueError) as exc:
+            self._mapping_status = m.status(refused=str(exc), command_id=command.command_id)
+            raise ValueError(f"mapping refused: {exc}") from exc
+        self._map_to_odom = m.pose_of(self.odometry_now.pose).compose(self.odometry_now.pose.inverse())
+        self._mapping = None
+        self._mapping_status = m.status(active=False, saved_yaml=yaml_path, command_id=command.command_id)
+        self._end_mapping_on(yaml_path, refine=False)
+
+    def _end_mapping_on(self, yaml_path: str, refine: bool) -> None:
+        """Run localized on ``yaml_path`` again (the saved map, or the old one after a discard,
+        where the pose is checked against it by a scan match first)."""
+        try:
+            self._set_map(yaml_path)
+        except Exception as exc:  # the map cannot be loaded: the robot stays lost, saying so
+            self._localization = LocalizationJudgement("lost", f"cannot load the map {yaml_path}: {exc}")
+            self.record_error("map_after_mapping", str(self._localization.reason), "fatal")
+            return
+        if refine:
+            self._set_initial_pose(self.pose, DEFAULT_INITIAL_COV.copy())
+
+    def _navigator_on_mapped_grid(self) -> None:
+        """A navigation while mapping plans on the map built so far (unknown cells are never
+        free to plan through): a navigator is made over the current grid."""
+        grid = self._mapping.mapper.grid()
+        if grid is None:
+            raise ValueError("navigation refused: nothing mapped yet")
+        if self.navigator is not None and not self.warming_up:
+            self.navigator.close()
+        elif self.warming_up:
+            raise ValueError("navigation refused: the navigator still warms up")
+        self.bundle = MapBundle(grid, name="mapping")
+        self.navigator = self._make_navigator()
+        self._sync_navigator()
+
+    def _take_mapping_grid(self) -> OccupancyGrid | None:
+        m = self._mapping
+        if m is None or m.grid is None or m.grid_version == self._grid_published:
+            return None
+        self._grid_published = m.grid_version
+        return m.grid
 
     # --- cheap read-outs (runner, tests) ----------------------------------------------------
     @property
@@ -981,6 +1121,7 @@ class RobotStack:
             lift_current_a=fb.lift_current_a, load_detected=self._load.detected, loaded=self._loaded,
             lift_homed=fb.lift_homed,
             sim_packs=self._sim.pack_states() if self._sim is not None else None,
+            mapping=self._mapping_status, mapping_grid=self._take_mapping_grid(),
         )
 
     def _truth_of_estimate(self) -> Pose2D | None:

@@ -52,6 +52,34 @@ def _cast(logodds: np.ndarray, ox: float, oy: float, res: float, sx: float, sy: 
             logodds[j1, i1] = v if v < L_MAX else L_MAX
 
 
+def scan_rays(rec: ScanRecord, pose: Pose2D,
+              max_range: float = 30.0) -> tuple[Pose2D, np.ndarray, np.ndarray]:
+    """The laser's pose, the (N, 2) ray ends in the map frame and which of them are hits, for the
+    scan ``rec`` taken at base_link ``pose`` (hits beyond ``max_range`` cut there, counted free)."""
+    ok = rec.valid()
+    r = np.minimum(rec.ranges[ok], max_range)
+    hit = rec.ranges[ok] < max_range
+    a = rec.angles()[ok]
+    laser = pose.compose(rec.laser_pose)
+    ends = laser.transform_points(np.column_stack((r * np.cos(a), r * np.sin(a))))
+    return laser, ends, hit
+
+
+def cast_rays(logodds: np.ndarray, origin_xy: tuple[float, float], resolution: float, laser: Pose2D,
+              ends: np.ndarray, hit: np.ndarray) -> None:
+    """Add one scan's rays (``scan_rays``) to a log-odds array whose cell (0, 0) starts at ``origin_xy``."""
+    _cast(logodds, float(origin_xy[0]), float(origin_xy[1]), resolution, laser.x, laser.y,
+          np.ascontiguousarray(ends[:, 0]), np.ascontiguousarray(ends[:, 1]), hit)
+
+
+def trinary(logodds: np.ndarray, resolution: float, origin_xy: tuple[float, float]) -> OccupancyGrid:
+    """The map_server grid of a log-odds array: occupied, free or unknown."""
+    data = np.full(logodds.shape, UNKNOWN, dtype=np.int8)
+    data[logodds > L_OCCUPIED] = OCCUPIED
+    data[logodds < L_FREE] = FREE
+    return OccupancyGrid(data, resolution, Pose2D(float(origin_xy[0]), float(origin_xy[1]), 0.0))
+
+
 def build_grid(records: list[ScanRecord], poses: list[Pose2D], resolution: float = 0.05,
                max_range: float = 30.0, margin: float = 1.0) -> OccupancyGrid:
     """The trinary occupancy grid of ``records`` seen from ``poses`` (base_link, one per record).
@@ -65,12 +93,7 @@ def build_grid(records: list[ScanRecord], poses: list[Pose2D], resolution: float
     lo = np.array([np.inf, np.inf])
     hi = -lo
     for rec, pose in zip(records, poses, strict=True):
-        ok = rec.valid()
-        r = np.minimum(rec.ranges[ok], max_range)
-        hit = rec.ranges[ok] < max_range
-        a = rec.angles()[ok]
-        laser = pose.compose(rec.laser_pose)
-        ends = laser.transform_points(np.column_stack((r * np.cos(a), r * np.sin(a))))
+        laser, ends, hit = scan_rays(rec, pose, max_range)
         rays.append((laser, ends, hit))
         if len(ends):
             lo = np.minimum(lo, ends.min(axis=0))
@@ -83,12 +106,8 @@ def build_grid(records: list[ScanRecord], poses: list[Pose2D], resolution: float
     h = math.ceil((hi[1] - lo[1]) / resolution)
     logodds = np.zeros((h, w), dtype=np.float32)
     for laser, ends, hit in rays:
-        _cast(logodds, lo[0], lo[1], resolution, laser.x, laser.y,
-              np.ascontiguousarray(ends[:, 0]), np.ascontiguousarray(ends[:, 1]), hit)
-    data = np.full((h, w), UNKNOWN, dtype=np.int8)
-    data[logodds > L_OCCUPIED] = OCCUPIED
-    data[logodds < L_FREE] = FREE
-    return OccupancyGrid(data, resolution, Pose2D(float(lo[0]), float(lo[1]), 0.0))
+        cast_rays(logodds, (lo[0], lo[1]), resolution, laser, ends, hit)
+    return trinary(logodds, resolution, (lo[0], lo[1]))
 
 
 def warm_up() -> None:
