@@ -383,8 +383,8 @@ class MapStore:
                 raise MapFileError(f"the zip cannot be read ({exc})") from exc
         return self.upload(name, yaml_text, image, side, who, image_file=meta.image)
 
-    def import_file(self, name: str, yaml_path: Path, who: str) -> dict[str, Any]:
-        """Import a map from disk (the default map at first start).
+    def import_file(self, name: str, yaml_path: Path, who: str, note: str = "imported") -> dict[str, Any]:
+        """Import a map from disk (the default map at first start, a map made by live mapping).
 
         A file on disk may name its image by a path (ROS allows it); the stored copy names it by
         its file name alone."""
@@ -397,7 +397,7 @@ class MapStore:
         if img_path.name != bundle.meta.image:
             meta = replace(bundle.meta, image=img_path.name)
             yaml_text = map_yaml_text(meta, bundle.grid.resolution, bundle.grid.origin)
-        return self.upload(name, yaml_text, image, side, who, note="imported")
+        return self.upload(name, yaml_text, image, side, who, note=note)
 
     def edit(self, name: str, ops: list[dict[str, Any]], who: str, note: str = "") -> dict[str, Any]:
         """Apply edit operations to the head version; the result is stored as a new version."""

@@ -104,6 +104,8 @@ def hold_note(station: Station) -> dict[str, Any]:
 def queue_mission(station: Station, who: Principal, steps: Sequence[Any], name: str, detail: Any) -> dict:
     """Validate and queue ``steps`` (pydantic step models) for ``who``; the mission as the API shows
     it, plus the queue's hold state (a mission submitted during an e-stop is held, not refused)."""
+    if station.mapping.active:
+        raise MissionError("mapping is active: stop or cancel it before submitting missions")
     resolved = resolve_steps(station, steps)
     job = station.swaps.active()
     if job is not None:

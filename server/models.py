@@ -211,6 +211,15 @@ class MapEditIn(Strict):
     note: str = Field("", max_length=500)
 
 
+class MappingStartIn(Strict):
+    resolution: Finite = Field(0.05, ge=0.02, le=0.2, description="map cell size, m")
+
+
+class MappingStopIn(Strict):
+    name: str | None = Field(None, min_length=1, max_length=64,
+                             description="the new map's name (default: mapped_<UTC date>_<time>)")
+
+
 class ActivateIn(Strict):
     version: int | None = Field(None, ge=1, le=2**63 - 1, description="default: the newest version")
 

@@ -70,6 +70,8 @@ def set_initial_pose(
     under ``who``; ``via`` names the front end in the audit detail (the REST API leaves it out)."""
     require_in_map(station, pose.x, pose.y, "initial pose")
     require_no_mission(station)
+    if station.mapping.active:
+        raise MissionRunning("mapping is active: the map being built localizes the robot")
     cov = None if covariance is None else np.asarray(covariance, dtype=float)
     station.supervisor.send(SetInitialPose(pose, cov))
     detail: dict[str, Any] = {"via": via} if via else {}

@@ -12,12 +12,11 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 from PIL import Image
 
+from server import map_service
 from server.deps import Admin, StationDep, VersionPath, VersionQuery, Viewer
 from server.models import ERROR_RESPONSES, ActivateIn, MapEditIn, MapUploadIn
-from server.supervisor import MapRefused
 
 router = APIRouter(prefix="/api/maps", tags=["maps"], responses=ERROR_RESPONSES)
-ACTIVATE_TIMEOUT_S = 10.0  # how long activation waits for the robot to accept or refuse the map
 
 
 class PNGResponse(Response):
@@ -198,24 +197,13 @@ def restore(*, name: str, version: VersionPath, station: StationDep, who: Admin)
 def activate(*, name: str, body: ActivateIn | None = None, station: StationDep, who: Admin) -> dict:
     """Give the robot this map version (default: newest) and, once the robot has accepted it, make it
     the active map and its stations the station list. A map the robot refuses gives 422 with the
-    robot's reason (504 when it does not answer in time); the active map then stays as it was."""
-    if station.missions.busy():
-        raise HTTPException(
-            409, "a mission is queued or running: finish or cancel it before changing the map"
-        )
-    version = body.version if body else None
-    row = station.maps.version_row(name, version)
-    path = station.maps.write_files(name, row["version"])
+    robot's reason (504 when it does not answer in time); the active map then stays as it was.
+    409 while a mission is queued or running, or while mapping."""
     try:
-        station.supervisor.set_map(str(path), timeout=ACTIVATE_TIMEOUT_S)
-    except MapRefused as exc:
-        raise HTTPException(422, f"the robot refused map {name!r} version {row['version']}: {exc}; "
-                                 "the active map is unchanged") from exc
-    except TimeoutError as exc:
-        raise HTTPException(504, f"the robot did not answer within {ACTIVATE_TIMEOUT_S:g} s; the active "
-                                 "map is unchanged (see /api/robot/state for the map it runs on)") from exc
-    station.maps.set_active(row["id"])
-    station.inventory.sync_from_map(station.stations())  # its bays and slots join the station
-    info = {"map": name, "version": row["version"], "version_id": row["id"], "path": str(path)}
-    station.store.audit(who.name, who.role, "map_activate", f"map/{name}", info)
-    return info
+        return map_service.activate(station, who, name, body.version if body else None)
+    except map_service.ActivationRefused as exc:
+        raise HTTPException(409, str(exc)) from exc
+    except map_service.RobotRefusedMap as exc:
+        raise HTTPException(422, str(exc)) from exc
+    except map_service.RobotDidNotAnswer as exc:
+        raise HTTPException(504, str(exc)) from exc

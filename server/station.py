@@ -29,6 +29,7 @@ from server.charging import ChargerModel
 from server.db import Store
 from server.errors import ErrorBook
 from server.inventory import Inventory, StationFigures
+from server.mapping_service import MappingService, status_dict
 from server.maps import MapStore
 from server.missions import MissionExecutor
 from server.pidlock import ROBOT_LOCK, ROBOT_LOCK_GRACE_S, SERVER_LOCK, PidLock, check_free
@@ -164,6 +165,7 @@ class Station:
             sim=settings.sim, robot_pid=lambda: self.supervisor.pid, estop_latched=lambda: self.estop_latched,
         )
         self.supervisor.state_listeners.append(self.swaps.on_state)
+        self.mapping = MappingService(self)
         self.missions.listeners.append(self._on_mission_change)
         self.mission_seq = 0  # counts mission changes; WebSocket clients push the ones they missed
         self._mission_changes: collections.deque[tuple[int, int]] = collections.deque(maxlen=200)
@@ -368,6 +370,7 @@ class Station:
             "load": {"lift_current_a": round(float(s.lift_current_a), 3),
                      "load_detected": bool(s.load_detected), "loaded": bool(s.loaded)},
             "map_yaml": s.map_yaml or None,  # the map file the robot says it runs on
+            "mapping": status_dict(s.mapping),  # live mapping's progress (None: never started)
             "sim_speedup": {"max": s.sim_speedup_max, "actual": s.sim_speedup_actual},
             "process": process,
         }

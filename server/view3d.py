@@ -130,7 +130,7 @@ class View3D:
         self.server: Any = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._map_version: int | None = None
+        self._map_version: int | str | None = None  # the active map's version id, or mapping-<n>
         self.tickets = TicketBook()
         self.sessions: dict[int, ClientSession] = {}  # by viser client id
         self._sessions_lock = threading.Lock()
@@ -311,6 +311,13 @@ class View3D:
             self._refuse(session, str(getattr(exc, "detail", exc)))
 
     def _draw_map(self) -> None:
+        live = self.station.mapping.live_grid()
+        if live is not None:  # mapping: the map being built, redrawn as it grows (about 1 Hz)
+            key = f"mapping-{live[0]}"
+            if key != self._map_version:
+                self._map_version = key
+                self.server.scene.add_image("/map", format="png", **map_node(live[1]))
+            return
         active = self.station.maps.active()
         if active is None:
             return

@@ -11,6 +11,7 @@ can bring the trajectory back.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -141,3 +142,24 @@ def wall_distances(built: OccupancyGrid, truth: OccupancyGrid, value: int = OCCU
     c, r = truth.world_to_cell(np.asarray(x), np.asarray(y))
     inside = (c >= 0) & (c < truth.width) & (r >= 0) & (r < truth.height)
     return np.where(inside, dist[np.clip(r, 0, truth.height - 1), np.clip(c, 0, truth.width - 1)], 1e3)
+
+
+ROOM_START = Pose2D(2.0, 2.0, 0.0)
+ROOM_DRIVE = [((0.4, 0.0), 8.0), ((0.3, 0.3), 10.5), ((0.4, 0.0), 7.0)]  # (v, w), robot seconds
+
+
+def mapping_room(folder: Path) -> Path:
+    """A 10 m x 7 m walled room with a pillar, a wall stub and a box (places that differ), saved
+    as a ROS map with ``start`` at ROOM_START: the true world of the live mapping tests.
+    ``ROOM_DRIVE`` (along the room, half a turn, back) maps most of it without touching a wall."""
+    from robot.mapfile import MapBundle, save_map
+
+    grid = OccupancyGrid.empty(10.0, 7.0, 0.05)
+    grid.data[:4, :] = OCCUPIED
+    grid.data[-4:, :] = OCCUPIED
+    grid.data[:, :4] = OCCUPIED
+    grid.data[:, -4:] = OCCUPIED
+    grid.data[60:70, 100:110] = OCCUPIED  # pillar, x 5.0..5.5, y 3.0..3.5
+    grid.data[4:20, 150:154] = OCCUPIED  # stub from the south wall at x 7.5
+    grid.data[120:136, 30:40] = OCCUPIED  # box in the north-west
+    return save_map(MapBundle(grid, {"start": ROOM_START}, name="room"), folder / "room.yaml")

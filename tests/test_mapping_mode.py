@@ -8,30 +8,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from slam_support import wall_distances
+from slam_support import ROOM_DRIVE, ROOM_START, mapping_room, wall_distances
 
 from robot.geometry import Pose2D
-from robot.grid import FREE, OCCUPIED, OccupancyGrid
-from robot.mapfile import MapBundle, load_map, save_map
+from robot.grid import FREE, OccupancyGrid
+from robot.mapfile import load_map
 from robot.runtime import interface as ri
 from robot.runtime.config import RuntimeConfig
 from robot.runtime.stack import RobotStack
 
-START = Pose2D(2.0, 2.0, 0.0)
-DRIVE = [((0.4, 0.0), 8.0), ((0.3, 0.3), 10.5), ((0.4, 0.0), 7.0)]  # along, half a turn, back
-
-
-def make_room(path: Path) -> Path:
-    """A 10 m x 7 m walled room with a pillar, a wall stub and a box: places that differ."""
-    grid = OccupancyGrid.empty(10.0, 7.0, 0.05)
-    grid.data[:4, :] = OCCUPIED
-    grid.data[-4:, :] = OCCUPIED
-    grid.data[:, :4] = OCCUPIED
-    grid.data[:, -4:] = OCCUPIED
-    grid.data[60:70, 100:110] = OCCUPIED  # pillar, x 5.0..5.5, y 3.0..3.5
-    grid.data[4:20, 150:154] = OCCUPIED  # stub from the south wall at x 7.5
-    grid.data[120:136, 30:40] = OCCUPIED  # box in the north-west
-    return save_map(MapBundle(grid, {"start": START}, name="room"), path / "room.yaml")
+START = ROOM_START
+DRIVE = ROOM_DRIVE
 
 
 def ticks(stack: RobotStack, seconds: float, teleop: tuple[float, float] | None = None,
@@ -60,7 +47,7 @@ def navigate(stack: RobotStack, goal: Pose2D, limit_s: float = 60.0) -> ri.Robot
 
 @pytest.fixture(scope="module")
 def room(tmp_path_factory) -> Path:
-    return make_room(tmp_path_factory.mktemp("room"))
+    return mapping_room(tmp_path_factory.mktemp("room"))
 
 
 @pytest.fixture(scope="module")

@@ -40,9 +40,8 @@ def scan_record(scan: LaserScan, odom: Pose2D) -> ScanRecord:
 class MappingSession:
     """One mapping drive; ``status`` is what ``RobotState.mapping`` reports."""
 
-    def __init__(self, command_id: int, map_to_odom: Pose2D, resolution: float, now: float) -> None:
+    def __init__(self, map_to_odom: Pose2D, resolution: float, now: float) -> None:
         self.mapper = LiveMapper(map_to_odom, resolution=resolution)
-        self.command_id = command_id
         self.grid: OccupancyGrid | None = None
         self.grid_version = 0
         self._grid_at = now - GRID_PERIOD_S  # the first node's grid goes out at once
@@ -61,14 +60,13 @@ class MappingSession:
     def pose_of(self, odom: Pose2D) -> Pose2D:
         return self.mapper.pose_of(odom)
 
-    def status(self, active: bool = True, saved_yaml: str = "", refused: str = "",
-               command_id: int | None = None) -> ri.MappingStatus:
+    def status(self, answer: tuple[int, str], active: bool = True, saved_yaml: str = "") -> ri.MappingStatus:
+        """The progress, with ``answer`` = (id of the last mapping command answered, why it was
+        refused or "")."""
         st = self.mapper.stats()
-        cid = self.command_id if command_id is None else command_id
-        return ri.MappingStatus(active=active, command_id=cid,
-                                scans=st["scans"], nodes=st["nodes"], loop_closures=st["loop_closures"],
-                                free_area_m2=st["free_area_m2"], saved_yaml=saved_yaml, refused=refused,
-                                grid_version=self.grid_version)
+        return ri.MappingStatus(active=active, command_id=answer[0], scans=st["scans"], nodes=st["nodes"],
+                                loop_closures=st["loop_closures"], free_area_m2=st["free_area_m2"],
+                                saved_yaml=saved_yaml, refused=answer[1], grid_version=self.grid_version)
 
     def save(self, out_dir: str, name: str) -> str:
         """Finish the map and write it into ``out_dir`` all-or-nothing; the map.yaml path.

@@ -216,6 +216,8 @@ class RobotStack:
         if self.navigator is not None and not background:
             self.navigator.warm_up(config.start_pose or self.bundle.station("start"))
             self._prepare_loaded()
+        if not config.sim:  # on hardware a StartMapping must not compile while the drives run
+            _warm_up_slam()
         if config.sim and drivetrain is None:
             from robot.runtime.simbuild import build_simulation
 
@@ -262,6 +264,7 @@ class RobotStack:
         self._refiner_for: Any = None
         self._mapping: Any = None  # robot.runtime.mapping_mode.MappingSession while mapping
         self._mapping_status: ri.MappingStatus | None = None
+        self._mapping_answer = (0, "")  # (id of the last Start/StopMapping answered, why refused or "")
         self._grid_published = 0  # grid_version of the last mapping grid put into a state
         self._map_before_mapping = ""  # the map YAML run on when mapping started (for a discard)
         self.cycles = 0
@@ -719,6 +722,9 @@ class RobotStack:
             if self._navigating:
                 raise ValueError("teleop refused: navigation is active")
             self._teleop = _Teleop(command.v, command.w, now + command.deadman_s)
+        elif isinstance(command, ri.SetInitialPose | ri.GlobalLocalization) and self._mapping is not None:
+            raise ValueError("mapping is active: the map being built localizes the robot (stop or cancel "
+                             "mapping first)")
         elif isinstance(command, ri.SetInitialPose):
             self._set_initial_pose(command.pose, command.covariance)
         elif isinstance(command, ri.GlobalLocalization):
@@ -896,6 +902,7 @@ class RobotStack:
         return self._mapping.mapper if self._mapping is not None else None
 
     def _mapping_refused(self, command_id: int, why: str) -> None:
+        self._mapping_answer = (command_id, why)
         st = self._mapping_status or ri.MappingStatus()
         self._mapping_status = replace(st, command_id=command_id, refused=why)
         raise ValueError(f"mapping refused: {why}")
@@ -911,25 +918,28 @@ class RobotStack:
             self._mapping_refused(command.command_id, "e-stop is active")
         if self._navigating:
             self._mapping_refused(command.command_id, "navigation is active")
+        if self.warming_up:  # its thread also loads the mapping kernels (see _WarmUp)
+            self._mapping_refused(command.command_id, "the robot still warms up (navigator and mapping "
+                                  "kernels): try again in a few seconds")
         if not (isinstance(command.resolution, int | float) and 0.01 <= command.resolution <= 0.5):
             self._mapping_refused(command.command_id, f"resolution must be within 0.01..0.5 m, got "
                                   f"{command.resolution!r}")
-        _warm_up_slam()
+        _warm_up_slam()  # loaded already after a background warm-up; a stepped stack loads it here
         self._clear_refinement()
-        self._mapping = MappingSession(command.command_id, self._map_to_odom, float(command.resolution),
-                                       self.clock.now())
+        self._mapping = MappingSession(self._map_to_odom, float(command.resolution), self.clock.now())
+        self._mapping_answer = (command.command_id, "")
         self._map_before_mapping = self.map_yaml
         self._covariance = MAPPING_COV.copy()
         self._particles = None
         self._localization = MAPPING_LOCALIZED
         self._score = 1.0
-        self._mapping_status = self._mapping.status()
+        self._mapping_status = self._mapping.status(self._mapping_answer)
 
     def _mapping_step(self, odom: Odometry, scan: LaserScan | None, now: float) -> None:
         m = self._mapping
         m.observe(scan, odom.pose, now)
         self._map_to_odom = m.pose_of(odom.pose).compose(odom.pose.inverse())
-        self._mapping_status = m.status()
+        self._mapping_status = m.status(self._mapping_answer)
 
     def _stop_mapping(self, command: ri.StopMapping) -> None:
         """Save (or discard) the map being built and run localized on the result."""
@@ -942,7 +952,8 @@ class RobotStack:
             self._mapping_refused(command.command_id, "navigation is active: cancel it first")
         if command.discard:
             self._mapping = None
-            self._mapping_status = m.status(active=False, command_id=command.command_id)
+            self._mapping_answer = (command.command_id, "")
+            self._mapping_status = m.status(self._mapping_answer, active=False)
             self._end_mapping_on(self._map_before_mapping, refine=True)
             return
         if not command.out_dir:
@@ -950,11 +961,13 @@ class RobotStack:
         try:
             yaml_path = m.save(command.out_dir, Path(command.out_dir).name or "map")
         except (TooFewScans, OSError, ValueError) as exc:
-            self._mapping_status = m.status(refused=str(exc), command_id=command.command_id)
+            self._mapping_answer = (command.command_id, str(exc))
+            self._mapping_status = m.status(self._mapping_answer)
             raise ValueError(f"mapping refused: {exc}") from exc
         self._map_to_odom = m.pose_of(self.odometry_now.pose).compose(self.odometry_now.pose.inverse())
         self._mapping = None
-        self._mapping_status = m.status(active=False, saved_yaml=yaml_path, command_id=command.command_id)
+        self._mapping_answer = (command.command_id, "")
+        self._mapping_status = m.status(self._mapping_answer, active=False, saved_yaml=yaml_path)
         self._end_mapping_on(yaml_path, refine=False)
 
     def _end_mapping_on(self, yaml_path: str, refine: bool) -> None:

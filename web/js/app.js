@@ -7,6 +7,7 @@ import { setFootprint } from "./footprint.js";
 import { act, toast } from "./ui.js";
 import * as dashboard from "./views/dashboard.js";
 import * as livemap from "./views/livemap.js";
+import * as mapping from "./views/mapping.js";
 import * as missions from "./views/missions.js";
 import * as station from "./views/station.js";
 import * as teleop from "./views/teleop.js";
@@ -14,7 +15,7 @@ import * as editor from "./views/editor.js";
 import * as history from "./views/history.js";
 import * as access from "./views/access.js";
 
-const VIEWS = { dashboard, map: livemap, station, missions, teleop, editor, history, access };
+const VIEWS = { dashboard, map: livemap, station, missions, teleop, mapping, editor, history, access };
 const RANK = { viewer: 0, operator: 1, admin: 2 };
 const $ = (id) => document.getElementById(id);
 

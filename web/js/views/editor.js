@@ -431,7 +431,9 @@ export function mount(el, ctx) {
   };
   window.addEventListener("keydown", onKey);
   setTool("pan");
-  loadList().catch((e) => toast(e.message, "bad"));
+  // "#/editor?map=NAME" opens that map (a mapping stop sends the console here), else the active one
+  const asked = new URLSearchParams(location.hash.split("?")[1] || "").get("map") || undefined;
+  loadList(asked).catch((e) => toast(e.message, "bad"));
   cleanup = () => { window.removeEventListener("keydown", onKey); view.destroy(); };
 }
 

@@ -2,6 +2,7 @@
 // RViz-style "2D Pose Estimate" and "2D Nav Goal" by press-and-drag.
 import { post } from "../api.js";
 import { localization } from "../localization.js";
+import { followMappingGrid } from "../livegrid.js";
 import { MapView, poseDragTool } from "../mapview.js";
 import { DEFAULT_LAYERS, legend, liveOverlay } from "../overlays.js";
 import { act, clear, fmt, h, toast } from "../ui.js";
@@ -101,6 +102,11 @@ export function mount(el, ctx) {
       }, "⌖ Global localization"),
       h("button.btn", { type: "button", disabled: !canDrive, onclick: () => setMode("pose") }, "⊕ Set the pose again")));
   side.append(stateCard, locCard, h("div.card", cancelBtn), stationsCard, layersCard);
+  // while mapping, the map being built replaces the active one (its stations do not apply)
+  const offGrid = followMappingGrid(ctx, view, {
+    onStart: () => { map = null; renderStations(); },
+    onEnd: () => ctx.activeMap(true).then((m) => { map = m; mv.setGrid(m.grid); renderStations(); }).catch(() => {}),
+  });
 
   function renderStations() {
     const box = el.querySelector("#live-stations");
@@ -113,7 +119,7 @@ export function mount(el, ctx) {
       }, "Go"))) : h("div.muted", "no stations on this map"));
   }
 
-  off = ctx.live.on((s) => {
+  const offState = ctx.live.on((s) => {
     centre();
     view.redraw();
     const kv = el.querySelector("#live-kv");
@@ -131,6 +137,7 @@ export function mount(el, ctx) {
     locCard.hidden = !cannot;
     locWhy.textContent = cannot ? cannot.message : "";
   });
+  off = () => { offState(); offGrid(); };
 }
 
 export function unmount() {

@@ -2,6 +2,7 @@
 // drives while it is held (deadman): release sends a stop, and the server's own deadman stops the
 // robot too if commands stop arriving (they are re-sent every 50 ms while held).
 import { post } from "../api.js";
+import { followMappingGrid } from "../livegrid.js";
 import { MapView } from "../mapview.js";
 import { liveOverlay } from "../overlays.js";
 import { clear, fmt, h } from "../ui.js";
@@ -44,6 +45,10 @@ export function mount(el, ctx) {
   ctx.activeMap().then((m) => { map = m; view.setGrid(m.grid); }).catch(() => {});
   view.overlays.push(liveOverlay(view, () => ctx.live.state, () => map));
   const offLive = ctx.live.on(() => view.redraw());
+  const offGrid = followMappingGrid(ctx, view, { // driving while mapping: the map being built
+    onStart: () => { map = null; },
+    onEnd: () => ctx.activeMap(true).then((m) => { map = m; view.setGrid(m.grid); }).catch(() => {}),
+  });
 
   // --- joystick ---
   const jctx = joy.getContext("2d");
@@ -146,7 +151,7 @@ export function mount(el, ctx) {
     window.removeEventListener("blur", blur);
     window.removeEventListener("gamepadconnected", onPad);
     if (sending) send(0, 0, true);
-    offLive(); offState();
+    offLive(); offState(); offGrid();
     view.destroy();
   };
 }
