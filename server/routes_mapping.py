@@ -10,9 +10,10 @@ from fastapi import APIRouter, HTTPException
 from server.deps import Operator, StationDep, Viewer
 from server.map_service import ActivationRefused, RobotDidNotAnswer, RobotRefusedMap
 from server.mapping_service import MappingConflict, MappingRejected, MappingUnanswered
-from server.models import ERROR_RESPONSES, MappingStartIn, MappingStopIn
+from server.models import ERROR_RESPONSES, ErrorOut, MappingStartIn, MappingStopIn
 
-router = APIRouter(prefix="/api/mapping", tags=["mapping"], responses=ERROR_RESPONSES)
+router = APIRouter(prefix="/api/mapping", tags=["mapping"], responses={
+    **ERROR_RESPONSES, 504: {"model": ErrorOut, "description": "the robot did not answer in time"}})
 
 
 def _http(exc: Exception) -> HTTPException:

@@ -66,6 +66,7 @@ def run_fake_robot(config, commands, states) -> None:
     battery = 80.0
     map_yaml = config.map_yaml  # reported back as a warning so tests see which map it runs with
     map_answer = (0, "")
+    mapping = I.MappingStatus()  # live mapping: the fake answers Start/StopMapping, builds no map
     extra_cycle_s = float(os.environ.get("FAKE_ROBOT_EXTRA_CYCLE_S", "0"))
     meter = SpeedMeter()  # sampled once a cycle, at the same point: a whole cycle between samples
     packs: dict[str, list] = {}  # id -> [pose, on_forks]
@@ -128,6 +129,20 @@ def run_fake_robot(config, commands, states) -> None:
             elif isinstance(cmd, I.SimRemovePack):
                 if packs.pop(cmd.pack_id, None) is None:
                     refused.append((t + 1.0, f"no pack {cmd.pack_id}"))
+            elif isinstance(cmd, I.StartMapping):  # progress only: the fake builds no map
+                if estop or mapping.active:
+                    why = "e-stop is active" if estop else "mapping is already active"
+                    mapping = I.MappingStatus(mapping.active, cmd.command_id, refused=why)
+                else:
+                    mapping = I.MappingStatus(True, cmd.command_id, scans=1, nodes=1)
+            elif isinstance(cmd, I.StopMapping):
+                if not mapping.active:
+                    mapping = I.MappingStatus(False, cmd.command_id, refused="mapping is not active")
+                elif cmd.discard:
+                    mapping = I.MappingStatus(False, cmd.command_id)
+                else:
+                    why = "too few scans to save a map: the fake robot does not map"
+                    mapping = I.MappingStatus(True, cmd.command_id, scans=1, nodes=1, refused=why)
             elif isinstance(cmd, I.SetMap):
                 try:
                     start = load_map(cmd.grid_yaml_path).station("start")
@@ -229,6 +244,7 @@ def run_fake_robot(config, commands, states) -> None:
                 lift_homed=True,
                 sim_packs=[I.SimPackState(k, q[0], q[1])
                            for k, q in packs.items()],
+                mapping=mapping if mapping.command_id else None,
             )
         )
         time.sleep(max(0.0, dt - (time.monotonic() - t0)) + extra_cycle_s)
