@@ -26,7 +26,13 @@ from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
 from robot.mapfile import MapFileError
-from robot.runtime.interface import MappingStatus, RobotState, StartMapping, StopMapping
+from robot.runtime.interface import (
+    MAPPING_WARMING_UP,
+    MappingStatus,
+    RobotState,
+    StartMapping,
+    StopMapping,
+)
 from robot.slam.live import MIN_NODES
 from server import map_service
 from server.maps import MapNotFound, check_name
@@ -38,6 +44,7 @@ if TYPE_CHECKING:
 
 ANSWER_TIMEOUT_S = 10.0  # a start or a cancel is answered within a control cycle or two
 SAVE_TIMEOUT_S = 60.0  # a stop solves the graph and writes the files before it answers
+WARM_UP_WAIT_S = 60.0  # a start right after the robot process (re)started waits for its warm-up
 
 
 class MappingConflict(Exception):
@@ -124,8 +131,8 @@ class MappingService:
         st = self.station
         if st.missions.busy():
             raise MappingConflict("a mission is queued or running: finish or cancel it before mapping")
-        s = st.supervisor.latest()
-        if st.estop_latched or (s is not None and s.estop):
+        # the station's latch (a reset clears it at once); a robot still e-stopped refuses by itself
+        if st.estop_latched:
             raise MappingConflict("the e-stop is active: reset it before mapping")
         if self.active:
             raise MappingConflict("mapping is already active")
@@ -137,7 +144,12 @@ class MappingService:
             self._require_startable()
             with self._lock:
                 self._grid = None
+            deadline = time.monotonic() + WARM_UP_WAIT_S
             answer = self._command(lambda cid: StartMapping(cid, resolution), ANSWER_TIMEOUT_S)
+            # a robot (re)started moments ago still loads its mapping kernels: wait for it
+            while answer.refused == MAPPING_WARMING_UP and time.monotonic() < deadline:
+                time.sleep(0.5)
+                answer = self._command(lambda cid: StartMapping(cid, resolution), ANSWER_TIMEOUT_S)
             if answer.refused:
                 raise MappingConflict(f"the robot refused to map: {answer.refused}")
             self.started_by = who.name

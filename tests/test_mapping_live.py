@@ -25,7 +25,6 @@ def server(tmp_path_factory):
     room = mapping_room(d)
     with running_server(d, sim_speed=SIM_SPEED, viser=False, map_yaml=room, backend="direct") as srv:
         srv.room, srv.folder = room, d
-        wait_for(lambda: not srv.state()["navigation"]["warming_up"], 60, "the navigator's warm-up")
         yield srv
 
 

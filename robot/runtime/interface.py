@@ -155,6 +155,11 @@ class SimPackState:
     on_forks: bool
 
 
+# StartMapping refused because the robot process still loads its mapping kernels (seconds after a
+# start): the server waits and asks again
+MAPPING_WARMING_UP = "the robot still warms up (mapping kernels): try again in a few seconds"
+
+
 @dataclass
 class MappingStatus:
     """Live mapping's progress and the answer to the last StartMapping/StopMapping."""

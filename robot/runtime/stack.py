@@ -154,15 +154,17 @@ class _WarmUp:
 
     def __init__(self, navigator: Any, pose: Pose2D) -> None:
         self.error = ""
+        self.slam_ready = False  # the mapping kernels are loaded (first: mapping need not wait)
         self._thread = threading.Thread(target=self._run, args=(navigator, pose), name="nav-warm-up",
                                         daemon=True)
         self._thread.start()
 
     def _run(self, navigator: Any, pose: Pose2D) -> None:
         try:
+            _warm_up_slam()
+            self.slam_ready = True
             navigator.warm_up(pose)
             navigator.prepare_params(loaded_params(navigator.params))
-            _warm_up_slam()
         except Exception as exc:  # reported by the stack; navigation then compiles on its first plan
             self.error = f"{type(exc).__name__}: {exc}"
 
@@ -918,9 +920,8 @@ class RobotStack:
             self._mapping_refused(command.command_id, "e-stop is active")
         if self._navigating:
             self._mapping_refused(command.command_id, "navigation is active")
-        if self.warming_up:  # its thread also loads the mapping kernels (see _WarmUp)
-            self._mapping_refused(command.command_id, "the robot still warms up (navigator and mapping "
-                                  "kernels): try again in a few seconds")
+        if self._warm_up is not None and not self._warm_up.slam_ready:  # its thread loads them first
+            self._mapping_refused(command.command_id, ri.MAPPING_WARMING_UP)
         if not (isinstance(command.resolution, int | float) and 0.01 <= command.resolution <= 0.5):
             self._mapping_refused(command.command_id, f"resolution must be within 0.01..0.5 m, got "
                                   f"{command.resolution!r}")
