@@ -1,6 +1,6 @@
 """Live mapping end to end: a real ``forklift serve`` subprocess (uvicorn, SQLite, the real robot
-process with the simulated forklift) on a room the robot maps by teleop over the API, then the
-console in headless Chromium doing the same by its buttons. The built map is judged against the
+process with the simulated forklift, the 3-D view) on a room the robot maps by teleop over the API,
+then the console in headless Chromium doing the same by its buttons. The built map is judged against the
 simulator's true room, the robot's pose after the stop against its ground truth."""
 
 from __future__ import annotations
@@ -17,13 +17,14 @@ from slam_support import ROOM_DRIVE, mapping_room, wall_distances
 from robot.mapfile import load_map
 
 SIM_SPEED = 8.0
+pytestmark = pytest.mark.slow  # a server start, two mapping drives, a browser: ~40 s on a loaded host
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     d = tmp_path_factory.mktemp("mapping_live")
     room = mapping_room(d)
-    with running_server(d, sim_speed=SIM_SPEED, viser=False, map_yaml=room, backend="direct") as srv:
+    with running_server(d, sim_speed=SIM_SPEED, viser=True, map_yaml=room, backend="direct") as srv:
         srv.room, srv.folder = room, d
         yield srv
 
@@ -86,6 +87,21 @@ def test_a_teleop_drive_maps_the_room_and_the_robot_runs_on_the_new_map(server):
     assert prog["free_area_m2"] > 30.0
     g = h.get("/api/mapping/grid").json()
     assert g["grid_version"] >= 1 and g["width"] * g["height"] == len(base64.b64decode(g["data"]))
+    # the 3-D view shows the map being built (a view-only client: no ticket), not the room's map
+    from test_viser_view import ViserClient, named
+
+    viewer = ViserClient(server.viser_port)
+    try:
+        size = (g["width"] * g["resolution"], g["height"] * g["resolution"])
+        def shown(ms):
+            return any(math.isclose(m["props"]["render_width"], size[0])
+                       and math.isclose(m["props"]["render_height"], size[1])
+                       for m in named(ms, "ImageMessage", "/map"))
+
+        viewer.pump_until(shown, timeout=15)
+    finally:
+        viewer.ws.close()
+    assert size != (10.0, 7.0)
     r = h.post("/api/mapping/stop", json={"name": "room_mapped"})
     assert r.status_code == 201, r.text
     out = r.json()
