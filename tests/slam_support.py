@@ -11,6 +11,7 @@ can bring the trajectory back.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -125,3 +126,40 @@ def ate(est: list[Pose2D], truth: list[Pose2D]) -> float:
     """Position RMSE after the least-squares rigid alignment (as the CARMEN benchmark scores)."""
     err = alignment(est, truth)([[p.x, p.y] for p in est]) - np.array([[p.x, p.y] for p in truth])
     return float(np.sqrt((err**2).sum(axis=1).mean()))
+
+
+def wall_distances(built: OccupancyGrid, truth: OccupancyGrid, value: int = OCCUPIED,
+                   into_walls: bool = False) -> np.ndarray:
+    """For every cell of ``built`` holding ``value``: the distance (m) from its centre to the nearest
+    occupied cell of the true world ``truth``, or with ``into_walls`` how deep inside a true wall it
+    lies (0 outside walls); cells outside the true grid count as 1 km away."""
+    from scipy import ndimage
+
+    walls = truth.data == OCCUPIED
+    dist = ndimage.distance_transform_edt(walls if into_walls else ~walls) * truth.resolution
+    rows, cols = np.nonzero(built.data == value)
+    x, y = built.cell_to_world(cols, rows)
+    c, r = truth.world_to_cell(np.asarray(x), np.asarray(y))
+    inside = (c >= 0) & (c < truth.width) & (r >= 0) & (r < truth.height)
+    return np.where(inside, dist[np.clip(r, 0, truth.height - 1), np.clip(c, 0, truth.width - 1)], 1e3)
+
+
+ROOM_START = Pose2D(2.0, 2.0, 0.0)
+ROOM_DRIVE = [((0.4, 0.0), 8.0), ((0.3, 0.3), 10.5), ((0.4, 0.0), 7.0)]  # (v, w), robot seconds
+
+
+def mapping_room(folder: Path) -> Path:
+    """A 10 m x 7 m walled room with a pillar, a wall stub and a box (places that differ), saved
+    as a ROS map with ``start`` at ROOM_START: the true world of the live mapping tests.
+    ``ROOM_DRIVE`` (along the room, half a turn, back) maps most of it without touching a wall."""
+    from robot.mapfile import MapBundle, save_map
+
+    grid = OccupancyGrid.empty(10.0, 7.0, 0.05)
+    grid.data[:4, :] = OCCUPIED
+    grid.data[-4:, :] = OCCUPIED
+    grid.data[:, :4] = OCCUPIED
+    grid.data[:, -4:] = OCCUPIED
+    grid.data[60:70, 100:110] = OCCUPIED  # pillar, x 5.0..5.5, y 3.0..3.5
+    grid.data[4:20, 150:154] = OCCUPIED  # stub from the south wall at x 7.5
+    grid.data[120:136, 30:40] = OCCUPIED  # box in the north-west
+    return save_map(MapBundle(grid, {"start": ROOM_START}, name="room"), folder / "room.yaml")
