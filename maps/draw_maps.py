@@ -215,6 +215,10 @@ def service_station() -> MapBundle:
     stations: dict[str, Pose2D] = {
         "start": pose(3.0, 7.5, E),
         "charger": pose(0.0 + 0.85 + 0.25, 7.5, E),  # the robot's own charger: backed against the wall
+        # where further forklifts start (forklift serve --robots N: FL-2 at start_2, ...)
+        "start_2": pose(17.0, 7.5, W),
+        "start_3": pose(17.5, 9.8, W),
+        "start_4": pose(6.0, 5.0, E),
     }
     zones: list[Zone] = []
     dock_y = VAN_Y0 - DOCK_GAP - FORK_REACH

@@ -2,6 +2,9 @@ name: service_station
 stations:
   start: {x: 3.0, y: 7.5, yaw: 0.0}
   charger: {x: 1.1, y: 7.5, yaw: 0.0}
+  start_2: {x: 17.0, y: 7.5, yaw: 3.141593}
+  start_3: {x: 17.5, y: 9.8, yaw: 3.141593}
+  start_4: {x: 6.0, y: 5.0, yaw: 0.0}
   bay_1: {x: 6.0, y: 7.2, yaw: 1.570796}
   bay_1_dock: {x: 6.0, y: 9.0, yaw: 1.570796}
   bay_2: {x: 10.0, y: 7.2, yaw: 1.570796}

@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="port of the embedded MQTT broker (default 1883; 0: none, VDA 5050 off)")
     p.add_argument("--vda5050-version", dest="vda5050_version", help="3.0.0 (default) or 2.0.0")
     p.add_argument("--serial", dest="robot_serial", help="the forklift's VDA 5050 serialNumber (FL-1)")
+    p.add_argument("--robots", type=int, help="simulated forklifts in one world, FL-1..FL-N (default 1)")
     p.add_argument("--log-level", dest="log_level")
     return p
 

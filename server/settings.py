@@ -92,6 +92,12 @@ class Settings(BaseSettings):
     vda5050_interface: str = ""  # topic's first level; "": vda5050 (3.0.0) or uagv (2.0.0)
     vda5050_manufacturer: str = "forklift-station"
     robot_serial: str = "FL-1"  # the forklift's serialNumber (topic level and header)
+    # several simulated forklifts in one world (server.fleet_world): robots > 1 starts that many
+    # robot processes, serials <fleet_serial_prefix>1.. (robot_serial is then unused), started at
+    # fleet_starts (station names or x,y,yaw separated by ';'), else the map's start, start_2, ...
+    robots: int = Field(1, ge=1, le=8)
+    fleet_serial_prefix: str = Field("FL-", pattern=r"^[A-Za-z0-9_.:\-]*$")
+    fleet_starts: str = ""
     # the battery-exchange station (figures *assumed*, see docs/server.md): packs seeded into the
     # slots at the first start (the rest stay free), their state of charge and capacity, the
     # slot charger, the state of charge van packs arrive with (drawn uniformly), the least a pack

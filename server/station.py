@@ -139,9 +139,14 @@ class Station:
             publish_scans=settings.record_runs,  # the run recorder's raw scans
             **{"sim_speed": settings.sim_speed, **stack_choices(settings), **(runtime_overrides or {})},
         )
-        self.supervisor = RobotSupervisor(
-            config, robot_target, restart_delay_s=settings.restart_delay_s, lock_dir=settings.data_dir
-        )
+        self.fleet = None  # several forklifts in one world (server.fleet_world); None: one
+        if settings.robots > 1:
+            self.fleet = self._fleet(config, robot_target, active[1].stations)
+            self.supervisor = self.fleet.supervisors[0]
+        else:
+            self.supervisor = RobotSupervisor(
+                config, robot_target, restart_delay_s=settings.restart_delay_s, lock_dir=settings.data_dir
+            )
         self.recorder = RunRecorder(
             self.store, settings.trajectory_period_s,
             recordings_dir=settings.data_dir / "recordings" if settings.record_runs else None,
@@ -175,6 +180,24 @@ class Station:
         self._arrays_cache: tuple[RobotState, dict[str, Any], str] | None = None
         self._lock = threading.Lock()
 
+    def _fleet(self, config: RuntimeConfig, robot_target: Any, stations: dict[str, Pose2D]) -> Any:
+        """N robot processes in one simulated world: FL-1 is this station's robot, the others are
+        VDA 5050 vehicles on the same broker (``server.fleet_world``)."""
+        from server.fleet_world import FleetWorld, fleet_configs, fleet_serials, fleet_starts
+
+        s = self.settings
+        if not s.sim:
+            raise ValueError("robots > 1 runs simulated forklifts only (sim is off)")
+        serials = fleet_serials(s.robots, s.fleet_serial_prefix)
+        starts = fleet_starts(s.robots, stations, s.fleet_starts)
+        if config.vda5050 is None:
+            raise ValueError("robots > 1 needs an MQTT broker (mqtt_port > 0 or mqtt_url)")
+        configs = fleet_configs(config, serials, starts, config.vda5050.mqtt_url, config.vda5050,
+                                tls_ca_file=s.mqtt_tls_ca_file, tls_insecure=s.mqtt_tls_insecure)
+        # only FL-1's states feed the run recorder
+        configs = configs[:1] + [c.with_(publish_scans=False) for c in configs[1:]]
+        return FleetWorld(configs, robot_target, restart_delay_s=s.restart_delay_s, lock_dir=s.data_dir)
+
     def _active_grid(self) -> Any:
         """The active map's occupancy grid (what the robot localizes on), or None."""
         active = self.maps.active()
@@ -200,6 +223,8 @@ class Station:
                 return
             self._started = True
         self.supervisor.start()
+        if self.fleet is not None:
+            self.fleet.start(first=False)
         if self.settings.viser_port:
             from server.view3d import View3D
 
@@ -214,6 +239,8 @@ class Station:
     def stop(self) -> None:
         if self.view3d is not None:
             self.view3d.stop()
+        if self.fleet is not None:
+            self.fleet.stop(first=False)
         self.supervisor.stop()
         self.store.close()
         self._server_lock.release()

@@ -59,6 +59,42 @@ class CanBusConfig:
 
 
 @dataclass(frozen=True)
+class WorldConfig:
+    """One simulated world shared by several robot processes over MQTT (``robot.runtime.world_link``).
+
+    ``serial``: this forklift; ``peers``: the serials expected in the world at the start (simulated
+    time waits until each has been heard, or ``join_timeout_s`` of wall time has passed); ``world``:
+    the topic level that keeps one world's bodies apart from another's on a shared broker;
+    ``bound_s``: how far (simulated s) this process may run ahead of the slowest peer (None: one
+    control period, lockstep).
+    """
+
+    mqtt_url: str
+    serial: str = "FL-1"
+    peers: tuple[str, ...] = ()
+    world: str = "default"
+    root: str = "forklift-sim"  # not a VDA 5050 topic: the VDA topics carry only schema-valid messages
+    bound_s: float | None = None
+    join_timeout_s: float = 120.0
+    tls_ca_file: str = ""
+    tls_insecure: bool = False
+
+    def __post_init__(self) -> None:
+        from robot.vda5050.protocol import SERIAL_RE, parse_url
+
+        for name, value in (("serial", self.serial), ("world", self.world), ("root", self.root),
+                            *(("peer", p) for p in self.peers)):
+            if not SERIAL_RE.match(value):
+                raise ValueError(f"{name} {value!r} may only use A-Z a-z 0-9 _ . : - (a topic level)")
+        if self.bound_s is not None and not (self.bound_s > 0 and math.isfinite(self.bound_s)):
+            raise ValueError(f"bound_s must be positive, got {self.bound_s!r}")
+        parse_url(self.mqtt_url)
+
+    def topic(self, serial: str, name: str) -> str:
+        return f"{self.root}/{self.world}/{serial}/{name}"
+
+
+@dataclass(frozen=True)
 class RuntimeConfig:
     map_yaml: str  # the ROS map YAML the robot is given (and, in simulation, the true world's base)
     fallback_map_yaml: str = ""  # a map the robot ran on before: loaded when map_yaml cannot be
@@ -84,6 +120,8 @@ class RuntimeConfig:
     # the VDA 5050 vehicle side over MQTT (robot.vda5050.protocol.VdaConfig); None: off
     vda5050: VdaConfig | None = None
     publish_scans: bool = False  # raw scans in the states (RobotState.scans), for the server's recordings
+    # simulation: the world shared with other robot processes over MQTT (WorldConfig); None: alone
+    world: WorldConfig | None = None
 
     def __post_init__(self) -> None:
         if not self.map_yaml:

@@ -155,7 +155,12 @@ class RobotState:
     scan_points: np.ndarray | None = None  # (K, 2) map frame
     particles: np.ndarray | None = None  # (P, 3) subsample
     sim_truth: Pose2D | None = None  # simulator ground truth at the estimate's instant; None on hardware
-    collision: bool = False  # simulator only: the true footprint touched the world
+    collision: bool = False  # simulator only: the true footprint touches the world (or another forklift)
+    # simulator only, a world shared with other forklifts: the serials this one touches now, and
+    # the simulator steps so far that ended in contact (walls/obstacles/packs; other forklifts)
+    robot_contacts: list[str] = field(default_factory=list)
+    sim_collision_steps: int = 0
+    sim_robot_collision_steps: int = 0
     battery_charge: float | None = None  # state of charge, percent 0..100 (VDA 5050); None: not measured
     charging: bool = False  # the battery is being charged (VDA 5050 batteryState.charging)
     map_yaml: str = ""  # the map YAML the robot runs on ("" : not reported)

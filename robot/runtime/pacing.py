@@ -79,3 +79,47 @@ class SpeedMeter:
         if w1 - w0 < self.min_span_s:
             return None
         return (s1 - s0) / (w1 - w0)
+
+
+class StepBound:
+    """The external bound on simulated time when several processes share one world.
+
+    Each process steps its own forklift; the others' bodies come from their processes. Before it
+    lets ``dt`` pass from ``now`` a process asks ``may_advance``: only while ``now + dt`` stays
+    within ``bound_s`` of the slowest peer's time (the time of its latest body). A peer expected
+    but not heard yet (``expected``) counts as behind everyone, so a world starts together; a peer
+    known gone (``gone``) is no longer waited for. The default bound, one control period, is
+    lockstep: a process at ``now`` steps only once every peer has reached ``now``, so the bodies it
+    steps against are theirs at exactly ``now`` and a run does not depend on which process the host
+    schedules first (nor on its load). Pure: the times are handed in.
+    """
+
+    EPS = 1e-6  # float sums of control periods differ in the last bits between processes
+
+    def __init__(self, bound_s: float, expected: tuple[str, ...] = ()) -> None:
+        if not (bound_s > 0 and math.isfinite(bound_s)):
+            raise ValueError(f"bound_s must be a positive number, got {bound_s!r}")
+        self.bound_s = bound_s
+        self._times: dict[str, float | None] = dict.fromkeys(expected)
+
+    def heard(self, serial: str, t: float) -> None:
+        """A peer's body at world time ``t`` arrived (an older one than known is ignored)."""
+        last = self._times.get(serial)
+        if last is None or t > last:
+            self._times[serial] = t
+
+    def gone(self, serial: str) -> None:
+        """Stop waiting for a peer (its process left or died); heard again, it counts again."""
+        self._times.pop(serial, None)
+
+    def may_advance(self, now: float, dt: float) -> bool:
+        return not self.waiting_for(now, dt)
+
+    def waiting_for(self, now: float, dt: float) -> list[str]:
+        """The peers that keep this process from letting ``dt`` pass from ``now``."""
+        limit = now + dt - self.bound_s - self.EPS
+        return sorted(s for s, t in self._times.items() if t is None or t < limit)
+
+    @property
+    def peers(self) -> dict[str, float | None]:
+        return dict(self._times)

@@ -142,6 +142,9 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
     """Run the robot until ``Shutdown``; meant as a ``multiprocessing`` target (spawn)."""
     from robot.runtime.stack import RobotStack
 
+    world = None
+    if config.world is not None and config.sim:  # a world shared with other robot processes
+        world, config = _join_world(config)
     # the navigator warms up after the first state (a restarted robot reports within seconds)
     stack = RobotStack(config, warm_up_in_background=True)
     _install_fault_hooks(stack)
@@ -170,10 +173,42 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
         from robot.vda5050.runner import VehicleRunner
 
         vehicle = VehicleRunner(config.vda5050, config.params)
+    def report() -> None:
+        nonlocal last_publish
+        now_wall = time.monotonic()
+        if now_wall - last_publish >= min_publish_gap:
+            s = snapshot()
+            _publish(states, s)
+            last_publish = now_wall
+            if vehicle is not None:  # its commands take the stack's one path, as the server's
+                try:
+                    vehicle.cycle(s, stack.handle)
+                except Exception as exc:  # a fault of the fleet interface never stops the loop
+                    vehicle.fault(exc, stack.record_error)
+
+    def world_gate() -> bool:
+        """Wait until the other processes of the world let this one step (``StepBound``), handling
+        commands and reporting meanwhile; then hand the simulator their bodies. False: stop."""
+        assert world is not None
+        while True:
+            world.poll()
+            for w in world.warnings:
+                stack.record_error("world", w)
+            world.warnings.clear()
+            if world.may_advance(stack.now, period):
+                stack.simulation.set_bodies(world.bodies_at(stack.now))
+                return True
+            world.wait(0.02)
+            if not _drain(stack, commands):
+                return False
+            report()
+
     try:
         if meter is not None:
             meter.sample(stack.now)
         _publish(states, snapshot())
+        if world is not None:
+            world.publish(stack.simulation.own_body(world.cfg.serial, world.world_time(stack.now)))
         while True:
             if not _drain(stack, commands):
                 break
@@ -187,15 +222,7 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
             if scans is not None:
                 scans.add(stack.last_scan)
             now_wall = time.monotonic()
-            if now_wall - last_publish >= min_publish_gap:
-                s = snapshot()
-                _publish(states, s)
-                last_publish = now_wall
-                if vehicle is not None:  # its commands take the stack's one path, as the server's
-                    try:
-                        vehicle.cycle(s, stack.handle)
-                    except Exception as exc:  # a fault of the fleet interface never stops the loop
-                        vehicle.fault(exc, stack.record_error)
+            report()
             hold = config.sim and stack.planning_in_flight
             if hold:
                 hold_since = now_wall if hold_since is None else hold_since
@@ -206,7 +233,11 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
             # yet, so the world just waits for it, however long the warm-up takes
             hold = hold or (config.sim and stack.waiting_for_warm_up)
             if not hold:
+                if world is not None and not world_gate():
+                    break
                 stack.advance(period)
+                if world is not None:
+                    world.publish(stack.simulation.own_body(world.cfg.serial, world.world_time(stack.now)))
             pacer.wait(period)  # a held cycle costs its wall slot too, so the loop does not spin
             if meter is not None:
                 meter.sample(stack.now)
@@ -220,7 +251,23 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
         if vehicle is not None:  # OFFLINE after a clean stop; CONNECTION_BROKEN after a crash
             with contextlib.suppress(Exception):
                 vehicle.close(clean=clean_exit)
+        if world is not None:  # left (its body goes) after a clean stop; crashed (it stays) else
+            world.close(clean=clean_exit)
         stack.close()
+
+
+def _join_world(config: RuntimeConfig) -> tuple[Any, RuntimeConfig]:
+    """Connect to the shared world; a forklift the world still holds (its process died and was
+    started again) continues from where its body stands."""
+    from robot.runtime.world_link import WorldLink
+
+    assert config.world is not None
+    world = WorldLink(config.world, config.control_period_s)
+    world.start()
+    last = world.join()
+    if last is not None:
+        config = config.with_(start_pose=last.pose, initial_estimate=None)
+    return world, config
 
 
 def _install_fault_hooks(stack: Any) -> None:

@@ -69,10 +69,27 @@ class SimHandles:
         return self.simulator.ground_truth_at(t)
 
     def in_collision(self) -> bool:
-        return self.simulator.in_collision
+        """Touching a wall, an obstacle, a pack, or (a shared world) another forklift."""
+        return self.simulator.in_collision or self.simulator.in_robot_collision
 
     def ever_collided(self) -> bool:
-        return self.simulator.ever_collided
+        return self.simulator.ever_collided or self.simulator.ever_robot_collided
+
+    def robot_contacts(self) -> list[str]:
+        """Serials of the other forklifts this one touches now (a shared world; truth)."""
+        return list(self.simulator.robot_contacts)
+
+    def collision_steps(self) -> tuple[int, int]:
+        """Simulator steps that ended in contact so far: (walls/obstacles/packs, other forklifts)."""
+        return self.simulator.collision_count, self.simulator.robot_collision_count
+
+    def set_bodies(self, bodies: list) -> None:
+        """The other forklifts of a shared world as they are now (``robot.sim.bodies.Body``)."""
+        self.simulator.set_bodies(bodies)
+
+    def own_body(self, serial: str, t: float):
+        """This forklift's true body at world time ``t``, for the others' worlds."""
+        return self.simulator.own_body(serial, t)
 
     def pack_states(self) -> list[SimPackState]:
         return [SimPackState(pid, Pose2D(float(p.x), float(p.y), float(p.yaw)), bool(on))

@@ -932,6 +932,12 @@ class RobotStack:
         """Ground truth of base_link (simulation only; evaluation and ``RobotState.sim_truth``)."""
         return self._sim.truth() if self._sim is not None else None
 
+    @property
+    def simulation(self) -> Any:
+        """The simulation's handles (``robot.runtime.simbuild.SimHandles``: truth probe, other
+        forklifts of a shared world); None on hardware. Never used by the control path."""
+        return self._sim
+
     def sim_collision(self) -> bool:
         """Has the true footprint touched the world at any simulator step so far (simulation only)?"""
         return bool(self._sim.ever_collided()) if self._sim is not None else False
@@ -976,6 +982,9 @@ class RobotStack:
             # load the simulated world runs ahead of the control loop, which is no estimate error
             sim_truth=self._truth_of_estimate(),
             collision=bool(self._sim.in_collision()) if self._sim is not None else False,
+            robot_contacts=self._sim.robot_contacts() if self._sim is not None else [],
+            sim_collision_steps=self._sim.collision_steps()[0] if self._sim is not None else 0,
+            sim_robot_collision_steps=self._sim.collision_steps()[1] if self._sim is not None else 0,
             map_yaml=self.map_yaml, map_command_id=self._map_answer[0], map_refused=self._map_answer[1],
             warming_up=warming, odom_pose=self._odom.pose if self._odom is not None else None,
             lift_current_a=fb.lift_current_a, load_detected=self._load.detected, loaded=self._loaded,

@@ -77,7 +77,8 @@ def cast_rays(world: World, origin_x: float, origin_y: float, angles_map: np.nda
     _cast_rays(world.truth_mask, world.truth_clearance, float(truth.resolution), float(gx), float(gy), a,
                float(max_range), out)
     angles = np.asarray(angles_map, dtype=np.float64)
-    for poly in world.visible_packs:  # exact outlines, not rasterised: docking measures their faces
+    # exact outlines, not rasterised: docking measures the packs' faces; other forklifts move
+    for poly in (*world.visible_packs, *world.visible_bodies):
         hit = ray_polygon_distance(origin_x, origin_y, angles, poly)
         out = np.where(hit <= max_range, np.minimum(out, hit), out)
     return out

@@ -23,6 +23,8 @@ import numpy as np
 from robot.geometry import Pose2D
 from robot.messages import LaserScan
 from robot.params import DEFAULT_PARAMS, RobotParams
+from robot.payload import pack_polygon
+from robot.sim.bodies import Body, body_of, touching
 from robot.sim.clock import Clock, SteppedClock
 from robot.sim.direct import DirectDriveTrain
 from robot.sim.drives import LiftDriveModel, SteeringDriveModel, TractionDriveModel
@@ -79,6 +81,11 @@ class ForkliftSimulator:
         self._packs_changed = False
         self._truth_t: deque[float] = deque([0.0])
         self._truth: deque[Pose2D] = deque([self.start_pose])
+        # other forklifts of a shared world (robot.sim.bodies), and the judge's robot-robot contact
+        self.bodies: list[Body] = []
+        self.robot_contacts: list[str] = []  # serials touched at the last step
+        self.robot_collision_count = 0  # steps that ended touching another forklift
+        self.ever_robot_collided = False
 
     # --- time ------------------------------------------------------------------------------
     def now(self) -> float:
@@ -114,6 +121,11 @@ class ForkliftSimulator:
             if self.check_collisions and moved:
                 self._in_collision = (self.world.in_collision(self.body.pose, self.params)
                                       or (bool(self.packs.packs) and self.packs.colliding(self.body.pose)))
+            if self.bodies:  # they move whether or not this one does
+                self.robot_contacts = touching(self._solids(), self.bodies)
+                if self.robot_contacts:
+                    self.robot_collision_count += 1
+                    self.ever_robot_collided = True
             if self._in_collision:
                 self.collision_count += 1
                 self.ever_collided = True
@@ -153,6 +165,36 @@ class ForkliftSimulator:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
+
+    # --- other forklifts (a shared world, robot.sim.bodies) ---------------------------------
+    def set_bodies(self, bodies: list[Body]) -> None:
+        """The other forklifts as they are now: seen by the sensors, judged for contact."""
+        with self.lock:
+            self.bodies = list(bodies)
+            self.world.set_visible_bodies([p for b in bodies for p in b.seen()])
+            if not self.bodies:
+                self.robot_contacts = []
+
+    def _solids(self) -> list[np.ndarray]:
+        """This forklift's true outlines (chassis, tines) and the pack on its forks, map frame."""
+        pose = self.body.pose
+        own = self.world.footprint_polygons(pose, self.params)
+        riding = self.packs.on_forks()
+        if riding is not None:
+            own.append(pack_polygon(riding.pose))
+        return own
+
+    def own_body(self, serial: str, t: float) -> Body:
+        """This forklift as another process' world sees it (its truth at world time ``t``)."""
+        with self.lock:
+            riding = self.packs.on_forks()
+            return body_of(serial, t, self.body.pose, self.params, riding.pose if riding else None,
+                           self.lift.height_m_true)
+
+    @property
+    def in_robot_collision(self) -> bool:
+        """Does this forklift touch another one right now (truth)?"""
+        return bool(self.robot_contacts)
 
     # --- what tests and evaluation may see -------------------------------------------------
     def ground_truth(self) -> Pose2D:

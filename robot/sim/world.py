@@ -167,6 +167,7 @@ class World:
         self.unknown_is_occupied = unknown_is_occupied
         self._wall_mask = grid.occupied_mask(occupied_threshold, unknown_is_occupied)
         self.visible_packs: list[np.ndarray] = []  # pack outlines the sensors see (robot.sim.packs)
+        self.visible_bodies: list[np.ndarray] = []  # other forklifts' outlines (robot.sim.bodies)
         self._parts_params: RobotParams | None = None
         self._parts: list[np.ndarray] = []
         self._circles: list[tuple[float, float, float]] = []
@@ -211,6 +212,11 @@ class World:
         not burnt into the truth raster, whose 2.5 cm cells would shift their faces by up to a cell.
         They are no obstacles of the footprint tests here (``robot.sim.packs`` judges contact)."""
         self.visible_packs = [np.asarray(p, dtype=float) for p in polygons]
+
+    def set_visible_bodies(self, polygons: list[np.ndarray]) -> None:
+        """The outlines of other forklifts the sensors see (``robot.sim.bodies``), ray cast exactly
+        like the packs; contact with them is the simulator's robot-robot judge, not these tests."""
+        self.visible_bodies = [np.asarray(p, dtype=float) for p in polygons]
 
     def polygon_hits(self, poly: np.ndarray) -> bool:
         """Does a convex polygon (map frame) touch a wall cell or an obstacle?"""
