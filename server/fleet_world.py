@@ -82,7 +82,7 @@ def check_apart(serials: list[str], starts: list[Pose2D], params: Any) -> None:
 
 
 def fleet_configs(base: RuntimeConfig, serials: list[str], starts: list[Pose2D], mqtt_url: str,
-                  vda: VdaConfig | None, world: str = "", bound_s: float | None = None,
+                  vda: VdaConfig | None, world: str = "", lag_periods: int = 1,
                   tls_ca_file: str = "", tls_insecure: bool = False) -> list[RuntimeConfig]:
     """One robot process' configuration per forklift: its start, seed, serial, own CAN channel,
     VDA 5050 vehicle (when ``vda``), and the shared world on ``mqtt_url``."""
@@ -98,7 +98,7 @@ def fleet_configs(base: RuntimeConfig, serials: list[str], starts: list[Pose2D],
             can=CanBusConfig(base.can.interface, f"{base.can.channel}-{serial}", base.can.bitrate),
             vda5050=None if vda is None else dataclasses.replace(vda, serial_number=serial),
             world=WorldConfig(mqtt_url=mqtt_url, serial=serial, peers=tuple(serials), world=world,
-                              bound_s=bound_s, tls_ca_file=tls_ca_file, tls_insecure=tls_insecure)))
+                              lag_periods=lag_periods, tls_ca_file=tls_ca_file, tls_insecure=tls_insecure)))
     return out
 
 

@@ -20,7 +20,7 @@ from robot.params import DEFAULT_PARAMS
 from robot.runtime.config import RuntimeConfig, WorldConfig
 from robot.runtime.pacing import StepBound
 from robot.runtime.world_link import WorldLink
-from robot.sim.bodies import body_of, from_message, to_message, touching
+from robot.sim.bodies import body_of, from_message, to_message
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World
 from server.fleet_world import fleet_configs, fleet_serials, fleet_starts
@@ -102,23 +102,30 @@ def _distance_to_outline(p: np.ndarray, poly: np.ndarray) -> float:
     return float(np.min(np.hypot(*(a + t[:, None] * ab - p).T)))
 
 
-def test_the_judge_counts_touching_another_forklift_and_its_carried_pack():
+def test_the_judge_pairs_equal_instants_and_counts_a_carried_pack():
     world = open_world()
     sim = ForkliftSimulator(world, DEFAULT_PARAMS, seed=1, start_pose=Pose2D(0.0, 0.0, 0.0), depth=False)
+    judge = sim.judge
+    me = sim.own_body("FL-1", 0.0)
     # FL-2 facing us, its tines' tips 5 cm from ours: no contact
-    gap = body_of("FL-2", 0.0, Pose2D(1.45, 0.0, math.pi), DEFAULT_PARAMS)
-    sim.set_bodies([gap])
-    sim.step(0.0, 0.01)
-    assert sim.robot_contacts == [] and not sim.ever_robot_collided
-    # a pack on its forks reaching over our tines' tips: contact, although the forklifts do not
-    loaded = body_of("FL-2", 0.0, Pose2D(1.45, 0.0, math.pi), DEFAULT_PARAMS, pack_pose=Pose2D(0.8, 0.0, 0.0),
-                     lift_height_m=0.10)
-    assert not loaded.pack_seen  # carried above the scan plane
-    sim.set_bodies([loaded])
-    sim.step(0.01, 0.01)
-    assert sim.robot_contacts == ["FL-2"] and sim.robot_collision_count == 1
+    judge.own(0.0, me.solids())
+    judge.peer(body_of("FL-2", 0.0, Pose2D(1.45, 0.0, math.pi), DEFAULT_PARAMS))
+    assert judge.steps == 0 and sim.robot_contacts == []
+    # FL-2 is a period ahead with a pack on its forks reaching over our tines' tips: judged only
+    # once this forklift reaches that instant, then contact (the forklifts themselves do not touch)
+    loaded = body_of("FL-2", 0.05, Pose2D(1.45, 0.0, math.pi), DEFAULT_PARAMS,
+                     pack_pose=Pose2D(0.8, 0.0, 0.0), lift_height_m=0.10)
+    assert not loaded.pack_seen  # carried above the scan plane: the laser does not see it
+    judge.peer(loaded)
+    assert judge.steps == 0
+    judge.own(sum([0.01] * 5), me.solids())  # 0.05 as five sub-steps add it up
+    assert judge.steps == 1 and sim.robot_contacts == ["FL-2"] and sim.ever_robot_collided
+    judge.peer(loaded)  # the same instant again (a repeat): counted once
+    assert judge.steps == 1
+    # a forklift whose process died stands where it stopped: judged at every instant
+    judge.own(0.10, me.solids(), still=[loaded])
+    assert judge.steps == 2
     assert not sim.in_collision  # walls, obstacles, packs of this world: none touched
-    assert touching(sim._solids(), [gap, loaded]) == ["FL-2"]
 
 
 def test_a_body_goes_over_the_wire_whole_and_bad_ones_are_refused():
@@ -143,15 +150,16 @@ def broker():
     b.stop()
 
 
-def link(broker, serial: str, world: str, peers=("FL-1", "FL-2")) -> WorldLink:
-    w = WorldLink(WorldConfig(broker.url, serial=serial, peers=peers, world=world), DT)
+def link(broker, serial: str, world: str, peers=("FL-1", "FL-2"), lag: int = 1) -> WorldLink:
+    w = WorldLink(WorldConfig(broker.url, serial=serial, peers=peers, world=world, lag_periods=lag), DT)
     w.start()
     w.join(5.0)
     return w
 
 
-def test_two_links_step_in_lockstep_and_see_each_others_bodies(broker):
-    a, b = link(broker, "FL-1", "w1"), link(broker, "FL-2", "w1")
+@pytest.mark.parametrize("lag", [0, 1])
+def test_two_links_step_within_their_lag_and_see_each_others_bodies_of_that_instant(broker, lag):
+    a, b = link(broker, "FL-1", f"w1-{lag}", lag=lag), link(broker, "FL-2", f"w1-{lag}", lag=lag)
     try:
         assert not a.may_advance(0.0, DT)  # FL-2 not heard
         for i in range(3):  # each publishes its body at world times 0, 0.05, 0.10
@@ -163,12 +171,12 @@ def test_two_links_step_in_lockstep_and_see_each_others_bodies(broker):
             return w.may_advance(t, DT)
 
         wait_until(lambda: heard(a, 2 * DT) and heard(b, 2 * DT), 10.0, what="bodies exchanged")
-        assert not a.may_advance(3 * DT, DT)  # FL-2 is not at 0.15 yet
-        # the body FL-1 steps against at 0.05 is FL-2's of exactly that instant
-        (seen,) = a.bodies_at(DT)
-        assert seen.serial == "FL-2" and seen.t == pytest.approx(DT) and seen.pose.y == pytest.approx(0.1)
-        (latest,) = b.bodies_at(2 * DT)
-        assert latest.pose.x == pytest.approx(0.2)
+        # FL-2 is at 0.10: FL-1 may go on from 0.10 + lag periods, not further
+        assert a.may_advance((2 + lag) * DT, DT) and not a.may_advance((3 + lag) * DT, DT)
+        # the body FL-1 steps against at 0.10 is FL-2's of exactly lag periods before
+        (seen,) = a.bodies_at(2 * DT)
+        assert seen.serial == "FL-2" and seen.t == pytest.approx((2 - lag) * DT)
+        assert seen.pose.y == pytest.approx((2 - lag) * 0.1)
     finally:
         a.close()
         b.close()
@@ -198,7 +206,7 @@ def test_a_killed_peer_stays_where_it_stopped_a_clean_one_leaves_and_a_joiner_ta
         assert peer.stdout.readline().strip() == "up"
         a.publish(body_of("FL-1", 7.0, Pose2D(1.0, 1.0, 0.0), DEFAULT_PARAMS))
         wait_until(lambda: (a.poll(), a.may_advance(7.0, DT))[1], 10.0, what="FL-2's body")
-        assert not a.may_advance(7.05, DT)
+        assert a.may_advance(7.05, DT) and not a.may_advance(7.1, DT)  # one period ahead at most
         peer.kill()  # kill -9: the broker sends its last will
         peer.wait(10)
         wait_until(lambda: (a.poll(), a.may_advance(50.0, DT))[1], 10.0, what="FL-2 no longer waited for")
@@ -229,15 +237,15 @@ def test_a_broker_restart_stands_the_world_still_then_it_goes_on():
         a.publish(body_of("FL-1", DT, Pose2D(0.0, 0.0, 0.0), DEFAULT_PARAMS))
         time.sleep(0.3)
         a.poll()
-        assert not a.may_advance(DT, DT)  # nobody's time can be heard: FL-1 stands
+        assert not a.may_advance(2 * DT, DT)  # nobody's time can be heard: FL-1 stands a period on
         br = EmbeddedBroker(port)
         br.start()
         b.publish(body_of("FL-2", DT, Pose2D(4.0, 0.0, 0.0), DEFAULT_PARAMS))  # sent once reconnected
         wait_until(lambda: (b.wait(0.05), b.poll(), b.connected.is_set() and b._send() is None)[2], 15.0,
                    what="FL-2 reconnected")
-        wait_until(lambda: (a.wait(0.05), a.poll(), a.may_advance(DT, DT))[2], 15.0, what="FL-1 goes on")
+        wait_until(lambda: (a.wait(0.05), a.poll(), a.may_advance(2 * DT, DT))[2], 15.0, what="FL-1 goes on")
         b.poll()
-        assert b.may_advance(DT, DT)  # FL-1's body came back too (republished at its reconnection)
+        assert b.may_advance(2 * DT, DT)  # FL-1's body came back too (republished at its reconnection)
     finally:
         a.close()
         b.close()

@@ -65,8 +65,10 @@ class WorldConfig:
     ``serial``: this forklift; ``peers``: the serials expected in the world at the start (simulated
     time waits until each has been heard, or ``join_timeout_s`` of wall time has passed); ``world``:
     the topic level that keeps one world's bodies apart from another's on a shared broker;
-    ``bound_s``: how far (simulated s) this process may run ahead of the slowest peer (None: one
-    control period, lockstep).
+    ``lag_periods``: the sensors see the others this many control periods late, and a process may
+    run that many periods ahead of the slowest (0: lockstep; 1, the default, lets two processes
+    overlap their cycles instead of waiting on each message, about three times faster on a loaded
+    host; robot-robot contact is judged at equal instants either way).
     """
 
     mqtt_url: str
@@ -74,7 +76,7 @@ class WorldConfig:
     peers: tuple[str, ...] = ()
     world: str = "default"
     root: str = "forklift-sim"  # not a VDA 5050 topic: the VDA topics carry only schema-valid messages
-    bound_s: float | None = None
+    lag_periods: int = 1
     join_timeout_s: float = 120.0
     tls_ca_file: str = ""
     tls_insecure: bool = False
@@ -86,8 +88,8 @@ class WorldConfig:
                             *(("peer", p) for p in self.peers)):
             if not SERIAL_RE.match(value):
                 raise ValueError(f"{name} {value!r} may only use A-Z a-z 0-9 _ . : - (a topic level)")
-        if self.bound_s is not None and not (self.bound_s > 0 and math.isfinite(self.bound_s)):
-            raise ValueError(f"bound_s must be positive, got {self.bound_s!r}")
+        if not (isinstance(self.lag_periods, int) and 0 <= self.lag_periods <= 20):
+            raise ValueError(f"lag_periods must be an integer 0 to 20, got {self.lag_periods!r}")
         parse_url(self.mqtt_url)
 
     def topic(self, serial: str, name: str) -> str:

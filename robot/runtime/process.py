@@ -190,8 +190,10 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
         """Wait until the other processes of the world let this one step (``StepBound``), handling
         commands and reporting meanwhile; then hand the simulator their bodies. False: stop."""
         assert world is not None
+        judge = stack.simulation.simulator.judge
         while True:
-            world.poll()
+            for body in world.poll():
+                judge.peer(body)
             for w in world.warnings:
                 stack.record_error("world", w)
             world.warnings.clear()
@@ -203,12 +205,19 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                 return False
             report()
 
+    def publish_body() -> None:
+        """This forklift's truth now: to the others, and to its own robot-robot judge."""
+        assert world is not None
+        body = stack.simulation.own_body(world.cfg.serial, world.world_time(stack.now))
+        world.publish(body)
+        stack.simulation.simulator.judge.own(body.t, body.solids(), world.still_bodies())
+
     try:
         if meter is not None:
             meter.sample(stack.now)
         _publish(states, snapshot())
         if world is not None:
-            world.publish(stack.simulation.own_body(world.cfg.serial, world.world_time(stack.now)))
+            publish_body()
         while True:
             if not _drain(stack, commands):
                 break
@@ -237,7 +246,7 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                     break
                 stack.advance(period)
                 if world is not None:
-                    world.publish(stack.simulation.own_body(world.cfg.serial, world.world_time(stack.now)))
+                    publish_body()
             pacer.wait(period)  # a held cycle costs its wall slot too, so the loop does not spin
             if meter is not None:
                 meter.sample(stack.now)

@@ -4,9 +4,11 @@ Each robot process simulates only its own forklift. After every control period i
 forklift's true body (``robot.sim.bodies``) on ``<root>/<world>/<serial>/truth`` (retained, so a
 process that joins later sees everyone at once) and reads the others' from ``<root>/<world>/+/truth``.
 Before it lets the next period pass it asks ``may_advance``: the ``StepBound`` of
-``robot.runtime.pacing`` holds it until every peer has reached its simulated time (lockstep by
-default), and the simulator then steps against the peers' bodies at exactly that time
-(``bodies_at``). The root is not a VDA 5050 one, so the VDA topics carry only schema-valid
+``robot.runtime.pacing`` holds it while it is more than ``lag_periods`` ahead of any peer, and the
+simulator then steps against the peers' bodies of exactly ``lag_periods`` earlier (``bodies_at``):
+whatever the host's load, the same bodies at the same instants. Robot-robot contact is judged at
+equal instants (``robot.sim.bodies.ContactJudge``, fed from ``received``), so the lag costs the
+judge nothing. The root is not a VDA 5050 one, so the VDA topics carry only schema-valid
 messages.
 
 Presence on ``<root>/<world>/<serial>/presence`` (retained, QoS 1): ``alive`` at every connect,
@@ -28,6 +30,7 @@ import contextlib
 import json
 import logging
 import queue
+import secrets
 import ssl
 import threading
 import time
@@ -48,7 +51,9 @@ REPUBLISH_S = 0.5  # wall seconds between repeats of this forklift's body while 
 class WorldLink:
     def __init__(self, cfg: WorldConfig, period_s: float) -> None:
         self.cfg = cfg
-        self.bound = StepBound(cfg.bound_s or period_s, tuple(p for p in cfg.peers if p != cfg.serial))
+        self.lag_s = cfg.lag_periods * period_s
+        self.bound = StepBound(self.lag_s + period_s, tuple(p for p in cfg.peers if p != cfg.serial))
+        self.received: list[Body] = []  # bodies taken in by the last ``poll`` (for the contact judge)
         self.offset = 0.0
         self.bodies: dict[str, deque[Body]] = {}
         self.presence: dict[str, str] = {}
@@ -59,6 +64,8 @@ class WorldLink:
         self.connected = threading.Event()
         self.subscribed = threading.Event()
         self._joined = False
+        self._session = secrets.token_hex(4)
+        self._left_sessions: set[str] = set()
         self._started = time.monotonic()
         self._last: dict | None = None  # the last body published
         self._last_pub = 0.0
@@ -80,7 +87,9 @@ class WorldLink:
         self.client.on_message = self._on_message
 
     def _presence(self, state: str) -> str:
-        return json.dumps({"serial": self.cfg.serial, "state": state})
+        # the session tells a last will that comes after a clean ``left`` (amqtt sometimes sends it
+        # although the client said DISCONNECT) from a real crash of a later process
+        return json.dumps({"serial": self.cfg.serial, "state": state, "session": self._session})
 
     # --- connection (paho's thread) -----------------------------------------------------------
     def start(self) -> None:
@@ -119,23 +128,24 @@ class WorldLink:
         self._joined = True
         return self.own_last
 
-    def poll(self) -> None:
-        """Take in what arrived: bodies, presence."""
+    def poll(self) -> list[Body]:
+        """Take in what arrived: bodies, presence; returns the other forklifts' new bodies."""
+        self.received = []
         while True:
             try:
                 topic, payload = self._inbox.get_nowait()
             except queue.Empty:
                 break
             parts = topic.split("/")
-            if len(parts) < 4 or not payload:
-                continue  # a retained message being cleared
+            if len(parts) != 4 or parts[0] != self.cfg.root or parts[1] != self.cfg.world or not payload:
+                continue  # a retained message being cleared (or not of this world)
             serial, kind = parts[-2], parts[-1]
             try:
                 msg = json.loads(payload)
                 if kind == "truth":
                     self._take_body(serial, from_message(msg))
                 elif kind == "presence":
-                    self._take_presence(serial, str(msg.get("state", "")))
+                    self._take_presence(serial, str(msg.get("state", "")), str(msg.get("session", "")))
             except (ValueError, AttributeError) as exc:
                 log.warning("world message on %s refused: %s", topic, exc)
         if self.cfg.join_timeout_s and time.monotonic() - self._started > self.cfg.join_timeout_s:
@@ -143,6 +153,7 @@ class WorldLink:
                 if t is None:
                     self.bound.gone(serial)
                     self.warnings.append(f"forklift {serial} never joined the world; not waited for")
+        return self.received
 
     def _take_body(self, serial: str, body: Body) -> None:
         if serial == self.cfg.serial:
@@ -155,12 +166,17 @@ class WorldLink:
         if hist and body.t < hist[-1].t - StepBound.EPS:
             hist.clear()  # the peer started again earlier in world time (a new world on the broker)
         hist.append(body)
+        self.received.append(body)
         if self.presence.get(serial) != "crashed":
             self.bound.heard(serial, body.t)
 
-    def _take_presence(self, serial: str, state: str) -> None:
+    def _take_presence(self, serial: str, state: str, session: str) -> None:
         if serial == self.cfg.serial:
             return
+        if state == "left":
+            self._left_sessions.add(session)
+        elif state == "crashed" and session in self._left_sessions:
+            return  # that process stopped cleanly: its will is no news
         self.presence[serial] = state
         if state in ("crashed", "left"):
             self.bound.gone(serial)
@@ -169,6 +185,10 @@ class WorldLink:
         if state == "alive" and self.bodies.get(serial):
             self.bound.heard(serial, self.bodies[serial][-1].t)
 
+    def still_bodies(self) -> list[Body]:
+        """The last bodies of forklifts whose process died: they stand where they stopped."""
+        return [h[-1] for s, h in self.bodies.items() if h and self.presence.get(s) == "crashed"]
+
     def may_advance(self, now: float, dt: float) -> bool:
         return self.bound.may_advance(now + self.offset, dt)
 
@@ -176,9 +196,10 @@ class WorldLink:
         return self.bound.waiting_for(now + self.offset, dt)
 
     def bodies_at(self, now: float) -> list[Body]:
-        """Every other forklift at world time ``now + offset``: its newest body not later than that
-        (lockstep: exactly that instant), else its oldest known."""
-        t = now + self.offset + StepBound.EPS
+        """Every other forklift as the sensors see it at ``now`` (own clock): its body of world time
+        ``now + offset - lag_s``, exactly that instant once ``may_advance`` allowed the step (else
+        its newest not later than that, or its oldest known)."""
+        t = now + self.offset - self.lag_s + StepBound.EPS
         out = []
         for hist in self.bodies.values():
             if not hist:
@@ -219,11 +240,18 @@ class WorldLink:
         ``crashed``: the body stays where it stopped."""
         with contextlib.suppress(Exception):
             if self.connected.is_set():
-                info = self.client.publish(self.cfg.topic(self.cfg.serial, "presence"),
-                                           self._presence("left" if clean else "crashed"), qos=1, retain=True)
+                state = "left" if clean else "crashed"
+                topic = self.cfg.topic(self.cfg.serial, "presence")
+                sent = [self.client.publish(topic, self._presence(state), qos=1, retain=True)]
                 if clean:
-                    self.client.publish(self.cfg.topic(self.cfg.serial, "truth"), b"", qos=1, retain=True)
-                info.wait_for_publish(timeout=timeout_s)
+                    sent.append(self.client.publish(self.cfg.topic(self.cfg.serial, "truth"), b"", qos=1,
+                                                    retain=True))
+                for info in sent:
+                    info.wait_for_publish(timeout=timeout_s)
         with contextlib.suppress(Exception):
+            # DISCONNECT must reach the broker before the socket closes, or it sends the last will
+            gone = threading.Event()
+            self.client.on_disconnect = lambda *a: gone.set()
             self.client.disconnect()
+            gone.wait(timeout_s)
             self.client.loop_stop()

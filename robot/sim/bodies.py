@@ -115,3 +115,70 @@ def from_message(msg: dict) -> Body:
     if not (math.isfinite(t) and all(np.isfinite(p).all() for p in polys)):
         raise ValueError("bad body message: not finite")
     return Body(serial, t, Pose2D(x, y, yaw), parts, pack, pack_seen)
+
+
+class ContactJudge:
+    """Robot-robot contact judged at equal instants, whatever the others' lag.
+
+    The sensors may see the others a little late (``robot.runtime.world_link``: a process may run a
+    period ahead of the slowest), but the judge pairs this forklift's outlines at world time ``t``
+    with each other one's body of that same ``t``, whichever of the two arrives second, so a contact
+    is judged exactly and once. ``steps`` counts the control periods that ended in contact.
+    """
+
+    KEEP = 200  # instants kept waiting for their pair (a peer lags by a few periods at most)
+
+    def __init__(self) -> None:
+        self._own: dict[float, list[np.ndarray]] = {}
+        self._ahead: dict[str, dict[float, Body]] = {}  # peers' bodies of instants not reached yet
+        self._hits: dict[float, None] = {}  # recent instants in contact (a set, in order)
+        self.steps = 0
+        self.last_judged: dict[str, tuple[float, bool]] = {}  # serial -> (instant, touching)
+
+    @staticmethod
+    def _key(t: float) -> float:
+        return round(t, 4)  # periods are 0.05 s; float sums differ only in the last bits
+
+    def own(self, t: float, solids: list[np.ndarray], still: list[Body] = ()) -> None:
+        """This forklift at world time ``t``; ``still``: bodies that no longer move (their process
+        died: the forklift stands where it stopped), judged against every instant."""
+        k = self._key(t)
+        self._own[k] = solids
+        for bodies in self._ahead.values():
+            body = bodies.pop(k, None)
+            if body is not None:
+                self._judge(k, solids, body)
+        for body in still:
+            self._judge(k, solids, body)
+        _trim(self._own, self.KEEP)
+
+    def peer(self, body: Body) -> None:
+        k = self._key(body.t)
+        solids = self._own.get(k)
+        if solids is not None:
+            self._judge(k, solids, body)
+            return
+        bodies = self._ahead.setdefault(body.serial, {})
+        bodies[k] = body
+        _trim(bodies, self.KEEP)
+
+    def forget(self, serial: str) -> None:
+        self._ahead.pop(serial, None)
+        self.last_judged.pop(serial, None)
+
+    def _judge(self, k: float, solids: list[np.ndarray], body: Body) -> None:
+        hit = bool(touching(solids, [body]))
+        self.last_judged[body.serial] = (k, hit)
+        if hit and k not in self._hits:
+            self._hits[k] = None
+            self.steps += 1
+            _trim(self._hits, self.KEEP)
+
+    def touching_now(self) -> list[str]:
+        """Serials touching this forklift at the latest instant judged for each."""
+        return sorted(s for s, (_, hit) in self.last_judged.items() if hit)
+
+
+def _trim(d: dict, keep: int) -> None:
+    while len(d) > keep:
+        d.pop(next(iter(d)))

@@ -24,7 +24,7 @@ from robot.geometry import Pose2D
 from robot.messages import LaserScan
 from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.payload import pack_polygon
-from robot.sim.bodies import Body, body_of, touching
+from robot.sim.bodies import Body, ContactJudge, body_of
 from robot.sim.clock import Clock, SteppedClock
 from robot.sim.direct import DirectDriveTrain
 from robot.sim.drives import LiftDriveModel, SteeringDriveModel, TractionDriveModel
@@ -81,11 +81,10 @@ class ForkliftSimulator:
         self._packs_changed = False
         self._truth_t: deque[float] = deque([0.0])
         self._truth: deque[Pose2D] = deque([self.start_pose])
-        # other forklifts of a shared world (robot.sim.bodies), and the judge's robot-robot contact
+        # other forklifts of a shared world (robot.sim.bodies): what the sensors see of them, and
+        # the robot-robot judge (fed by robot.runtime.process with equal instants of both sides)
         self.bodies: list[Body] = []
-        self.robot_contacts: list[str] = []  # serials touched at the last step
-        self.robot_collision_count = 0  # steps that ended touching another forklift
-        self.ever_robot_collided = False
+        self.judge = ContactJudge()
 
     # --- time ------------------------------------------------------------------------------
     def now(self) -> float:
@@ -121,11 +120,6 @@ class ForkliftSimulator:
             if self.check_collisions and moved:
                 self._in_collision = (self.world.in_collision(self.body.pose, self.params)
                                       or (bool(self.packs.packs) and self.packs.colliding(self.body.pose)))
-            if self.bodies:  # they move whether or not this one does
-                self.robot_contacts = touching(self._solids(), self.bodies)
-                if self.robot_contacts:
-                    self.robot_collision_count += 1
-                    self.ever_robot_collided = True
             if self._in_collision:
                 self.collision_count += 1
                 self.ever_collided = True
@@ -172,8 +166,6 @@ class ForkliftSimulator:
         with self.lock:
             self.bodies = list(bodies)
             self.world.set_visible_bodies([p for b in bodies for p in b.seen()])
-            if not self.bodies:
-                self.robot_contacts = []
 
     def _solids(self) -> list[np.ndarray]:
         """This forklift's true outlines (chassis, tines) and the pack on its forks, map frame."""
@@ -192,8 +184,22 @@ class ForkliftSimulator:
                            self.lift.height_m_true)
 
     @property
+    def robot_contacts(self) -> list[str]:
+        """Serials of the forklifts this one touches (truth, at the latest instant judged)."""
+        return self.judge.touching_now()
+
+    @property
+    def robot_collision_count(self) -> int:
+        """Control periods that ended with this forklift touching another one."""
+        return self.judge.steps
+
+    @property
+    def ever_robot_collided(self) -> bool:
+        return self.judge.steps > 0
+
+    @property
     def in_robot_collision(self) -> bool:
-        """Does this forklift touch another one right now (truth)?"""
+        """Does this forklift touch another one (truth, at the latest instant judged)?"""
         return bool(self.robot_contacts)
 
     # --- what tests and evaluation may see -------------------------------------------------
