@@ -139,6 +139,12 @@ class Station:
             publish_scans=settings.record_runs,  # the run recorder's raw scans
             **{"sim_speed": settings.sim_speed, **stack_choices(settings), **(runtime_overrides or {})},
         )
+        # every forklift on the VDA 5050 broker (server.fleet_service); None while VDA 5050 is off
+        self.fleet_service = None
+        if config.vda5050 is not None:
+            from server.fleet_service import FleetService
+
+            self.fleet_service = FleetService(config.vda5050)
         self.fleet = None  # several forklifts in one world (server.fleet_world); None: one
         if settings.robots > 1:
             self.fleet = self._fleet(config, robot_target, active[1].stations)
@@ -198,6 +204,12 @@ class Station:
         configs = configs[:1] + [c.with_(publish_scans=False) for c in configs[1:]]
         return FleetWorld(configs, robot_target, restart_delay_s=s.restart_delay_s, lock_dir=s.data_dir)
 
+    def own_serial(self) -> str:
+        """The VDA 5050 serial number of this station's own robot process ('' : VDA 5050 off)."""
+        cfg = getattr(self.supervisor, "config", None)
+        vda = getattr(cfg, "vda5050", None)
+        return vda.serial_number if vda is not None else ""
+
     def _active_grid(self) -> Any:
         """The active map's occupancy grid (what the robot localizes on), or None."""
         active = self.maps.active()
@@ -225,6 +237,8 @@ class Station:
         self.supervisor.start()
         if self.fleet is not None:
             self.fleet.start(first=False)
+        if self.fleet_service is not None:
+            self.fleet_service.start()
         if self.settings.viser_port:
             from server.view3d import View3D
 
@@ -239,6 +253,8 @@ class Station:
     def stop(self) -> None:
         if self.view3d is not None:
             self.view3d.stop()
+        if self.fleet_service is not None:
+            self.fleet_service.stop()
         if self.fleet is not None:
             self.fleet.stop(first=False)
         self.supervisor.stop()

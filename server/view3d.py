@@ -209,6 +209,41 @@ class View3D:
             visible=False,
         )
         self.goal = sc.add_frame("/goal", axes_length=0.4, axes_radius=0.02, visible=False)
+        self._fleet_nodes: dict[str, Any] = {}  # serial -> the frame of another forklift
+        self._own_label: Any = None
+
+    def _draw_fleet(self) -> None:
+        """Every other forklift on the broker (``server.fleet_service``): its chassis and tines in its
+        colour at its reported pose, with its serial; the station's own forklift gets its serial."""
+        svc = getattr(self.station, "fleet_service", None)
+        if svc is None:
+            return
+        sc = self.server.scene
+        p = self.params
+        (x0, x1), (y0, y1) = p.chassis_x_m, p.chassis_y_m
+        own = self.station.own_serial()
+        if own and self._own_label is None:
+            self._own_label = sc.add_label("/forklift/label", own, position=(0.0, 0.0, CHASSIS_H + 1.0))
+        for serial, f in svc.snapshot().items():
+            if serial == own or not f.get("pose"):
+                continue
+            node = self._fleet_nodes.get(serial)
+            if node is None:
+                colour = tuple(int(f["colour"][i:i + 2], 16) for i in (1, 3, 5))
+                node = self._fleet_nodes[serial] = sc.add_frame(f"/fleet/{serial}", show_axes=False)
+                sc.add_box(f"/fleet/{serial}/chassis", color=colour, opacity=0.7,
+                           dimensions=(x1 - x0, y1 - y0, CHASSIS_H),
+                           position=((x0 + x1) / 2, (y0 + y1) / 2, CHASSIS_H / 2 + 0.05))
+                tx0, tx1 = p.tine_x_m
+                for i, yc in enumerate(p.tine_centres_y_m):
+                    sc.add_box(f"/fleet/{serial}/tine_{i}", color=colour,
+                               dimensions=(tx1 - tx0, p.tine_width_m, 0.04),
+                               position=((tx0 + tx1) / 2, yc, 0.02))
+                sc.add_label(f"/fleet/{serial}/label", serial, position=(0.0, 0.0, CHASSIS_H + 1.0))
+            pose = f["pose"]
+            node.position = (pose["x"], pose["y"], 0.0)
+            node.wxyz = yaw_wxyz(pose["yaw"])
+            node.visible = f.get("connection") != "OFFLINE"
 
     def _build_gui(self) -> None:
         """The shared panel (title, robot status: nothing secret); each client's own part is
@@ -396,6 +431,7 @@ class View3D:
                 return
             try:
                 self._draw_map()
+                self._draw_fleet()
                 s = self.station.supervisor.latest()
                 if s is not None and s.stamp != last_stamp:
                     last_stamp = s.stamp

@@ -1,6 +1,7 @@
 // Live map: the map, the robot footprint, scan, paths, goals and stations; pan/zoom;
 // RViz-style "2D Pose Estimate" and "2D Nav Goal" by press-and-drag.
 import { post } from "../api.js";
+import { fleetOverlay, pollFleet, renderFleet } from "../fleet.js";
 import { localization } from "../localization.js";
 import { MapView, poseDragTool } from "../mapview.js";
 import { DEFAULT_LAYERS, legend, liveOverlay } from "../overlays.js";
@@ -8,6 +9,7 @@ import { act, clear, fmt, h, toast } from "../ui.js";
 
 let off = null;
 let view = null;
+let stopFleet = null;
 
 export function mount(el, ctx) {
   const layers = { ...DEFAULT_LAYERS };
@@ -73,6 +75,8 @@ export function mount(el, ctx) {
   const mv = view;
   ctx.activeMap(true).then((m) => { map = m; mv.setGrid(m.grid); renderStations(); }).catch((e) => toast(e.message, "bad"));
   view.overlays.push(liveOverlay(view, () => ctx.live.state, () => map, layers));
+  let fleet = null;
+  view.overlays.push(fleetOverlay(view, () => fleet, () => ctx.live.state?.pose));
   view.onHover = (w) => { coords.textContent = `x ${w[0].toFixed(2)}  y ${w[1].toFixed(2)}`; };
   setMode("pan");
 
@@ -100,7 +104,13 @@ export function mount(el, ctx) {
         onclick: (ev) => act(ev.currentTarget, () => post("/api/robot/global-localization"), "Global localization started"),
       }, "⌖ Global localization"),
       h("button.btn", { type: "button", disabled: !canDrive, onclick: () => setMode("pose") }, "⊕ Set the pose again")));
-  side.append(stateCard, locCard, h("div.card", cancelBtn), stationsCard, layersCard);
+  const fleetCard = h("div.card#fleet-card", h("h3", "Forklifts"), h("div.col#fleet-list"));
+  side.append(stateCard, locCard, h("div.card", cancelBtn), fleetCard, stationsCard, layersCard);
+  stopFleet = pollFleet((f) => {
+    fleet = f;
+    renderFleet(el.querySelector("#fleet-list"), f, canDrive);
+    view.redraw();
+  });
 
   function renderStations() {
     const box = el.querySelector("#live-stations");
@@ -135,6 +145,8 @@ export function mount(el, ctx) {
 
 export function unmount() {
   if (off) off();
+  if (stopFleet) stopFleet();
+  stopFleet = null;
   if (view) view.destroy();
   off = view = null;
 }
