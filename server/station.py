@@ -22,7 +22,7 @@ from robot.calibration import apply_calibration
 from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.runtime.config import CanBusConfig, RuntimeConfig
-from robot.runtime.interface import EStop, RobotState
+from robot.runtime.interface import EStop, RobotState, SimRemovePack, SimSpawnPack
 from robot.vda5050.protocol import VdaConfig
 from server.auth import TokenStore
 from server.charging import ChargerModel
@@ -171,10 +171,13 @@ class Station:
         self.inventory.sync_from_map(self.stations())
         self.inventory.seed(self.stations())
         self.swaps = SwapCoordinator(
-            self.store, self.inventory, self.missions, self.stations, self.supervisor.send,
+            self.store, self.inventory, self.missions, self.stations, self._send_robot,
             sim=settings.sim, robot_pid=lambda: self.supervisor.pid, estop_latched=lambda: self.estop_latched,
         )
         self.supervisor.state_listeners.append(self.swaps.on_state)
+        self._populated: dict[int, int | None] = {}  # extra fleet process -> the pid populated
+        for sup in (self.fleet.supervisors[1:] if self.fleet is not None else []):
+            sup.state_listeners.append(lambda st, sup=sup: self._populate_fleet_world(sup, st))
         self.missions.listeners.append(self._on_mission_change)
         self.mission_seq = 0  # counts mission changes; WebSocket clients push the ones they missed
         self._mission_changes: collections.deque[tuple[int, int]] = collections.deque(maxlen=200)
@@ -203,6 +206,40 @@ class Station:
         # only FL-1's states feed the run recorder
         configs = configs[:1] + [c.with_(publish_scans=False) for c in configs[1:]]
         return FleetWorld(configs, robot_target, restart_delay_s=s.restart_delay_s, lock_dir=s.data_dir)
+
+    def _send_robot(self, command: Any) -> None:
+        """To the station's robot; with several forklifts in one world a pack put into or taken out
+        of the simulated world goes to every process (each simulates the packs of its world; the
+        packs they move follow through ``robot.sim.bodies.PackMirror``)."""
+        self.supervisor.send(command)
+        if self.fleet is None or not isinstance(command, SimSpawnPack | SimRemovePack):
+            return
+        for sup in self.fleet.supervisors[1:]:
+            st = sup.latest()
+            there = {p.pack_id for p in (st.sim_packs or [])} if st is not None else set()
+            if (command.pack_id in there) == isinstance(command, SimSpawnPack):
+                continue  # already as asked
+            with contextlib.suppress(RobotUnavailable):
+                sup.send(command)
+
+    def _populate_fleet_world(self, sup: Any, state: RobotState) -> None:
+        """A new process of a further forklift: the packs on the station's slots and in its vans
+        put into its world (the station's own robot's world is the swap coordinator's)."""
+        if self._populated.get(id(sup)) == sup.pid or state.sim_packs is None:
+            return
+        self._populated[id(sup)] = sup.pid
+        there = {p.pack_id for p in state.sim_packs}
+        for b in self.inventory.in_station():
+            loc = self.inventory.location(b)
+            pose = None
+            if loc["kind"] == "slot":
+                pose = self.swaps._pack_pose("slot", loc["name"])
+            elif loc["kind"] == "van" and b.get("van_id") is not None:
+                van = self.store.get("vans", b["van_id"])
+                pose = self.swaps._pack_pose("van", van["bay"]) if van else None
+            if pose is not None and b["id"] not in there:
+                with contextlib.suppress(RobotUnavailable):
+                    sup.send(SimSpawnPack(b["id"], pose))
 
     def own_serial(self) -> str:
         """The VDA 5050 serial number of this station's own robot process ('' : VDA 5050 off)."""

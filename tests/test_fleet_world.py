@@ -25,7 +25,7 @@ from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World
 from server.fleet_world import fleet_configs, fleet_serials, fleet_starts
 from server.mqtt_broker import EmbeddedBroker
-from tests.server_support import free_port, wait_until
+from tests.server_support import FAKE_TARGET, fake_station_settings, free_port, wait_until
 
 DT = 0.05
 
@@ -274,3 +274,58 @@ def test_serials_starts_and_configs_of_a_fleet():
     assert [c.world.serial for c in configs] == ["FL-1", "FL-2"]
     assert configs[0].world.world == configs[1].world.world and configs[1].world.peers == ("FL-1", "FL-2")
     assert configs[0].can.channel != configs[1].can.channel and [c.seed for c in configs] == [4, 5]
+
+
+def test_a_pack_another_forklift_carries_leaves_this_world_and_comes_back_where_it_was_set_down():
+    from robot.payload import CARRY_HEIGHT_M
+    from robot.sim.bodies import PackMirror
+
+    world = open_world()
+    sim = ForkliftSimulator(world, DEFAULT_PARAMS, seed=1, start_pose=Pose2D(0.0, 0.0, 0.0), depth=False)
+    stand = Pose2D(6.0, 2.0, 0.0)
+    sim.spawn_pack("P1", stand)
+    mirror = PackMirror()
+    fl2 = Pose2D(5.6, 2.0, 0.0)
+    carried = body_of("FL-2", 1.0, fl2, DEFAULT_PARAMS, pack_pose=stand, lift_height_m=CARRY_HEIGHT_M,
+                      pack_id="P1")
+    assert from_message(to_message(carried)).pack_id == "P1"
+    assert mirror.follow(carried, sim) == []
+    assert sim.pack_states() == []  # on FL-2's forks now: seen and judged as part of FL-2's body
+    moved = Pose2D(3.0, -1.0, 0.5)
+    mirror.follow(body_of("FL-2", 2.0, Pose2D(2.6, -1.2, 0.5), DEFAULT_PARAMS, pack_pose=moved,
+                          lift_height_m=CARRY_HEIGHT_M, pack_id="P1"), sim)
+    assert mirror.follow(body_of("FL-2", 3.0, Pose2D(2.6, -1.2, 0.5), DEFAULT_PARAMS), sim) == []
+    ((pid, pose, on_forks),) = sim.pack_states()
+    assert pid == "P1" and not on_forks and pose.distance_to(moved) < 1e-9
+
+
+def test_a_station_with_two_forklifts_runs_both_and_puts_its_packs_into_both_worlds(tmp_path, broker):
+    """The server's side of ``--robots 2`` (robot processes: the test-only fake, which speaks the
+    command/state queues but not MQTT): two supervised processes, FL-1 the station's own."""
+    from server.settings import Settings
+    from server.station import Station
+
+    settings = Settings(**{**fake_station_settings(tmp_path), "robots": 2, "mqtt_url": broker.url,
+                           "map": Path(__file__).resolve().parents[1] / "maps" / "service_station.yaml",
+                           "station_seed_packs": 2})
+    station = Station(settings, robot_target=FAKE_TARGET)
+    try:
+        station.start()
+        fl1, fl2 = station.fleet.supervisors
+        assert station.supervisor is fl1 and station.own_serial() == "FL-1"
+        assert [c.world.serial for c in station.fleet.configs] == ["FL-1", "FL-2"]
+        assert station.fleet.configs[1].start_pose.distance_to(Pose2D(17.0, 7.5, 0.0)) < 1e-9  # start_2
+        assert fl1.lock_path is not None and fl2.lock_path is None
+        wait_until(lambda: fl1.has_current_state and fl2.has_current_state, 60.0, what="both report")
+        seeded = {b["id"] for b in station.inventory.in_station()}
+        assert len(seeded) == 2
+        def packs(sup):
+            return {p.pack_id for p in (sup.latest().sim_packs or [])}
+
+        wait_until(lambda: seeded <= packs(fl1) and seeded <= packs(fl2), 20.0, what="slot packs in both")
+        van = station.swaps.van_arrived("B-FL 2", "bay_1", 30.0, "test", "operator")
+        wait_until(lambda: van["battery_id"] in packs(fl1) and van["battery_id"] in packs(fl2), 20.0,
+                   what="the van's pack in both worlds")
+    finally:
+        station.stop()
+    assert not fl1.alive and not fl2.alive

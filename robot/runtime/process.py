@@ -186,14 +186,20 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                 except Exception as exc:  # a fault of the fleet interface never stops the loop
                     vehicle.fault(exc, stack.record_error)
 
+    from robot.sim.bodies import PackMirror
+
+    packs = PackMirror()  # packs the other forklifts move, mirrored into this world
+
     def world_gate() -> bool:
         """Wait until the other processes of the world let this one step (``StepBound``), handling
         commands and reporting meanwhile; then hand the simulator their bodies. False: stop."""
         assert world is not None
-        judge = stack.simulation.simulator.judge
+        sim = stack.simulation.simulator
         while True:
             for body in world.poll():
-                judge.peer(body)
+                sim.judge.peer(body)
+                for problem in packs.follow(body, sim):
+                    stack.record_error("pack_not_mirrored", problem)
             for w in world.warnings:
                 stack.record_error("world", w)
             world.warnings.clear()

@@ -38,6 +38,8 @@ class Body:
     parts: tuple[np.ndarray, ...]  # chassis, tines (each (4, 2), map frame)
     pack: np.ndarray | None = None  # the outline of a pack on its forks (map frame), if any
     pack_seen: bool = False  # that pack's bottom is at or below the laser's scan plane
+    pack_id: str = ""  # that pack's id ("" : none, or not known)
+    pack_pose: Pose2D | None = None  # its pose (centre, yaw)
 
     def seen(self) -> list[np.ndarray]:
         """The outlines the sensors see."""
@@ -52,13 +54,13 @@ class Body:
 
 
 def body_of(serial: str, t: float, pose: Pose2D, params: RobotParams, pack_pose: Pose2D | None = None,
-            lift_height_m: float = 0.0) -> Body:
+            lift_height_m: float = 0.0, pack_id: str = "") -> Body:
     """The body of a forklift with true figures ``params`` at its true ``pose`` (unloaded parts:
     the simulated forklift's footprint; the pack it carries is its own outline)."""
     parts = tuple(pose.transform_points(p) for p in footprint_parts(params))
     pack = pack_polygon(pack_pose) if pack_pose is not None else None
     seen = pack is not None and lift_height_m <= LASER_PLANE_HEIGHT_M
-    return Body(serial, float(t), pose, parts, pack, seen)
+    return Body(serial, float(t), pose, parts, pack, seen, pack_id if pack is not None else "", pack_pose)
 
 
 def _bound(poly: np.ndarray) -> tuple[float, float, float]:
@@ -95,7 +97,9 @@ def to_message(body: Body) -> dict:
     """The wire form (JSON-able) of a body."""
     return {"serial": body.serial, "t": body.t, "pose": [body.pose.x, body.pose.y, body.pose.yaw],
             "parts": [_poly(p) for p in body.parts],
-            "pack": None if body.pack is None else _poly(body.pack), "pack_seen": body.pack_seen}
+            "pack": None if body.pack is None else _poly(body.pack), "pack_seen": body.pack_seen,
+            "pack_id": body.pack_id,
+            "pack_pose": None if body.pack_pose is None else list(body.pack_pose.as_tuple())}
 
 
 def from_message(msg: dict) -> Body:
@@ -107,6 +111,9 @@ def from_message(msg: dict) -> Body:
         parts = tuple(np.asarray(p, dtype=float) for p in msg["parts"])
         pack = None if msg.get("pack") is None else np.asarray(msg["pack"], dtype=float)
         pack_seen = bool(msg.get("pack_seen", False))
+        pack_id = str(msg.get("pack_id") or "")
+        pp = msg.get("pack_pose")
+        pack_pose = None if pp is None else Pose2D(*(float(v) for v in pp))
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"bad body message: {exc!r}") from None
     polys = [*parts, *([] if pack is None else [pack])]
@@ -114,7 +121,42 @@ def from_message(msg: dict) -> Body:
         raise ValueError("bad body message: parts must be polygons of at least 3 (x, y) points")
     if not (math.isfinite(t) and all(np.isfinite(p).all() for p in polys)):
         raise ValueError("bad body message: not finite")
-    return Body(serial, t, Pose2D(x, y, yaw), parts, pack, pack_seen)
+    if pack_pose is not None and not all(math.isfinite(v) for v in pack_pose.as_tuple()):
+        raise ValueError("bad body message: pack pose not finite")
+    return Body(serial, t, Pose2D(x, y, yaw), parts, pack, pack_seen, pack_id, pack_pose)
+
+
+class PackMirror:
+    """Packs moved by the other forklifts, mirrored into this process' own simulated world.
+
+    Every process simulates the packs of its world itself (``robot.sim.packs``). A pack another
+    forklift picks up leaves this world's stands (it rides in that forklift's body, seen and judged
+    there) and is put back, on the floor or a stand, where that forklift set it down (its last pose
+    on the forks: a pack is set down exactly where it is). ``sim``: anything with ``pack_states``,
+    ``spawn_pack``, ``remove_pack`` (``ForkliftSimulator``). Returns what it could not do.
+    """
+
+    def __init__(self) -> None:
+        self.carried: dict[str, tuple[str, Pose2D]] = {}  # serial -> (pack id, its last pose)
+
+    def follow(self, body: Body, sim: object) -> list[str]:
+        problems: list[str] = []
+        here = {pid: on for pid, _, on in sim.pack_states()}  # type: ignore[attr-defined]
+        before = self.carried.get(body.serial)
+        if body.pack_id and body.pack_pose is not None:
+            self.carried[body.serial] = (body.pack_id, body.pack_pose)
+            if here.get(body.pack_id) is False:  # on a stand here: it is on that forklift's forks
+                sim.remove_pack(body.pack_id)  # type: ignore[attr-defined]
+        else:
+            self.carried.pop(body.serial, None)
+        if before is not None and before[0] != body.pack_id:
+            pid, pose = before
+            if pid not in {p for p, _, _ in sim.pack_states()}:  # type: ignore[attr-defined]
+                try:
+                    sim.spawn_pack(pid, pose)  # type: ignore[attr-defined]
+                except ValueError as exc:
+                    problems.append(f"pack {pid!r} set down by {body.serial} cannot be mirrored here: {exc}")
+        return problems
 
 
 class ContactJudge:

@@ -181,7 +181,7 @@ class ForkliftSimulator:
         with self.lock:
             riding = self.packs.on_forks()
             return body_of(serial, t, self.body.pose, self.params, riding.pose if riding else None,
-                           self.lift.height_m_true)
+                           self.lift.height_m_true, riding.pack_id if riding else "")
 
     @property
     def robot_contacts(self) -> list[str]:
