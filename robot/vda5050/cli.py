@@ -54,6 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tls-ca-file", default="")
     p.add_argument("--tls-insecure", action="store_true", help="accept any broker certificate (testing only)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--world", default="", help="simulation: share the simulated world NAME with the other "
+                   "forklifts on the broker (robot.runtime.world_link); default: a world of its own")
+    p.add_argument("--peers", default="", help="with --world: the serials (comma separated) simulated time "
+                   "waits for at the start")
     return p
 
 
@@ -73,9 +77,16 @@ def main(argv: list[str]) -> int:
         bundle = load_map(args.map)
         start = _pose_or_station(args.start, bundle.stations) if args.start else None
         channel = args.can_channel or f"forklift-{args.serial}"  # one virtual bus per forklift
+        world = None
+        if args.world:
+            from robot.runtime.config import WorldConfig
+
+            peers = tuple(p.strip() for p in args.peers.split(",") if p.strip())
+            world = WorldConfig(mqtt_url=args.mqtt_url, serial=args.serial, peers=peers, world=args.world,
+                                tls_ca_file=args.tls_ca_file, tls_insecure=args.tls_insecure)
         config = RuntimeConfig(map_yaml=str(Path(args.map).resolve()), sim=args.sim, sim_speed=args.sim_speed,
                                can=CanBusConfig(args.can_interface, channel, args.can_bitrate),
-                               start_pose=start, seed=args.seed, vda5050=vda)
+                               start_pose=start, seed=args.seed, vda5050=vda, world=world)
     except ValueError as exc:
         print(f"forklift robot: {exc}", file=sys.stderr)
         return 2
