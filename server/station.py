@@ -22,7 +22,7 @@ from robot.calibration import apply_calibration
 from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.runtime.config import CanBusConfig, RuntimeConfig
-from robot.runtime.interface import EStop, RobotState
+from robot.runtime.interface import EStop, RobotState, SimRemovePack, SimSpawnPack
 from robot.vda5050.protocol import VdaConfig
 from server.auth import TokenStore
 from server.charging import ChargerModel
@@ -142,9 +142,20 @@ class Station:
             lockstep_s=(settings.sim_lockstep_s or None) if settings.sim else None,
             **{"sim_speed": settings.sim_speed, **stack_choices(settings), **(runtime_overrides or {})},
         )
-        self.supervisor = RobotSupervisor(
-            config, robot_target, restart_delay_s=settings.restart_delay_s, lock_dir=settings.data_dir
-        )
+        # every forklift on the VDA 5050 broker (server.fleet_service); None while VDA 5050 is off
+        self.fleet_service = None
+        if config.vda5050 is not None:
+            from server.fleet_service import FleetService
+
+            self.fleet_service = FleetService(config.vda5050)
+        self.fleet = None  # several forklifts in one world (server.fleet_world); None: one
+        if settings.robots > 1:
+            self.fleet = self._fleet(config, robot_target, active[1].stations)
+            self.supervisor = self.fleet.supervisors[0]
+        else:
+            self.supervisor = RobotSupervisor(
+                config, robot_target, restart_delay_s=settings.restart_delay_s, lock_dir=settings.data_dir
+            )
         self.recorder = RunRecorder(
             self.store, settings.trajectory_period_s,
             recordings_dir=settings.data_dir / "recordings" if settings.record_runs else None,
@@ -163,11 +174,14 @@ class Station:
         self.inventory.sync_from_map(self.stations())
         self.inventory.seed(self.stations())
         self.swaps = SwapCoordinator(
-            self.store, self.inventory, self.missions, self.stations, self.supervisor.send,
+            self.store, self.inventory, self.missions, self.stations, self._send_robot,
             sim=settings.sim, robot_pid=lambda: self.supervisor.pid, estop_latched=lambda: self.estop_latched,
         )
         self.supervisor.state_listeners.append(self.swaps.on_state)
         self.mapping = MappingService(self)
+        self._populated: dict[int, int | None] = {}  # extra fleet process -> the pid populated
+        for sup in (self.fleet.supervisors[1:] if self.fleet is not None else []):
+            sup.state_listeners.append(lambda st, sup=sup: self._populate_fleet_world(sup, st))
         self.missions.listeners.append(self._on_mission_change)
         self.mission_seq = 0  # counts mission changes; WebSocket clients push the ones they missed
         self._mission_changes: collections.deque[tuple[int, int]] = collections.deque(maxlen=200)
@@ -178,6 +192,64 @@ class Station:
         self._started = False
         self._arrays_cache: tuple[RobotState, dict[str, Any], str] | None = None
         self._lock = threading.Lock()
+
+    def _fleet(self, config: RuntimeConfig, robot_target: Any, stations: dict[str, Pose2D]) -> Any:
+        """N robot processes in one simulated world: FL-1 is this station's robot, the others are
+        VDA 5050 vehicles on the same broker (``server.fleet_world``)."""
+        from server.fleet_world import FleetWorld, fleet_configs, fleet_serials, fleet_starts
+
+        s = self.settings
+        if not s.sim:
+            raise ValueError("robots > 1 runs simulated forklifts only (sim is off)")
+        serials = fleet_serials(s.robots, s.fleet_serial_prefix)
+        starts = fleet_starts(s.robots, stations, s.fleet_starts)
+        if config.vda5050 is None:
+            raise ValueError("robots > 1 needs an MQTT broker (mqtt_port > 0 or mqtt_url)")
+        configs = fleet_configs(config, serials, starts, config.vda5050.mqtt_url, config.vda5050,
+                                tls_ca_file=s.mqtt_tls_ca_file, tls_insecure=s.mqtt_tls_insecure)
+        # only FL-1's states feed the run recorder
+        configs = configs[:1] + [c.with_(publish_scans=False) for c in configs[1:]]
+        return FleetWorld(configs, robot_target, restart_delay_s=s.restart_delay_s, lock_dir=s.data_dir)
+
+    def _send_robot(self, command: Any) -> None:
+        """To the station's robot; with several forklifts in one world a pack put into or taken out
+        of the simulated world goes to every process (each simulates the packs of its world; the
+        packs they move follow through ``robot.sim.bodies.PackMirror``)."""
+        self.supervisor.send(command)
+        if self.fleet is None or not isinstance(command, SimSpawnPack | SimRemovePack):
+            return
+        for sup in self.fleet.supervisors[1:]:
+            st = sup.latest()
+            there = {p.pack_id for p in (st.sim_packs or [])} if st is not None else set()
+            if (command.pack_id in there) == isinstance(command, SimSpawnPack):
+                continue  # already as asked
+            with contextlib.suppress(RobotUnavailable):
+                sup.send(command)
+
+    def _populate_fleet_world(self, sup: Any, state: RobotState) -> None:
+        """A new process of a further forklift: the packs on the station's slots and in its vans
+        put into its world (the station's own robot's world is the swap coordinator's)."""
+        if self._populated.get(id(sup)) == sup.pid or state.sim_packs is None:
+            return
+        self._populated[id(sup)] = sup.pid
+        there = {p.pack_id for p in state.sim_packs}
+        for b in self.inventory.in_station():
+            loc = self.inventory.location(b)
+            pose = None
+            if loc["kind"] == "slot":
+                pose = self.swaps._pack_pose("slot", loc["name"])
+            elif loc["kind"] == "van" and b.get("van_id") is not None:
+                van = self.store.get("vans", b["van_id"])
+                pose = self.swaps._pack_pose("van", van["bay"]) if van else None
+            if pose is not None and b["id"] not in there:
+                with contextlib.suppress(RobotUnavailable):
+                    sup.send(SimSpawnPack(b["id"], pose))
+
+    def own_serial(self) -> str:
+        """The VDA 5050 serial number of this station's own robot process ('' : VDA 5050 off)."""
+        cfg = getattr(self.supervisor, "config", None)
+        vda = getattr(cfg, "vda5050", None)
+        return vda.serial_number if vda is not None else ""
 
     def _active_grid(self) -> Any:
         """The active map's occupancy grid (what the robot localizes on), or None."""
@@ -204,6 +276,10 @@ class Station:
                 return
             self._started = True
         self.supervisor.start()
+        if self.fleet is not None:
+            self.fleet.start(first=False)
+        if self.fleet_service is not None:
+            self.fleet_service.start()
         if self.settings.viser_port:
             from server.view3d import View3D
 
@@ -218,6 +294,10 @@ class Station:
     def stop(self) -> None:
         if self.view3d is not None:
             self.view3d.stop()
+        if self.fleet_service is not None:
+            self.fleet_service.stop()
+        if self.fleet is not None:
+            self.fleet.stop(first=False)
         self.supervisor.stop()
         self.store.close()
         self._server_lock.release()

@@ -59,6 +59,44 @@ class CanBusConfig:
 
 
 @dataclass(frozen=True)
+class WorldConfig:
+    """One simulated world shared by several robot processes over MQTT (``robot.runtime.world_link``).
+
+    ``serial``: this forklift; ``peers``: the serials expected in the world at the start (simulated
+    time waits until each has been heard, or ``join_timeout_s`` of wall time has passed); ``world``:
+    the topic level that keeps one world's bodies apart from another's on a shared broker;
+    ``lag_periods``: the sensors see the others this many control periods late, and a process may
+    run that many periods ahead of the slowest (0: lockstep; 1, the default, lets two processes
+    overlap their cycles instead of waiting on each message, about three times faster on a loaded
+    host; robot-robot contact is judged at equal instants either way).
+    """
+
+    mqtt_url: str
+    serial: str = "FL-1"
+    peers: tuple[str, ...] = ()
+    world: str = "default"
+    root: str = "forklift-sim"  # not a VDA 5050 topic: the VDA topics carry only schema-valid messages
+    lag_periods: int = 1
+    join_timeout_s: float = 120.0
+    tls_ca_file: str = ""
+    tls_insecure: bool = False
+
+    def __post_init__(self) -> None:
+        from robot.vda5050.protocol import SERIAL_RE, parse_url
+
+        for name, value in (("serial", self.serial), ("world", self.world), ("root", self.root),
+                            *(("peer", p) for p in self.peers)):
+            if not SERIAL_RE.match(value):
+                raise ValueError(f"{name} {value!r} may only use A-Z a-z 0-9 _ . : - (a topic level)")
+        if not (isinstance(self.lag_periods, int) and 0 <= self.lag_periods <= 20):
+            raise ValueError(f"lag_periods must be an integer 0 to 20, got {self.lag_periods!r}")
+        parse_url(self.mqtt_url)
+
+    def topic(self, serial: str, name: str) -> str:
+        return f"{self.root}/{self.world}/{serial}/{name}"
+
+
+@dataclass(frozen=True)
 class RuntimeConfig:
     map_yaml: str  # the ROS map YAML the robot is given (and, in simulation, the true world's base)
     fallback_map_yaml: str = ""  # a map the robot ran on before: loaded when map_yaml cannot be
@@ -87,6 +125,8 @@ class RuntimeConfig:
     # simulation: simulated time leads the server's last acknowledged state (StateAck) by at most
     # this many seconds (robot.runtime.pacing.Lockstep); None: no server in the loop
     lockstep_s: float | None = None
+    # simulation: the world shared with other robot processes over MQTT (WorldConfig); None: alone
+    world: WorldConfig | None = None
 
     def __post_init__(self) -> None:
         if not self.map_yaml:

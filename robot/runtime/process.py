@@ -158,6 +158,9 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
     """Run the robot until ``Shutdown``; meant as a ``multiprocessing`` target (spawn)."""
     from robot.runtime.stack import RobotStack
 
+    world = None
+    if config.world is not None and config.sim:  # a world shared with other robot processes
+        world, config = _join_world(config)
     # the navigator warms up after the first state (a restarted robot reports within seconds)
     stack = RobotStack(config, warm_up_in_background=True)
     _install_fault_hooks(stack)
@@ -189,11 +192,61 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
         from robot.vda5050.runner import VehicleRunner
 
         vehicle = VehicleRunner(config.vda5050, config.params)
+    def report() -> None:
+        nonlocal last_publish, last_published_stamp
+        now_wall = time.monotonic()
+        # waiting for the server's ack of this stamp: it has this stamp's state already, and
+        # the same again would only queue up in front of it
+        if now_wall - last_publish >= min_publish_gap and not (
+                waiting_ack and last_published_stamp == stack.now):
+            s = snapshot()
+            _publish(states, s)
+            last_publish, last_published_stamp = now_wall, stack.now
+            if vehicle is not None:  # its commands take the stack's one path, as the server's
+                try:
+                    vehicle.cycle(s, stack.handle)
+                except Exception as exc:  # a fault of the fleet interface never stops the loop
+                    vehicle.fault(exc, stack.record_error)
+
+    from robot.sim.bodies import PackMirror
+
+    packs = PackMirror()  # packs the other forklifts move, mirrored into this world
+
+    def world_gate() -> bool:
+        """Wait until the other processes of the world let this one step (``StepBound``), handling
+        commands and reporting meanwhile; then hand the simulator their bodies. False: stop."""
+        assert world is not None
+        sim = stack.simulation.simulator
+        while True:
+            for body in world.poll():
+                sim.judge.peer(body)
+                for problem in packs.follow(body, sim):
+                    stack.record_error("pack_not_mirrored", problem)
+            for w in world.warnings:
+                stack.record_error("world", w)
+            world.warnings.clear()
+            if world.may_advance(stack.now, period):
+                stack.simulation.set_bodies(world.bodies_at(stack.now))
+                return True
+            world.wait(0.02)
+            if not _drain(stack, commands, lockstep):
+                return False
+            report()
+
+    def publish_body() -> None:
+        """This forklift's truth now: to the others, and to its own robot-robot judge."""
+        assert world is not None
+        body = stack.simulation.own_body(world.cfg.serial, world.world_time(stack.now))
+        world.publish(body)
+        stack.simulation.simulator.judge.own(body.t, body.solids(), world.still_bodies())
+
     try:
         if meter is not None:
             meter.sample(stack.now)
         _publish(states, snapshot())
         last_published_stamp = stack.now
+        if world is not None:
+            publish_body()
         while True:
             if not _drain(stack, commands, lockstep, ACK_WAIT_S if waiting_ack else 0.0):
                 break
@@ -209,18 +262,7 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
             if scans is not None:
                 scans.add(stack.last_scan)
             now_wall = time.monotonic()
-            # waiting for the server's ack of this stamp: it has this stamp's state already, and
-            # the same again would only queue up in front of it
-            if now_wall - last_publish >= min_publish_gap and not (
-                    waiting_ack and last_published_stamp == stack.now):
-                s = snapshot()
-                _publish(states, s)
-                last_publish, last_published_stamp = now_wall, stack.now
-                if vehicle is not None:  # its commands take the stack's one path, as the server's
-                    try:
-                        vehicle.cycle(s, stack.handle)
-                    except Exception as exc:  # a fault of the fleet interface never stops the loop
-                        vehicle.fault(exc, stack.record_error)
+            report()
             hold = config.sim and stack.planning_in_flight
             if hold:
                 hold_since = now_wall if hold_since is None else hold_since
@@ -233,7 +275,11 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
             # the server has not handled the states of the last lockstep_s yet: wait for it
             waiting_ack = not hold and lockstep.holds(stack.now + period)
             if not hold and not waiting_ack:
+                if world is not None and not world_gate():
+                    break
                 stack.advance(period)
+                if world is not None:
+                    publish_body()
             if waiting_ack and last_published_stamp != stack.now:
                 # the server needs this very state to acknowledge it: out at once, the rate cap
                 # notwithstanding (once per stamp)
@@ -253,7 +299,23 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
         if vehicle is not None:  # OFFLINE after a clean stop; CONNECTION_BROKEN after a crash
             with contextlib.suppress(Exception):
                 vehicle.close(clean=clean_exit)
+        if world is not None:  # left (its body goes) after a clean stop; crashed (it stays) else
+            world.close(clean=clean_exit)
         stack.close()
+
+
+def _join_world(config: RuntimeConfig) -> tuple[Any, RuntimeConfig]:
+    """Connect to the shared world; a forklift the world still holds (its process died and was
+    started again) continues from where its body stands."""
+    from robot.runtime.world_link import WorldLink
+
+    assert config.world is not None
+    world = WorldLink(config.world, config.control_period_s)
+    world.start()
+    last = world.join()
+    if last is not None:
+        config = config.with_(start_pose=last.pose, initial_estimate=None)
+    return world, config
 
 
 def _install_fault_hooks(stack: Any) -> None:

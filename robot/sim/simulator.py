@@ -23,6 +23,8 @@ import numpy as np
 from robot.geometry import Pose2D
 from robot.messages import LaserScan
 from robot.params import DEFAULT_PARAMS, RobotParams
+from robot.payload import pack_polygon
+from robot.sim.bodies import Body, ContactJudge, body_of
 from robot.sim.clock import Clock, SteppedClock
 from robot.sim.direct import DirectDriveTrain
 from robot.sim.drives import LiftDriveModel, SteeringDriveModel, TractionDriveModel
@@ -79,6 +81,10 @@ class ForkliftSimulator:
         self._packs_changed = False
         self._truth_t: deque[float] = deque([0.0])
         self._truth: deque[Pose2D] = deque([self.start_pose])
+        # other forklifts of a shared world (robot.sim.bodies): what the sensors see of them, and
+        # the robot-robot judge (fed by robot.runtime.process with equal instants of both sides)
+        self.bodies: list[Body] = []
+        self.judge = ContactJudge()
 
     # --- time ------------------------------------------------------------------------------
     def now(self) -> float:
@@ -153,6 +159,48 @@ class ForkliftSimulator:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
+
+    # --- other forklifts (a shared world, robot.sim.bodies) ---------------------------------
+    def set_bodies(self, bodies: list[Body]) -> None:
+        """The other forklifts as they are now: seen by the sensors, judged for contact."""
+        with self.lock:
+            self.bodies = list(bodies)
+            self.world.set_visible_bodies([p for b in bodies for p in b.seen()])
+
+    def _solids(self) -> list[np.ndarray]:
+        """This forklift's true outlines (chassis, tines) and the pack on its forks, map frame."""
+        pose = self.body.pose
+        own = self.world.footprint_polygons(pose, self.params)
+        riding = self.packs.on_forks()
+        if riding is not None:
+            own.append(pack_polygon(riding.pose))
+        return own
+
+    def own_body(self, serial: str, t: float) -> Body:
+        """This forklift as another process' world sees it (its truth at world time ``t``)."""
+        with self.lock:
+            riding = self.packs.on_forks()
+            return body_of(serial, t, self.body.pose, self.params, riding.pose if riding else None,
+                           self.lift.height_m_true, riding.pack_id if riding else "")
+
+    @property
+    def robot_contacts(self) -> list[str]:
+        """Serials of the forklifts this one touches (truth, at the latest instant judged)."""
+        return self.judge.touching_now()
+
+    @property
+    def robot_collision_count(self) -> int:
+        """Control periods that ended with this forklift touching another one."""
+        return self.judge.steps
+
+    @property
+    def ever_robot_collided(self) -> bool:
+        return self.judge.steps > 0
+
+    @property
+    def in_robot_collision(self) -> bool:
+        """Does this forklift touch another one (truth, at the latest instant judged)?"""
+        return bool(self.robot_contacts)
 
     # --- what tests and evaluation may see -------------------------------------------------
     def ground_truth(self) -> Pose2D:
