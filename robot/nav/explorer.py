@@ -63,13 +63,18 @@ class Explorer:
         t = self.config.time_limit_s
         return t is not None and now - self.started >= t
 
+    def check_time(self, now: float) -> bool:
+        """End exploration with ``time_limit`` when the time is up; True if it ended now."""
+        if self.outcome or not self.time_up(now):
+            return False
+        self._end(TIME_LIMIT, f"time limit {self.config.time_limit_s:g} s reached after {self.goals} goals")
+        return True
+
     def decide(self, grid: OccupancyGrid, robot: Pose2D, now: float) -> Decision:
         """The next view pose on ``grid`` from ``robot``, or the outcome that ends exploration."""
+        self.check_time(now)
         if self.outcome:
             return Decision(None, self.outcome, self.reason)
-        if self.time_up(now):
-            return self._end(TIME_LIMIT, f"time limit {self.config.time_limit_s:g} s reached "
-                             f"after {self.goals} goals")
         frontiers = find_frontiers(grid, self.config.frontier)
         cands = view_candidates(grid, robot, frontiers, params=self.params, config=self.config.frontier,
                                 excluded=self.blacklist)

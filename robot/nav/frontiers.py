@@ -30,8 +30,9 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
+from robot.footprint import sample_footprint_points
 from robot.geometry import Pose2D
-from robot.grid import UNKNOWN, OccupancyGrid
+from robot.grid import FREE, UNKNOWN, OccupancyGrid
 from robot.nav.collision import FootprintChecker
 from robot.nav.planners.gridsearch import dijkstra
 from robot.params import DEFAULT_PARAMS, RobotParams
@@ -51,7 +52,8 @@ class FrontierConfig:
     min_gain_m2: float = 0.5  # a view pose that would uncover less is not worth driving to
     cost_per_m: float = 0.3  # square metres of gain one metre of travel is worth
     footprint_margin_m: float = 0.05  # the footprint at a view pose, grown by this, in known free space
-    candidates_per_frontier: int = 6  # view cells tried per frontier, cheapest path first
+    candidates_per_frontier: int = 12  # view cells tried per frontier, cheapest path first...
+    candidate_spacing_m: float = 0.3  # ...each this far from the ones tried before
     yaw_tries_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 180.0)
 
     def __post_init__(self) -> None:
@@ -88,6 +90,26 @@ def free_mask(grid: OccupancyGrid) -> np.ndarray:
     """Known-free cells (0 <= value < the occupied threshold)."""
     d = grid.data
     return (d >= 0) & (d < OCCUPIED_THRESHOLD)
+
+
+def mark_swept_free(grid: OccupancyGrid, poses: list[Pose2D],
+                    params: RobotParams = DEFAULT_PARAMS) -> OccupancyGrid:
+    """A copy of ``grid`` with the unknown cells under the footprint at ``poses`` marked free.
+
+    The laser (ahead of base_link, 270 deg) never sees the cells under and behind the chassis,
+    so a map built from scans alone leaves the robot standing in unknown space, where no plan
+    can start; where the robot has stood is free. Occupied cells stay as they are."""
+    out = grid.copy()
+    if not poses:
+        return out
+    local = sample_footprint_points(params, grid.resolution / 2.0)
+    xy = np.concatenate([p.transform_points(local) for p in poses])
+    col, row = grid.world_to_cell(xy[:, 0], xy[:, 1])
+    inside = grid.in_bounds(col, row)
+    col, row = col[inside], row[inside]
+    unknown = out.data[row, col] == UNKNOWN
+    out.data[row[unknown], col[unknown]] = FREE
+    return out
 
 
 def frontier_mask(grid: OccupancyGrid) -> np.ndarray:
@@ -249,15 +271,18 @@ def view_candidates(grid: OccupancyGrid, robot: Pose2D, frontiers: list[Frontier
         if len(sel) == 0:
             continue
         sel = sel[np.argsort(cost[rows[sel], cols[sel]], kind="stable")]
-        tried = 0
+        tried: list[tuple[int, int]] = []  # cells tried: the next one is candidate_spacing_m away
+        space2 = (c.candidate_spacing_m / res) ** 2
         for i in sel:
-            if tried >= c.candidates_per_frontier:
+            if len(tried) >= c.candidates_per_frontier:
                 break
             r, cc0 = int(rows[i]), int(cols[i])
+            if any((r - tr) ** 2 + (cc0 - tc) ** 2 < space2 for tr, tc in tried):
+                continue
             fr, fc = int(ir[r, cc0]), int(ic[r, cc0])
             if not _line_clear(grid.data, r, cc0, fr, fc, OCCUPIED_THRESHOLD):
                 continue
-            tried += 1
+            tried.append((r, cc0))
             x, y = grid.cell_to_world(float(cc0), float(r))
             fx, fy = grid.cell_to_world(float(fc), float(fr))
             face = math.atan2(float(fy) - float(y), float(fx) - float(x))
