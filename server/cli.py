@@ -14,6 +14,7 @@ import sys
 # "sim" commands to the simulator.
 COMMANDS: dict[tuple[str, ...], tuple[str, str, str]] = {
     ("sim", "run"): ("robot.scenario.cli", "main_run", "run a scenario file headless"),
+    ("sim", "explore"): ("robot.scenario.cli", "main_explore", "explore a scenario's world from scratch"),
     ("sim", "station"): ("server.sim_station", "main", "a headless battery-exchange station run"),
     ("sim",): ("robot.sim.cli", "main", "simulator experiments: square, straight"),
     ("can",): ("robot.can.cli", "main", "CANopen drives: home, status"),

@@ -14,13 +14,17 @@ from robot.nav.collision import FootprintChecker
 from robot.nav.explorer import COMPLETE, STUCK, TIME_LIMIT, Explorer, ExplorerConfig
 from robot.nav.frontiers import (
     FrontierConfig,
+    advance_pose,
     find_frontiers,
     frontier_mask,
     information_gain,
+    mark_swept_free,
     travel_cost,
     view_candidates,
 )
+from robot.runtime.exploration_mode import no_return_free
 from robot.scenario.map_score import ate_rmse, reachable_free, score_map, true_world_grid
+from robot.slam.logs import ScanRecord
 
 RES = 0.05
 
@@ -209,3 +213,43 @@ def test_ate_after_rigid_alignment():
     assert 0.01 < ate_rmse(noisy, ref) < 0.03
     with pytest.raises(ValueError):
         ate_rmse(est[:3], ref)
+
+
+def test_swept_footprint_is_free_but_walls_stay():
+    g = OccupancyGrid.empty(4.0, 3.0, RES, value=UNKNOWN)
+    g.fill_polygon(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 0.1], [0.0, 0.1]]), OCCUPIED)
+    out = mark_swept_free(g, [Pose2D(2.0, 0.6, 0.0)])
+    assert out.value_at(2.0, 0.6) == FREE and out.value_at(1.2, 0.6) == FREE, "under the chassis (to -0.85 m)"
+    assert out.value_at(2.0, 1.2) == UNKNOWN, "beside the robot: not swept"
+    assert out.value_at(2.0, 0.05) == OCCUPIED
+    assert g.value_at(2.0, 0.6) == UNKNOWN, "the input is not changed"
+
+
+def test_no_return_beams_clear_unknown_cells_only():
+    g = OccupancyGrid.empty(12.0, 4.0, RES, value=UNKNOWN)
+    r, c = 40, 100  # a known wall cell on the beam straight ahead... is left occupied
+    g.data[r, c] = OCCUPIED
+    g.data[r, 30] = FREE
+    angles = np.linspace(-0.05, 0.05, 11)
+    rec = ScanRecord(timestamp=0.0, ranges=np.full(11, 8.0), angle_min=float(angles[0]),
+                     angle_increment=float(angles[1] - angles[0]), range_max=8.0, odom=Pose2D())
+    out = no_return_free(g, [rec], [Pose2D(1.0, 2.025, 0.0)])
+    assert out.value_at(6.0, 2.025) == FREE and out.value_at(8.9, 2.025) == FREE
+    assert out.value_at(9.2, 2.025) == UNKNOWN, "not beyond the laser's range"
+    assert out.data[r, c] == OCCUPIED
+    assert out.value_at(6.0, 3.5) == UNKNOWN, "not beside the beams"
+    hit = ScanRecord(timestamp=0.0, ranges=np.full(11, 3.0), angle_min=float(angles[0]),
+                     angle_increment=float(angles[1] - angles[0]), range_max=8.0, odom=Pose2D())
+    assert np.array_equal(no_return_free(g, [hit], [Pose2D(1.0, 2.025, 0.0)]).data, g.data), \
+        "returns are the map's business"
+
+
+def test_advance_moves_straight_ahead_only_into_known_free_space():
+    truth = room()
+    seen = known_up_to(truth, 3.0)
+    robot = Pose2D(1.0, 3.0, 0.0)
+    ahead = advance_pose(seen, robot)
+    assert ahead is not None and ahead.yaw == 0.0 and ahead.y == pytest.approx(3.0)
+    assert ahead.x == pytest.approx(2.0), "1 m ahead: forks at 2.7 m, still in known space"
+    assert advance_pose(known_up_to(truth, 1.9), robot) is None or \
+        advance_pose(known_up_to(truth, 1.9), robot).x + 0.70 < 1.9

@@ -17,9 +17,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from robot.geometry import Pose2D
 from robot.grid import OccupancyGrid
-from robot.nav.frontiers import Candidate, FrontierConfig, find_frontiers, information_gain, view_candidates
+from robot.nav.frontiers import (
+    Candidate,
+    FrontierConfig,
+    advance_pose,
+    find_frontiers,
+    free_mask,
+    information_gain,
+    mark_swept_free,
+    view_candidates,
+)
 from robot.params import DEFAULT_PARAMS, RobotParams
 
 COMPLETE, TIME_LIMIT, STUCK, STOPPED = "complete", "time_limit", "stuck", "stopped"
@@ -32,6 +43,8 @@ class ExplorerConfig:
     max_failures: int = 6  # goals in a row that failed: stuck
     blacklist_radius_m: float = 0.6
     retarget_gain_m2: float = 0.3  # while driving: a goal whose gain fell below this is dropped
+    max_advances: int = 8  # straight moves ahead while no view pose exists yet (the first scans)...
+    advance_below_m2: float = 25.0  # ...and the map's free area is smaller than this
 
 
 @dataclass(frozen=True)
@@ -40,6 +53,10 @@ class Decision:
     outcome: str = ""  # "" while exploring | complete | time_limit | stuck
     reason: str = ""
     candidate: Candidate | None = None
+
+
+def mark_free_under(grid: OccupancyGrid, robot: Pose2D, params: RobotParams) -> OccupancyGrid:
+    return mark_swept_free(grid, [robot], params)
 
 
 class Explorer:
@@ -54,6 +71,8 @@ class Explorer:
         self.outcome = ""
         self.reason = ""
         self.goal: Pose2D | None = None
+        self.advances = 0  # straight moves ahead taken before the first view pose
+        self.found_view = False  # a view pose has been chosen once
 
     def _end(self, outcome: str, reason: str) -> Decision:
         self.outcome, self.reason, self.goal = outcome, reason, None
@@ -78,10 +97,20 @@ class Explorer:
         frontiers = find_frontiers(grid, self.config.frontier)
         cands = view_candidates(grid, robot, frontiers, params=self.params, config=self.config.frontier,
                                 excluded=self.blacklist)
+        if (not cands and not self.found_view and self.advances < self.config.max_advances
+                and np.count_nonzero(free_mask(grid)) * grid.resolution**2 < self.config.advance_below_m2):
+            ahead = advance_pose(mark_free_under(grid, robot, self.params), robot, self.params)
+            if ahead is not None:
+                self.advances += 1
+                self.goal = ahead
+                self.goals += 1
+                return Decision(ahead, "", f"no view pose yet: {robot.distance_to(ahead):.1f} m ahead "
+                                f"into what the laser shows (move {self.advances})")
         if not cands:
             return self._end(COMPLETE, f"no reachable frontier left ({len(frontiers)} frontiers, "
                              f"{len(self.blacklist)} goals given up) after {self.goals} goals")
         best = cands[0]
+        self.found_view = True
         self.goal = best.pose
         self.goals += 1
         return Decision(best.pose, "", f"frontier {best.frontier.length_m:.1f} m, gain "

@@ -227,6 +227,22 @@ def footprint_checker(grid: OccupancyGrid, params: RobotParams = DEFAULT_PARAMS,
                                       margin_m=c.footprint_margin_m)
 
 
+def advance_pose(grid: OccupancyGrid, robot: Pose2D, params: RobotParams = DEFAULT_PARAMS,
+                 steps_m: tuple[float, ...] = (1.0, 0.7, 0.5, 0.3),
+                 checker: FootprintChecker | None = None) -> Pose2D | None:
+    """The farthest pose straight ahead (same heading) whose footprint lies in known free space,
+    or None. At the start of exploration the map is one scan: free only where several beams
+    passed (about 1.5 m round the laser), too little for any view pose; a short straight move
+    into what the laser shows gives the mapper its next scans."""
+    checker = checker or FootprintChecker.from_grid(grid, params, OCCUPIED_THRESHOLD, unknown_is_lethal=True)
+    for d in steps_m:
+        x = robot.x + d * math.cos(robot.yaw)
+        y = robot.y + d * math.sin(robot.yaw)
+        if not checker.collides(x, y, robot.yaw):
+            return Pose2D(x, y, robot.yaw)
+    return None
+
+
 def view_candidates(grid: OccupancyGrid, robot: Pose2D, frontiers: list[Frontier], *,
                     params: RobotParams = DEFAULT_PARAMS, config: FrontierConfig | None = None,
                     excluded: list[tuple[float, float, float]] | None = None,

@@ -84,6 +84,9 @@ class RuntimeConfig:
     # the VDA 5050 vehicle side over MQTT (robot.vda5050.protocol.VdaConfig); None: off
     vda5050: VdaConfig | None = None
     publish_scans: bool = False  # raw scans in the states (RobotState.scans), for the server's recordings
+    # simulation: the true world's map when it is not the robot's (a robot run on a map it built
+    # itself, in the world that map was built in); "" : map_yaml
+    world_map_yaml: str = ""
 
     def __post_init__(self) -> None:
         if not self.map_yaml:

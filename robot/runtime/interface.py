@@ -124,9 +124,27 @@ class StopMapping:
     discard: bool = False
 
 
+@dataclass
+class StartExploration:
+    """Explore on its own (``robot.runtime.exploration_mode``): mapping mode (started if it is not
+    on), frontier after frontier, until none reachable is left (``explore_outcome`` "complete"),
+    ``time_limit_s`` of robot time ran out ("time_limit") or goals keep failing ("stuck").
+    Refused (``mapping.refused``) while navigating, e-stopped or already exploring."""
+
+    command_id: int = 0
+    time_limit_s: float | None = None  # None: until no reachable frontier is left
+
+
+@dataclass
+class StopExploration:
+    """Stop exploring ("stopped"); the current goal is cancelled, mapping goes on."""
+
+    command_id: int = 0
+
+
 Command = (SetInitialPose | GlobalLocalization | NavigateTo | CancelNavigation | PauseNavigation
            | ResumeNavigation | Teleop | SetLift | EStop | Reset | SetMap | SimSpawnPack | SimRemovePack
-           | StartMapping | StopMapping)
+           | StartMapping | StopMapping | StartExploration | StopExploration)
 
 
 class CommandRefused(ValueError):
@@ -168,6 +186,9 @@ class MappingStatus:
     saved_yaml: str = ""  # the map a StopMapping wrote ("" until saved)
     refused: str = ""  # why the last StartMapping/StopMapping was refused ("" : it was not)
     grid_version: int = 0  # counts the growing maps published (``RobotState.mapping_grid``)
+    exploring: bool = False  # a StartExploration runs
+    explore_outcome: str = ""  # "" while running (or never run) | complete | time_limit | stuck | stopped
+    explore_reason: str = ""  # why it ended, or what the current goal is for
 
 
 @dataclass

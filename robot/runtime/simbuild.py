@@ -103,7 +103,12 @@ def world_obstacles(config: RuntimeConfig) -> list[Box | Circle]:
 
 
 def build_simulation(config: RuntimeConfig, bundle: MapBundle) -> SimHandles:
-    """The simulated forklift in the map's true world plus the config's unknown obstacles."""
+    """The simulated forklift in the map's true world plus the config's unknown obstacles (the
+    world is ``config.world_map_yaml`` when it names one, else ``bundle``, the robot's map)."""
+    if config.world_map_yaml:
+        from robot.mapfile import load_map
+
+        bundle = load_map(config.world_map_yaml)
     start = config.start_pose or bundle.station("start")
     world = World(bundle.grid, world_obstacles(config))
     sim = ForkliftSimulator(

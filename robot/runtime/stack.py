@@ -264,6 +264,7 @@ class RobotStack:
         self._mapping_status: ri.MappingStatus | None = None
         self._grid_published = 0  # grid_version of the last mapping grid put into a state
         self._map_before_mapping = ""  # the map YAML run on when mapping started (for a discard)
+        self._exploration: Any = None  # robot.runtime.exploration_mode.ExplorationSession (last one)
         self.cycles = 0
         self._step_odometry()
         if self._sim is not None:  # a simulated robot starts localized where it stands
@@ -437,6 +438,8 @@ class RobotStack:
             self._pack_face_correction(scan)
         if self._mapping is not None:
             self._mapping_step(odom, scan, now)
+            if self._exploration is not None and self._exploration.active:
+                self._exploration_step(now)
         cmd = self._decide(now, scan, fb)
         self._command(cmd, fb)
         self.cycles += 1
@@ -755,7 +758,15 @@ class RobotStack:
         elif isinstance(command, ri.StartMapping):
             self._start_mapping(command)
         elif isinstance(command, ri.StopMapping):
+            if self._exploration is not None and self._exploration.active and not command.discard:
+                self._stop_exploration()  # saving the map ends the exploration that builds it
             self._stop_mapping(command)
+        elif isinstance(command, ri.StartExploration):
+            self._start_exploration(command)
+        elif isinstance(command, ri.StopExploration):
+            if self._exploration is None or not self._exploration.active:
+                self._mapping_refused(command.command_id, "exploration is not active")
+            self._stop_exploration()
         elif isinstance(command, ri.SetMap):
             if self._mapping is not None:
                 self._map_answer = (command.command_id, "mapping is active: stop or cancel it first")
@@ -975,6 +986,9 @@ class RobotStack:
         grid = self._mapping.mapper.grid()
         if grid is None:
             raise ValueError("navigation refused: nothing mapped yet")
+        from robot.runtime.exploration_mode import planning_grid
+
+        grid = planning_grid(self._mapping.mapper, self.pose, self.params)  # (explore) see there
         if self.navigator is not None and not self.warming_up:
             self.navigator.close()
         elif self.warming_up:
@@ -982,6 +996,62 @@ class RobotStack:
         self.bundle = MapBundle(grid, name="mapping")
         self.navigator = self._make_navigator()
         self._sync_navigator()
+
+    # --- exploration (robot.runtime.exploration_mode) ----------------------------------------
+    @property
+    def exploration(self) -> Any:
+        """The ``ExplorationSession`` of the last StartExploration (its outcome stays), or None."""
+        return self._exploration
+
+    def _start_exploration(self, command: ri.StartExploration) -> None:
+        """Explore (frontier by frontier) in mapping mode; starts mapping if it is not on."""
+        from robot.runtime.exploration_mode import ExplorationSession
+
+        t = command.time_limit_s
+        if t is not None and not (isinstance(t, int | float) and math.isfinite(t) and t > 0):
+            self._mapping_refused(command.command_id, f"time_limit_s must be a positive number, got {t!r}")
+        if self._exploration is not None and self._exploration.active:
+            self._mapping_refused(command.command_id, "exploration is already active")
+        if self._estop:
+            self._mapping_refused(command.command_id, "e-stop is active")
+        if self._navigating:
+            self._mapping_refused(command.command_id, "navigation is active")
+        if self._mapping is None:
+            self._start_mapping(ri.StartMapping(command.command_id))
+        self._teleop = None
+        self._exploration = ExplorationSession(command.command_id, self.clock.now(), t, self.params)
+
+    def _stop_exploration(self) -> None:
+        if self._exploration.stop() and self._navigating:
+            self._cancel_navigation()
+            self._nav_state, self._nav_reason = "canceled", "exploration stopped"
+
+    def _exploration_step(self, now: float) -> None:
+        m = self._mapping
+        from robot.runtime.exploration_mode import planning_grid
+
+        action = self._exploration.step(now, m.grid_version, self.pose, self._nav_state, self._nav_reason,
+                                        lambda: planning_grid(m.mapper, self.pose, self.params))
+        if action is None:
+            return
+        if action.kind == "cancel":
+            if self._navigating:
+                self._cancel_navigation()
+                self._nav_state, self._nav_reason = "canceled", "exploration: next frontier"
+            return
+        from robot.runtime.exploration_mode import GOAL_XY_TOL_M, GOAL_YAW_TOL_RAD
+
+        try:
+            self._navigate(ri.NavigateTo(action.goal, GOAL_XY_TOL_M, GOAL_YAW_TOL_RAD,
+                                         command_id=self._exploration.command_id))
+        except ValueError as exc:
+            self._exploration.goal_refused(str(exc))
+
+    def _mapping_status_now(self) -> ri.MappingStatus | None:
+        st, ex = self._mapping_status, self._exploration
+        if st is None or ex is None:
+            return st
+        return replace(st, exploring=ex.active, explore_outcome=ex.outcome, explore_reason=ex.reason)
 
     def _take_mapping_grid(self) -> OccupancyGrid | None:
         m = self._mapping
@@ -1121,7 +1191,7 @@ class RobotStack:
             lift_current_a=fb.lift_current_a, load_detected=self._load.detected, loaded=self._loaded,
             lift_homed=fb.lift_homed,
             sim_packs=self._sim.pack_states() if self._sim is not None else None,
-            mapping=self._mapping_status, mapping_grid=self._take_mapping_grid(),
+            mapping=self._mapping_status_now(), mapping_grid=self._take_mapping_grid(),
         )
 
     def _truth_of_estimate(self) -> Pose2D | None:

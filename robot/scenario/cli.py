@@ -1,4 +1,5 @@
-"""``forklift sim run SCENARIO.yaml ...`` (one scenario, N trials) and ``forklift eval ...`` (the suite)."""
+"""``forklift sim run SCENARIO.yaml ...`` (one scenario, N trials), ``forklift sim explore SCENARIO.yaml``
+(exploration from scratch) and ``forklift eval ...`` (the suite)."""
 
 from __future__ import annotations
 
@@ -36,9 +37,16 @@ def main_run(argv: list[str]) -> int:
     ap.add_argument("--record", metavar="FILE.mcap|DIR",
                     help="record each trial as MCAP (Foxglove): FILE.mcap for one trial (FILE_<name>.mcap "
                          "beside it for several), or a directory")
+    ap.add_argument("--robot-map", metavar="MAP.yaml",
+                    help="give the robot this map (e.g. one `forklift sim explore --save-map` built) "
+                         "instead of the scenario's; the world, start and goals stay the scenario's")
     args = ap.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario)
+        if args.robot_map:
+            from robot.mapfile import load_map
+
+            load_map(args.robot_map)  # a bad map fails before any trial, naming the problem
         if args.record:
             from robot.recording.mcap_log import recording_path
 
@@ -51,7 +59,7 @@ def main_run(argv: list[str]) -> int:
             if args.record:
                 record = recording_path(args.record, f"{scenario.name}_s{args.seed + k}", args.trials > 1)
             rec = run_trial(scenario, planner=args.planner, controller=args.controller, sensor=args.sensor,
-                            seed=args.seed + k, record=record)
+                            seed=args.seed + k, record=record, robot_map=args.robot_map)
             r = rec.result
             ok += r.outcome == "succeeded"
             if args.plot:
@@ -74,6 +82,61 @@ def main_run(argv: list[str]) -> int:
         print(f"forklift sim run: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return v
+
+
+def main_explore(argv: list[str]) -> int:
+    from robot.scenario.explore import DEFAULT_TIME_LIMIT_S
+
+    ap = argparse.ArgumentParser(prog="forklift sim explore",
+                                 description="Explore a scenario's true world from its start, knowing "
+                                             "nothing, and judge the map built against the truth.")
+    ap.add_argument("scenario", help="scenario YAML file (its map and obstacles are the world, its start "
+                                     "the start; its goals are not used)")
+    ap.add_argument("--time-limit", type=_positive_float, default=DEFAULT_TIME_LIMIT_S, metavar="S",
+                    help=f"robot time to explore at most, s (default {DEFAULT_TIME_LIMIT_S:g})")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--backend", choices=("can", "direct"), default="can",
+                    help="drives: CANopen on the virtual bus (default) or the direct model")
+    ap.add_argument("--planner", help="global planner (default: the scenario's or lattice)")
+    ap.add_argument("--controller", help="local controller (default: the scenario's or rpp)")
+    ap.add_argument("--save-map", metavar="DIR", help="keep the map built in DIR (map.yaml, map.pgm, "
+                                                      "map.stations.yaml, trajectory.tsv)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--plot", metavar="DIR", help="write a picture (true world, built map, path) into DIR")
+    args = ap.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.save_map and Path(args.save_map).exists() and not Path(args.save_map).is_dir():
+            raise ValueError(f"--save-map {args.save_map} exists and is not a directory")
+        from robot.scenario.explore import plot_exploration, run_exploration
+
+        rec = run_exploration(scenario, time_limit_s=args.time_limit, seed=args.seed, backend=args.backend,
+                              planner=args.planner, controller=args.controller, out_dir=args.save_map)
+    except ValueError as exc:
+        print(f"forklift sim explore: {exc}", file=sys.stderr)
+        return 2
+    r = rec.result
+    if args.plot:
+        plot_exploration(rec, Path(args.plot) / f"explore_{r.scenario}_s{r.seed}.png")
+    if args.json:
+        print(json.dumps(r.to_json()), flush=True)
+    else:
+        print(f"{r.scenario} seed {r.seed}: {r.outcome} ({r.reason}); coverage {r.coverage * 100:.1f} %, "
+              f"occupied F1 {r.occupied_f1:.3f}, ATE {r.ate_rmse_m * 100:.1f} cm, {r.collisions} collisions, "
+              f"{r.duration_s:.0f} s robot time ({r.wall_time_s:.0f} s wall), {r.goals} goals "
+              f"({r.goals_failed} given up), path {r.path_length_m:.1f} m"
+              + (f"; map in {r.map_yaml}" if r.map_yaml else ""), flush=True)
+    return 0 if r.outcome in ("complete", "time_limit") else 1
 
 
 def main_eval(argv: list[str]) -> int:

@@ -108,6 +108,12 @@ def rigid_align(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return r, mr - r @ me
 
 
+def rigid_transform(est: np.ndarray, ref: np.ndarray) -> Pose2D:
+    """``rigid_align`` as a pose: ``pose.transform_points(est)`` is closest to ``ref``."""
+    r, t = rigid_align(est, ref)
+    return Pose2D(float(t[0]), float(t[1]), math.atan2(r[1, 0], r[0, 0]))
+
+
 def ate_rmse(est: np.ndarray, ref: np.ndarray) -> float:
     """Position RMSE of ``est`` against ``ref`` ((N, 2+) each, the same instants) after alignment."""
     est = np.asarray(est, dtype=float)

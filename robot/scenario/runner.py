@@ -118,11 +118,14 @@ def _record_cycle(writer: Any, stack: Any, plan: Any) -> None:
 
 
 def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str | None = None,
-              sensor: str | None = None, seed: int = 0, record: str | Path | None = None) -> TrialRecord:
+              sensor: str | None = None, seed: int = 0, record: str | Path | None = None,
+              robot_map: str | Path | None = None) -> TrialRecord:
     """One trial of ``scenario`` with the whole stack; returns the result and the recorded run.
 
     ``record``: write the trial as an MCAP file there (``robot.recording.mcap_log``: every scan the
     stack took, odometry, the estimate, the frames, the plans and the ground truth of each cycle).
+    ``robot_map``: give the robot this map instead of the scenario's (e.g. one it built by
+    ``forklift sim explore``); the world, the start and the goals stay the scenario's.
     """
     from robot.runtime.stack import RobotStack
 
@@ -133,6 +136,8 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
     goals = [g.target.resolve(stations) for g in scenario.goals]
     config = make_config(scenario, planner=planner, controller=controller, sensor=sensor, seed=seed,
                          stations=stations)
+    if robot_map is not None:
+        config = config.with_(map_yaml=str(robot_map), world_map_yaml=str(scenario.map_path))
     wall0 = time.perf_counter()
     stack = RobotStack(config)
     writer = None

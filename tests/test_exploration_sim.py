@@ -1,0 +1,60 @@
+"""End to end: the whole stack explores a small room from scratch, judged by the simulator's truth.
+
+The room (5 m x 3.2 m, a box in it) is written here; the robot starts in it knowing nothing,
+explores until no reachable frontier is left, saves the map, and the map is scored against the
+true room. Full runs on the institute floor and the service station are ``forklift sim explore``
+and ``benchmarks/bench_explore.py``, not tests.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from robot.geometry import Pose2D
+from robot.grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
+from robot.mapfile import MapBundle, load_map, save_map
+from robot.scenario.explore import run_exploration
+from robot.scenario.scenario import load_scenario
+
+
+def _rect(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+
+@pytest.fixture(scope="module")
+def explored(tmp_path_factory):
+    d = tmp_path_factory.mktemp("explore_room")
+    grid = OccupancyGrid.empty(6.0, 4.2, 0.05, value=UNKNOWN, origin=Pose2D(-0.5, -0.5))
+    grid.fill_polygon(_rect(-0.15, -0.15, 5.15, 3.35), OCCUPIED)
+    grid.fill_polygon(_rect(0.0, 0.0, 5.0, 3.2), FREE)
+    grid.fill_polygon(_rect(3.3, 0.0, 3.9, 1.0), OCCUPIED)  # a cabinet on the south wall: a shadow behind it
+    start = Pose2D(1.4, 1.9, 0.0)
+    save_map(MapBundle(grid, stations={"start": start}, name="room"), d / "room.yaml")
+    (d / "explore_room.yaml").write_text(yaml.safe_dump({
+        "name": "explore_room", "map": "room.yaml", "start": {"station": "start"},
+        "goals": [{"station": "start"}]}))
+    scenario = load_scenario(d / "explore_room.yaml")
+    return run_exploration(scenario, time_limit_s=240.0, seed=1, backend="direct", out_dir=d / "built"), d
+
+
+def test_small_room_is_explored_completely_without_touching_anything(explored):
+    rec, d = explored
+    r = rec.result
+    assert r.collisions == 0 and r.outcome == "complete", (r.outcome, r.reason)
+    # The map marks the cell a wall return falls in: with the range noise half the returns off a
+    # wall's face land in the last free cell, so about one cell along every wall (5 % of this
+    # small room's 15 m2) is occupied in the map; the big floors lose about 1 % that way.
+    assert r.coverage >= 0.92, r
+    assert r.coverage_in_frame >= 0.92, r
+    assert r.occupied_f1 >= 0.9, r
+    assert r.ate_rmse_m < 0.05
+    assert r.goals >= 2, "it had to move to see behind itself and the cabinet"
+    built = load_map(d / "built" / "map.yaml").grid
+    # behind the cabinet (never visible from the start) is free in the map built
+    assert built.value_at(3.6, 1.6) == FREE
+    # the true path never left the room's free space (the truth raster is checked by the
+    # simulator's collision test every step; this checks the log as well)
+    assert np.all((rec.truth[:, 0] > 0.0) & (rec.truth[:, 0] < 5.0))
+    assert np.all((rec.truth[:, 1] > 0.0) & (rec.truth[:, 1] < 3.2))
