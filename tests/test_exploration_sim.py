@@ -39,6 +39,7 @@ def explored(tmp_path_factory):
     return run_exploration(scenario, time_limit_s=240.0, seed=1, backend="direct", out_dir=d / "built"), d
 
 
+@pytest.mark.slow
 def test_small_room_is_explored_completely_without_touching_anything(explored):
     rec, d = explored
     r = rec.result
