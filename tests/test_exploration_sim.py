@@ -59,3 +59,59 @@ def test_small_room_is_explored_completely_without_touching_anything(explored):
     # simulator's collision test every step; this checks the log as well)
     assert np.all((rec.truth[:, 0] > 0.0) & (rec.truth[:, 0] < 5.0))
     assert np.all((rec.truth[:, 1] > 0.0) & (rec.truth[:, 1] < 3.2))
+
+
+def test_sim_explore_refuses_bad_input_naming_it(tmp_path, capsys):
+    from robot.scenario.cli import main_explore
+
+    assert main_explore([str(tmp_path / "missing.yaml")]) == 2
+    assert "scenario file not found" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nmap: nowhere.yaml\nstart: {x: 0, y: 0}\ngoals: [{x: 1, y: 0}]\n")
+    assert main_explore([str(bad)]) == 2
+    assert "map: file not found" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main_explore([str(bad), "--time-limit", "-5"])
+    assert exc.value.code == 2
+    assert "must be a positive number" in capsys.readouterr().err
+
+
+def test_exploration_commands_refusals_and_status(explored):
+    """Uses the room of the fixture (the kernels are compiled by then): refused under the e-stop,
+    then started, reported in the state, stopped by StopExploration."""
+    from dataclasses import replace
+
+    from robot.runtime import interface as ri
+    from robot.runtime.stack import RobotStack
+    from robot.scenario.runner import make_config
+
+    _, d = explored
+    scenario = load_scenario(d / "explore_room.yaml")
+    stations = load_map(scenario.map_path).stations
+    config = replace(make_config(scenario, planner="lattice", controller="rpp", sensor="laser", seed=0,
+                                 stations=stations), initial_estimate=stations["start"])
+    stack = RobotStack(config)
+    try:
+        stack.handle(ri.EStop())
+        with pytest.raises(ValueError, match="e-stop is active"):
+            stack.handle(ri.StartExploration(command_id=5))
+        assert stack.state().mapping.refused == "e-stop is active" and not stack.mapping
+        stack.handle(ri.Reset())
+        with pytest.raises(ValueError, match="time_limit_s must be a positive number"):
+            stack.handle(ri.StartExploration(command_id=6, time_limit_s=-1.0))
+        stack.handle(ri.StartExploration(command_id=7, time_limit_s=60.0))
+        assert stack.mapping, "exploring implies mapping mode"
+        for _ in range(60):  # 3 s: the first goal is chosen and driven
+            stack.tick()
+        st = stack.state().mapping
+        assert st.exploring and st.explore_outcome == "" and st.explore_reason
+        assert stack.nav_state in ("planning", "following", "succeeded")
+        with pytest.raises(ValueError, match="already active"):
+            stack.handle(ri.StartExploration(command_id=8))
+        stack.handle(ri.StopExploration(command_id=9))
+        st = stack.state().mapping
+        assert not st.exploring and st.explore_outcome == "stopped"
+        assert stack.nav_state not in ("planning", "following"), "its goal is cancelled"
+        assert stack.mapping, "mapping goes on"
+    finally:
+        stack.close()

@@ -758,8 +758,8 @@ class RobotStack:
         elif isinstance(command, ri.StartMapping):
             self._start_mapping(command)
         elif isinstance(command, ri.StopMapping):
-            if self._exploration is not None and self._exploration.active and not command.discard:
-                self._stop_exploration()  # saving the map ends the exploration that builds it
+            if self._exploration is not None and self._exploration.active and self._mapping is not None:
+                self._stop_exploration()  # saving or dropping the map ends the exploration that builds it
             self._stop_mapping(command)
         elif isinstance(command, ri.StartExploration):
             self._start_exploration(command)
