@@ -127,6 +127,9 @@ class RuntimeConfig:
     lockstep_s: float | None = None
     # simulation: the world shared with other robot processes over MQTT (WorldConfig); None: alone
     world: WorldConfig | None = None
+    # simulation: the true world's map when it is not the robot's (a robot run on a map it built
+    # itself, in the world that map was built in); "" : map_yaml
+    world_map_yaml: str = ""
 
     def __post_init__(self) -> None:
         if not self.map_yaml:
