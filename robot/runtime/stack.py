@@ -986,9 +986,12 @@ class RobotStack:
     def _navigator_on_mapped_grid(self) -> None:
         """A navigation while mapping plans on the map built so far (unknown cells are never
         free to plan through): a navigator is made over the current grid."""
+        from robot.slam.live import known_part
+
         grid = self._mapping.mapper.grid()
         if grid is None:
             raise ValueError("navigation refused: nothing mapped yet")
+        grid = known_part(grid)  # the canvas' unknown margins are nothing to plan over
         if self.navigator is not None and not self.warming_up:
             self.navigator.close()
         elif self.warming_up:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from robot.geometry import Pose2D
-from robot.grid import FREE, OccupancyGrid
+from robot.grid import FREE, UNKNOWN, OccupancyGrid
 from robot.slam.logs import ScanRecord
 from robot.slam.mapper import GraphSlam, SlamConfig
 from robot.slam.occupancy import build_grid, cast_rays, scan_rays, trinary
@@ -36,6 +36,19 @@ MIN_NODES = 10
 motion filter): fewer is no map of a room, and saving it would replace a usable one by a stub."""
 GROW_M = 5.0  # the live canvas grows by this much beyond what a new scan needs, m
 MAX_RANGE_M = 30.0  # hits beyond are cut here and count as free up to it (as ``build_grid``)
+
+
+def known_part(grid: OccupancyGrid, margin_m: float = 1.0) -> OccupancyGrid:
+    """``grid`` cropped to its seen (free or occupied) cells plus ``margin_m`` of unknown around:
+    the live canvas keeps GROW_M of unknown on every side, which a planner would only search."""
+    seen = np.nonzero(grid.data != UNKNOWN)
+    if not len(seen[0]):
+        return grid
+    m = math.ceil(margin_m / grid.resolution)
+    r0, r1 = max(int(seen[0].min()) - m, 0), min(int(seen[0].max()) + m + 1, grid.height)
+    c0, c1 = max(int(seen[1].min()) - m, 0), min(int(seen[1].max()) + m + 1, grid.width)
+    origin = Pose2D(grid.origin.x + c0 * grid.resolution, grid.origin.y + r0 * grid.resolution, 0.0)
+    return OccupancyGrid(grid.data[r0:r1, c0:c1].copy(), grid.resolution, origin)
 
 
 @dataclass(frozen=True)
