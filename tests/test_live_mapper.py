@@ -12,7 +12,7 @@ from slam_support import ate, ring_world, simulate, wall_distances
 
 from robot.geometry import Pose2D
 from robot.grid import FREE, OCCUPIED
-from robot.slam.live import LiveMapper, TooFewScans
+from robot.slam.live import LiveMapper, TooFewScans, known_part
 from robot.slam.occupancy import build_grid
 
 
@@ -96,3 +96,15 @@ def test_a_standing_robot_adds_no_nodes_and_too_few_scans_is_refused(drive):
 def test_bad_resolution_is_refused():
     with pytest.raises(ValueError, match="resolution"):
         LiveMapper(resolution=0.0)
+
+
+def test_known_part_keeps_every_seen_cell_and_drops_the_unknown_margins(live):
+    m, _, _ = live
+    g = m.grid()
+    k = known_part(g)
+    assert k.width < g.width and k.height < g.height
+    for value in (FREE, OCCUPIED):
+        assert _cells(k, value) == _cells(g, value)
+    # one metre of unknown at most around what was seen
+    seen_rows = np.nonzero((k.data != -1).any(axis=1))[0]
+    assert seen_rows.min() <= 20 and k.height - 1 - seen_rows.max() <= 20
