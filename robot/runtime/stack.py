@@ -154,15 +154,17 @@ class _WarmUp:
 
     def __init__(self, navigator: Any, pose: Pose2D) -> None:
         self.error = ""
+        self.slam_ready = False  # the mapping kernels are loaded (first: mapping need not wait)
         self._thread = threading.Thread(target=self._run, args=(navigator, pose), name="nav-warm-up",
                                         daemon=True)
         self._thread.start()
 
     def _run(self, navigator: Any, pose: Pose2D) -> None:
         try:
+            _warm_up_slam()
+            self.slam_ready = True
             navigator.warm_up(pose)
             navigator.prepare_params(loaded_params(navigator.params))
-            _warm_up_slam()
         except Exception as exc:  # reported by the stack; navigation then compiles on its first plan
             self.error = f"{type(exc).__name__}: {exc}"
 
@@ -216,6 +218,8 @@ class RobotStack:
         if self.navigator is not None and not background:
             self.navigator.warm_up(config.start_pose or self.bundle.station("start"))
             self._prepare_loaded()
+        if not config.sim:  # on hardware a StartMapping must not compile while the drives run
+            _warm_up_slam()
         if config.sim and drivetrain is None:
             from robot.runtime.simbuild import build_simulation
 
@@ -262,6 +266,7 @@ class RobotStack:
         self._refiner_for: Any = None
         self._mapping: Any = None  # robot.runtime.mapping_mode.MappingSession while mapping
         self._mapping_status: ri.MappingStatus | None = None
+        self._mapping_answer = (0, "")  # (id of the last Start/StopMapping answered, why refused or "")
         self._grid_published = 0  # grid_version of the last mapping grid put into a state
         self._map_before_mapping = ""  # the map YAML run on when mapping started (for a discard)
         self._exploration: Any = None  # robot.runtime.exploration_mode.ExplorationSession (last one)
@@ -722,6 +727,9 @@ class RobotStack:
             if self._navigating:
                 raise ValueError("teleop refused: navigation is active")
             self._teleop = _Teleop(command.v, command.w, now + command.deadman_s)
+        elif isinstance(command, ri.SetInitialPose | ri.GlobalLocalization) and self._mapping is not None:
+            raise ValueError("mapping is active: the map being built localizes the robot (stop or cancel "
+                             "mapping first)")
         elif isinstance(command, ri.SetInitialPose):
             self._set_initial_pose(command.pose, command.covariance)
         elif isinstance(command, ri.GlobalLocalization):
@@ -767,6 +775,7 @@ class RobotStack:
             if self._exploration is None or not self._exploration.active:
                 self._mapping_refused(command.command_id, "exploration is not active")
             self._stop_exploration()
+            self._mapping_answer = (command.command_id, "")
         elif isinstance(command, ri.SetMap):
             if self._mapping is not None:
                 self._map_answer = (command.command_id, "mapping is active: stop or cancel it first")
@@ -907,6 +916,7 @@ class RobotStack:
         return self._mapping.mapper if self._mapping is not None else None
 
     def _mapping_refused(self, command_id: int, why: str) -> None:
+        self._mapping_answer = (command_id, why)
         st = self._mapping_status or ri.MappingStatus()
         self._mapping_status = replace(st, command_id=command_id, refused=why)
         raise ValueError(f"mapping refused: {why}")
@@ -922,25 +932,27 @@ class RobotStack:
             self._mapping_refused(command.command_id, "e-stop is active")
         if self._navigating:
             self._mapping_refused(command.command_id, "navigation is active")
+        if self._warm_up is not None and not self._warm_up.slam_ready:  # its thread loads them first
+            self._mapping_refused(command.command_id, ri.MAPPING_WARMING_UP)
         if not (isinstance(command.resolution, int | float) and 0.01 <= command.resolution <= 0.5):
             self._mapping_refused(command.command_id, f"resolution must be within 0.01..0.5 m, got "
                                   f"{command.resolution!r}")
-        _warm_up_slam()
+        _warm_up_slam()  # loaded already after a background warm-up; a stepped stack loads it here
         self._clear_refinement()
-        self._mapping = MappingSession(command.command_id, self._map_to_odom, float(command.resolution),
-                                       self.clock.now())
+        self._mapping = MappingSession(self._map_to_odom, float(command.resolution), self.clock.now())
+        self._mapping_answer = (command.command_id, "")
         self._map_before_mapping = self.map_yaml
         self._covariance = MAPPING_COV.copy()
         self._particles = None
         self._localization = MAPPING_LOCALIZED
         self._score = 1.0
-        self._mapping_status = self._mapping.status()
+        self._mapping_status = self._mapping.status(self._mapping_answer)
 
     def _mapping_step(self, odom: Odometry, scan: LaserScan | None, now: float) -> None:
         m = self._mapping
         m.observe(scan, odom.pose, now)
         self._map_to_odom = m.pose_of(odom.pose).compose(odom.pose.inverse())
-        self._mapping_status = m.status()
+        self._mapping_status = m.status(self._mapping_answer)
 
     def _stop_mapping(self, command: ri.StopMapping) -> None:
         """Save (or discard) the map being built and run localized on the result."""
@@ -953,7 +965,8 @@ class RobotStack:
             self._mapping_refused(command.command_id, "navigation is active: cancel it first")
         if command.discard:
             self._mapping = None
-            self._mapping_status = m.status(active=False, command_id=command.command_id)
+            self._mapping_answer = (command.command_id, "")
+            self._mapping_status = m.status(self._mapping_answer, active=False)
             self._end_mapping_on(self._map_before_mapping, refine=True)
             return
         if not command.out_dir:
@@ -961,11 +974,13 @@ class RobotStack:
         try:
             yaml_path = m.save(command.out_dir, Path(command.out_dir).name or "map")
         except (TooFewScans, OSError, ValueError) as exc:
-            self._mapping_status = m.status(refused=str(exc), command_id=command.command_id)
+            self._mapping_answer = (command.command_id, str(exc))
+            self._mapping_status = m.status(self._mapping_answer)
             raise ValueError(f"mapping refused: {exc}") from exc
         self._map_to_odom = m.pose_of(self.odometry_now.pose).compose(self.odometry_now.pose.inverse())
         self._mapping = None
-        self._mapping_status = m.status(active=False, saved_yaml=yaml_path, command_id=command.command_id)
+        self._mapping_answer = (command.command_id, "")
+        self._mapping_status = m.status(self._mapping_answer, active=False, saved_yaml=yaml_path)
         self._end_mapping_on(yaml_path, refine=False)
 
     def _end_mapping_on(self, yaml_path: str, refine: bool) -> None:
@@ -1020,6 +1035,7 @@ class RobotStack:
             self._start_mapping(ri.StartMapping(command.command_id))
         self._teleop = None
         self._exploration = ExplorationSession(command.command_id, self.clock.now(), t, self.params)
+        self._mapping_answer = (command.command_id, "")
 
     def _stop_exploration(self) -> None:
         if self._exploration.stop() and self._navigating:
