@@ -115,3 +115,22 @@ def test_exploration_commands_refusals_and_status(explored):
         assert stack.mapping, "mapping goes on"
     finally:
         stack.close()
+
+
+def test_a_robot_map_other_than_the_world_keeps_the_world_true(explored):
+    """``sim run --robot-map``: the robot gets the map built, the simulated world stays the true one."""
+    from robot.runtime.config import RuntimeConfig
+    from robot.runtime.simbuild import build_simulation
+
+    _, d = explored
+    built = d / "built" / "map.yaml"
+    config = RuntimeConfig(map_yaml=str(built), world_map_yaml=str(d / "room.yaml"), backend="direct",
+                           sim_speed=None, start_pose=Pose2D(1.4, 1.9, 0.0))
+    handles = build_simulation(config, load_map(built))
+    try:
+        world = handles.simulator.world.grid
+        assert np.array_equal(world.data, load_map(d / "room.yaml").grid.data)
+        assert not np.array_equal(world.data.shape, load_map(built).grid.data.shape) or \
+            not np.array_equal(world.data, load_map(built).grid.data)
+    finally:
+        handles.close()
