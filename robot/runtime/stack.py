@@ -775,6 +775,7 @@ class RobotStack:
             if self._exploration is None or not self._exploration.active:
                 self._mapping_refused(command.command_id, "exploration is not active")
             self._stop_exploration()
+            self._mapping_answer = (command.command_id, "")
         elif isinstance(command, ri.SetMap):
             if self._mapping is not None:
                 self._map_answer = (command.command_id, "mapping is active: stop or cancel it first")
@@ -1037,6 +1038,7 @@ class RobotStack:
             self._start_mapping(ri.StartMapping(command.command_id))
         self._teleop = None
         self._exploration = ExplorationSession(command.command_id, self.clock.now(), t, self.params)
+        self._mapping_answer = (command.command_id, "")
 
     def _stop_exploration(self) -> None:
         if self._exploration.stop() and self._navigating:
