@@ -97,7 +97,7 @@ def _serve(cfg, server, cycles: int | None, stop_after_s: float | None = None) -
     return time.monotonic() - first[0] if first else 0.0
 
 
-@pytest.mark.slow  # the first RobotStack of a test process compiles the numba kernels (~25 s cold)
+# ~2 s in the suite; alone it also pays the first RobotStack's numba compilation (~25-40 s cold)
 def test_the_world_never_leads_the_servers_last_ack_by_more_than_the_lockstep(room):
     """A server that needs 30 ms of wall time per state, against a world stepped as fast as the
     robot computes: no state ever comes more than the lead (plus the one control period it may
