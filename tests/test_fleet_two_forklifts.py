@@ -57,7 +57,8 @@ def gap(a: Pose2D, b: Pose2D) -> float:
 @pytest.mark.slow
 def test_two_forklifts_see_each_other_and_the_monitor_stops_a_drive_into_the_other(tmp_path):
     room = make_room(tmp_path, 12.0, 6.0)
-    with fleet_world(room, [FL1_START, FL2_START], vda=False, publish_scans=True, seed=3) as fleet:
+    with fleet_world(room, [FL1_START, FL2_START], vda=False, publish_scans=True, seed=3,
+                     restart_delay_s=3.0) as fleet:
         # --- FL-2 drives past FL-1 ---------------------------------------------------------
         fleet.send("FL-2", NavigateTo(FL2_GOAL, 0.08, 0.1, command_id=1))
         s2 = fleet.wait("FL-2", lambda s: s.nav_command_id == 1 and s.nav_state in ("succeeded", "aborted"),
@@ -104,4 +105,21 @@ def test_two_forklifts_see_each_other_and_the_monitor_stops_a_drive_into_the_oth
             c = fleet.collisions(serial)
             assert c["robots"] == 0 and c["touching"] == [], (serial, c)
             assert c["walls"] == 0, (serial, c)
-        assert gap(after, fleet.state("FL-2").sim_truth) > 0.02
+        fl2 = fleet.state("FL-2").sim_truth
+        assert gap(after, fl2) > 0.02
+
+        # --- FL-2's process killed: FL-1 goes on, FL-2's body stays; restarted, FL-2 continues --
+        sup2 = fleet.supervisor("FL-2")
+        old_pid = sup2.pid
+        t_kill = fleet.state("FL-1").stamp
+        sup2._proc.kill()
+        s1 = fleet.wait("FL-1", lambda s: s.stamp > t_kill + 1.0 and any(sc.stamp > t_kill + 0.5
+                                                                          for sc in s.scans),
+                        30.0, "FL-1 going on without FL-2")
+        scan = next(sc for sc in s1.scans if sc.stamp > t_kill + 0.5)
+        pts = scan_in_map(scan, s1.sim_truth)
+        near = [p for p in pts if min(distance_to_outline(p, part) for part in outline_parts(fl2)) < 0.04]
+        assert len(near) >= 10, "FL-2's body left FL-1's world when its process died"
+        s2 = fleet.wait("FL-2", lambda s: sup2.pid != old_pid and sup2.has_current_state, 120.0,
+                        "FL-2 restarted")
+        assert s2.sim_truth.distance_to(fl2) < 0.01  # from where its body stood, not its start
