@@ -69,9 +69,10 @@ class Fleet:
 @contextlib.contextmanager
 def fleet_world(map_yaml: str, starts: list[Pose2D], *, sim_speed: float | None = None,
                 backend: str = "direct", vda: bool = True, seed: int = 0, warm: bool = True,
-                restart_delay_s: float = 0.5, **runtime: Any) -> Iterator[Fleet]:
+                restart_delay_s: float = 0.5, lag_periods: int = 1, **runtime: Any) -> Iterator[Fleet]:
     """N = ``len(starts)`` forklifts in one world (module docstring). ``warm``: wait until every
-    navigator has warmed up before yielding. ``runtime``: further ``RuntimeConfig`` fields."""
+    navigator has warmed up before yielding. ``lag_periods``: ``WorldConfig``'s. ``runtime``:
+    further ``RuntimeConfig`` fields."""
     port = free_port()
     broker = EmbeddedBroker(port)
     broker.start()
@@ -79,7 +80,8 @@ def fleet_world(map_yaml: str, starts: list[Pose2D], *, sim_speed: float | None 
     serials = fleet_serials(len(starts))
     cfg = VdaConfig(mqtt_url=url, visualization_interval_s=0.2) if vda else None
     base = RuntimeConfig(str(map_yaml), sim=True, backend=backend, sim_speed=sim_speed, seed=seed, **runtime)
-    world = FleetWorld(fleet_configs(base, serials, list(starts), url, cfg), restart_delay_s=restart_delay_s)
+    configs = fleet_configs(base, serials, list(starts), url, cfg, lag_periods=lag_periods)
+    world = FleetWorld(configs, restart_delay_s=restart_delay_s)
     fleet = Fleet(url, port, serials, world, broker, cfg)
     try:
         world.start()
