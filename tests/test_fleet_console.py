@@ -114,6 +114,21 @@ def test_console_shows_every_forklift_and_pauses_one(tmp_path):
             assert http.post("/api/fleet/FL-9/pause").status_code == 404
             assert http.post("/api/fleet/FL-2/jump").status_code == 422
             assert http.post("/api/fleet/FL-2/pause", headers=auth("nope")).status_code == 401
+            # cancel reaches the vehicle too (FL-3 has no order: the standard's answer is FAILED)
+            r = http.post("/api/fleet/FL-3/cancel")
+            assert r.status_code == 202
+            aid = r.json()["action_id"]
+            wait_until(lambda: any(a["id"] == aid and a["status"] == "FAILED"
+                                   for a in forklifts()["FL-3"]["state"]["actions"]), 15.0,
+                       what="cancel answered")
+            # a message that is not schema-valid is refused, never shown
+            bad = station.fleet_service.invalid
+            broker_pub = VehicleRunner(VdaConfig(mqtt_url=broker.url, serial_number="FL-8"), DEFAULT_PARAMS)
+            broker_pub.link.connected.wait(10)
+            broker_pub.link.publish("state", {"headerId": "one", "serialNumber": "FL-8"})
+            wait_until(lambda: station.fleet_service.invalid > bad, 10.0, what="the bad state refused")
+            assert forklifts().get("FL-8", {}).get("state") is None
+            broker_pub.close()
             # the 3-D view shows both, in their colours
             wait_until(lambda: {"FL-2", "FL-3"} <= set(station.view3d._fleet_nodes), 20.0,
                        what="the 3-D view's forklifts")
