@@ -91,6 +91,7 @@ def hex_rgb(colour: str) -> tuple[int, int, int]:
     return tuple(int(colour[i:i + 2], 16) for i in (1, 3, 5))
 
 
+@pytest.mark.slow
 def test_console_shows_every_forklift_and_pauses_one(tmp_path):
     broker = EmbeddedBroker(free_port())
     broker.start()
