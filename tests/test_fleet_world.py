@@ -244,8 +244,8 @@ def test_a_broker_restart_stands_the_world_still_then_it_goes_on():
         wait_until(lambda: (b.wait(0.05), b.poll(), b.connected.is_set() and b._send() is None)[2], 15.0,
                    what="FL-2 reconnected")
         wait_until(lambda: (a.wait(0.05), a.poll(), a.may_advance(2 * DT, DT))[2], 15.0, what="FL-1 goes on")
-        b.poll()
-        assert b.may_advance(2 * DT, DT)  # FL-1's body came back too (republished at its reconnection)
+        # FL-1's body came back too (republished at its reconnection)
+        wait_until(lambda: (b.wait(0.05), b.poll(), b.may_advance(2 * DT, DT))[2], 15.0, what="FL-2 goes on")
     finally:
         a.close()
         b.close()

@@ -200,6 +200,8 @@ def run_robot_process(config: RuntimeConfig, commands: Any, states: Any) -> None
                 sim.judge.peer(body)
                 for problem in packs.follow(body, sim):
                     stack.record_error("pack_not_mirrored", problem)
+            for serial in set(sim.judge.last_judged) - set(world.bodies):
+                sim.judge.forget(serial)  # it left the world cleanly: it touches nothing here any more
             for w in world.warnings:
                 stack.record_error("world", w)
             world.warnings.clear()
