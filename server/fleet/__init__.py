@@ -1,0 +1,1 @@
+"""The master control side of VDA 5050: route graph, traffic control, order dispatch, fleet jobs."""
