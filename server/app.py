@@ -23,7 +23,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from swagger_ui_bundle import swagger_ui_path
 
 from robot.mapfile import MapFileError, MapTooLarge
-from server import routes_admin, routes_maps, routes_missions, routes_robot, routes_station
+from server import routes_admin, routes_fleet, routes_maps, routes_missions, routes_robot, routes_station
 from server.auth import AuthFailures, Principal, install_log_redaction
 from server.guard import BODY_LIMIT_SCOPE_KEY, RequestGuard, client_address, too_large
 from server.inventory import StationConflict, StationNotFound
@@ -155,7 +155,7 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
     app.add_exception_handler(ValueError, handler(422))
 
     for r in (routes_robot.router, routes_missions.router, routes_maps.router, routes_admin.router,
-              routes_station.router):
+              routes_station.router, routes_fleet.router):
         app.include_router(r)
     _json_errors_in_openapi(app)
 

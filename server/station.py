@@ -28,6 +28,8 @@ from server.auth import TokenStore
 from server.charging import ChargerModel
 from server.db import Store
 from server.errors import ErrorBook
+from server.fleet.graph_store import RouteGraphStore
+from server.fleet.master import MasterControl
 from server.inventory import Inventory, StationFigures
 from server.maps import MapStore
 from server.missions import MissionExecutor
@@ -122,6 +124,8 @@ class Station:
         self.generated_admin_token = self.tokens.bootstrap_admin(settings.admin_token)
         self.maps = MapStore(self.store, settings.data_dir / "maps", max_pixels=settings.map_max_pixels,
                              max_upload_bytes=settings.map_max_upload_bytes)
+        self.route_graphs = RouteGraphStore(self.store, self.maps)  # issue 15: traffic graph per map version
+        self.fleet_master: MasterControl | None = None  # VDA 5050 master control, when fleet dispatch runs
         self._ensure_map()
         active = self.maps.active()
         assert active is not None

@@ -257,7 +257,8 @@ def _edge(e: Any, where: str, nodes: dict[str, Node]) -> Edge:
     if start == end:
         raise GraphError(f"{where}: start and end are the same node {start!r}")
     kin = e.get("kinematics", ["forward", "reverse"])
-    if not isinstance(kin, list) or not kin or not set(kin) <= set(KINEMATICS):
+    if not isinstance(kin, list) or not kin or not all(isinstance(k, str) for k in kin) \
+            or not set(kin) <= set(KINEMATICS):
         raise GraphError(f"{where}.kinematics: a non-empty list of {KINEMATICS}, got {kin!r}")
     if not set(kin) & {"forward", "reverse"}:
         raise GraphError(f"{where}.kinematics: needs 'forward' or 'reverse' to move along the edge")
