@@ -419,14 +419,19 @@ class MasterControl:
             self._new_order(v, [leg.goal], 0)
 
     def _new_order(self, v: Vehicle, nodes: list[str], released: int) -> None:
-        v.order_id = f"{v.serial}-{next(self._ids)}"
-        v.update_id = 0
-        msg = build_order(self.graph, nodes, order_id=v.order_id, update_id=0, start=0, released=released,
+        order_id = f"{v.serial}-{next(self._ids)}"
+        msg = build_order(self.graph, nodes, order_id=order_id, update_id=0, start=0, released=released,
                           version=self.cfg.version, manufacturer=self.cfg.manufacturer, serial=v.serial,
                           header_id=next(self._header), map_id=self.cfg.map_id, actions=v.leg_actions,
                           speed_floor=self.cfg.speed_floor)
         if self._send(v.serial, "order", msg):
+            v.order_id, v.update_id = order_id, 0
             v.sent_nodes, v.sent_released, v.arrived = list(nodes), released, False
+            return
+        task = self.tasks.get(v.task or "")
+        if task is not None:  # a bug of ours, not the vehicle's: say so, stop the task
+            self._end(task, "failed", f"order for {v.serial} not valid: {self.sent_invalid[-1]}")
+        self.traffic.cancel(v.serial)
 
     def _dispatch(self, v: Vehicle) -> None:
         """Send the order of a fresh plan, or an update when the base grew or the horizon changed."""

@@ -17,6 +17,7 @@ the vehicle plans each edge itself, so they are not sent (the vehicle refuses ``
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -41,7 +42,7 @@ def _node(graph: RouteGraph, nodes: list[str], i: int, released: bool, version: 
     last = i == len(nodes) - 1
     docking_next = not last and graph.nodes[nodes[i + 1]].kind == "dock"
     if n.theta is not None and not first and (n.kind == "dock" or last or docking_next):
-        pos["theta"] = n.theta
+        pos["theta"] = max(-math.pi, min(math.pi, math.remainder(n.theta, 2 * math.pi)))
         pos["allowedDeviationTheta"] = DEVIATION_RAD[n.kind]
     pos["allowedDeviationXY"] = dev if version.startswith("2") else {"a": dev, "b": dev, "theta": 0.0}
     return {"nodeId": n.id, "sequenceId": 2 * i, "released": released, "nodePosition": pos,
