@@ -202,6 +202,19 @@ class Station:
         configs = configs[:1] + [c.with_(publish_scans=False) for c in configs[1:]]
         return FleetWorld(configs, robot_target, restart_delay_s=s.restart_delay_s, lock_dir=s.data_dir)
 
+    def _master_control(self) -> MasterControl:
+        """The VDA 5050 master control for the fleet, on the active map's route graph and the
+        vehicles' broker and topic levels (server.fleet.master)."""
+        from server.fleet.master import MasterConfig
+
+        active = self.maps.active()
+        assert active is not None and self.fleet is not None
+        row, bundle = active
+        vda = self.fleet.configs[0].vda5050
+        cfg = MasterConfig(mqtt_url=vda.mqtt_url, map_id=bundle.name, version=vda.version,
+                           interface_name=vda.interface_name, manufacturer=vda.manufacturer)
+        return MasterControl(self.route_graphs.of_version(row["id"]), cfg)
+
     def _active_grid(self) -> Any:
         """The active map's occupancy grid (what the robot localizes on), or None."""
         active = self.maps.active()
@@ -229,6 +242,8 @@ class Station:
         self.supervisor.start()
         if self.fleet is not None:
             self.fleet.start(first=False)
+            self.fleet_master = self._master_control()
+            self.fleet_master.start()
         if self.settings.viser_port:
             from server.view3d import View3D
 
@@ -243,6 +258,8 @@ class Station:
     def stop(self) -> None:
         if self.view3d is not None:
             self.view3d.stop()
+        if self.fleet_master is not None:
+            self.fleet_master.stop()
         if self.fleet is not None:
             self.fleet.stop(first=False)
         self.supervisor.stop()

@@ -55,3 +55,38 @@ def test_fleet_endpoints_say_when_no_master_control_runs(client):
     assert r.status_code == 409 and "master control" in r.json()["detail"]
     r = c.post("/api/fleet/tasks", json={"legs": [{"goal": "start"}]})
     assert r.status_code == 409
+
+
+def test_with_several_forklifts_the_server_runs_the_master_control(tmp_path):
+    """``robots`` > 1: the master control runs on the active map's route graph and the vehicles'
+    broker; tasks are refused with a reason when their goal is not on the graph. (The fake robot
+    processes are no VDA 5050 vehicles, so no forklift shows up: the real ones are in
+    tests/test_fleet_head_on.py.)"""
+    from server.mqtt_broker import EmbeddedBroker
+    from tests.server_support import free_port
+
+    broker = EmbeddedBroker(free_port())
+    broker.start()
+    try:
+        kw = dict(fake_station_settings(tmp_path), robots=2, mqtt_url=broker.url,
+                  fleet_starts="start;4.0,2.0,0.0")
+        with fake_station(**kw) as station:
+            c = SyncASGIClient(create_app(station), ADMIN)
+            try:
+                r = c.get("/api/fleet/traffic")
+                assert r.status_code == 200, r.text
+                assert r.json()["vehicles"] == {} and r.json()["deadlocks"] == 0
+                assert station.fleet_master.graph.nodes.keys() >= {"start", "bay_1", "bay_2"}
+                r = c.post("/api/fleet/tasks", json={"legs": [{"goal": "bay_1", "action": "pick"}]})
+                assert r.status_code == 201, r.text
+                task = r.json()
+                assert task["status"] == "queued" and task["legs"] == [{"goal": "bay_1", "actions": ["pick"]}]
+                r = c.post("/api/fleet/tasks", json={"legs": [{"goal": "nowhere"}]})
+                assert r.status_code == 422 and "nowhere" in r.json()["detail"]
+                r = c.post(f"/api/fleet/tasks/{task['id']}/cancel")
+                assert r.status_code == 200 and r.json()["status"] == "canceled"
+                assert c.post("/api/fleet/tasks/t999/cancel").status_code == 404
+            finally:
+                c.close()
+    finally:
+        broker.stop()
