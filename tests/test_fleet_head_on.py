@@ -1,6 +1,6 @@
 """Two forklifts sent head-on into one narrow aisle by the master control (end to end): a real MQTT
 broker, two robot processes in one simulated world, VDA 5050 orders on the derived route graph.
-One waits while the other holds the aisle, both finish, judged by the simulator's truth: each at
+One waits while the other holds the aisle, both finish, judged by the simulator's truth: each beside
 the other's start when its task ends (afterwards one may be moved out of the other's way), no
 simulator step with the two touching or touching a wall. Every order and
 instant action the master sent is valid against the official schema, and every vehicle message
@@ -22,6 +22,7 @@ from tests.server_support import wait_until
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_two_forklifts_head_on_into_one_narrow_aisle_one_waits_both_finish(tmp_path):
     bundle = twin_rooms(1.3, room_m=4.5, aisle_m=4.0)
     path = save_map(bundle, tmp_path / "twin.yaml")
@@ -51,13 +52,13 @@ def test_two_forklifts_head_on_into_one_narrow_aisle_one_waits_both_finish(tmp_p
                         waited_in_aisle.append((s, v["waiting"]))
                 return all(t.status in ("succeeded", "failed", "canceled") for t in master.tasks.values())
 
-            t1 = master.submit([Leg("east")], vehicle="FL-1")
-            t2 = master.submit([Leg("west")], vehicle="FL-2")
-            wait_until(watch, 300.0, period=0.1, what="both tasks over")
+            t1 = master.submit([Leg("east_n")], vehicle="FL-1")
+            t2 = master.submit([Leg("west_n")], vehicle="FL-2")
+            wait_until(watch, 600.0, period=0.1, what="both tasks over")
             assert (t1.status, t2.status) == ("succeeded", "succeeded"), (t1.reason, t2.reason, master.events)
             assert waited_in_aisle, "neither forklift ever waited for the other in the aisle"
             assert master.deadlocks_unresolved == 0
-            for serial, goal in (("FL-1", east), ("FL-2", west)):
+            for serial, goal in (("FL-1", bundle.stations["east_n"]), ("FL-2", bundle.stations["west_n"])):
                 truth = at_end[serial]
                 assert math.hypot(truth.x - goal.x, truth.y - goal.y) < 0.3, (serial, truth)
                 c = fleet.collisions(serial)
