@@ -57,3 +57,27 @@ def test_a_task_goes_to_the_nearest_and_a_low_forklift_goes_to_charge():
     snap = m.snapshot()
     assert snap["vehicles"]["FL-2"]["task"] == task.id and snap["vehicles"]["FL-2"]["reserved"]
     assert snap["vehicles"]["FL-1"]["task"] is None  # idle: nobody needed it
+
+
+def test_a_forklift_that_comes_back_without_its_order_releases_only_once_it_stands():
+    m, sent = master_with({"FL-1": ("start", 80.0)})
+    task = m.submit([Leg("bay_1")])
+    for k in range(3):
+        m.tick(0.1 * k)
+    v = m.vehicles["FL-1"]
+    assert task.status == "running" and v.order_id and m.traffic.held("FL-1")
+    v.state = dict(v.state, orderId=v.order_id, driving=True)  # the vehicle took it
+    m.tick(0.5)
+    v.connection = "CONNECTION_BROKEN"  # the process died: the broker's last will
+    m.tick(1.0)
+    assert task.status == "running" and m.traffic.held_elements("FL-1")[1:]  # still holds its base
+    v.connection = "ONLINE"
+    v.state = dict(v.state, orderId="", driving=True)  # back, but still rolling: not yet
+    m.tick(1.1)
+    assert m.traffic.held_elements("FL-1")[1:]
+    v.state = dict(v.state, driving=False)
+    m.tick(1.2)
+    assert task.status == "failed" and "lost order" in task.reason
+    assert "FL-1" not in m.traffic.plans
+    m.tick(1.3)
+    assert m.vehicles["FL-1"].placed and m.traffic.held_elements("FL-1") == ["start"]

@@ -104,6 +104,7 @@ class Vehicle:
     reason: str = ""  # why it stands (waiting for traffic, off the graph...)
     placed: bool = False
     arrived: bool = False  # the current leg's goal reached (its actions may still run)
+    acked: bool = False  # the vehicle's state has shown the current order
 
     @property
     def online(self) -> bool:
@@ -328,6 +329,19 @@ class MasterControl:
         p = self.traffic.plans.get(v.serial)
         if not v.order_id:
             return
+        if s.get("orderId") == v.order_id:
+            v.acked = True
+        elif v.acked and s.get("orderId") == "" and v.online and not s.get("driving"):
+            # the vehicle came back without its order book (its process restarted): it is known to
+            # stand, so what it held is released and it is placed again where it stands
+            task = self.tasks.get(v.task or "")
+            if task is not None and task.status == "running":
+                self._end(task, "failed", f"{v.serial} lost order {v.order_id} (restarted)")
+            self._event(f"{v.serial} lost order {v.order_id}: reservations released")
+            self.traffic.remove(v.serial)
+            v.placed, v.order_id, v.sent_nodes, v.sent_released, v.arrived = False, "", [], -1, False
+            v.acked = False
+            return
         if s.get("orderId") != v.order_id:
             ref = {"referenceKey": "orderId", "referenceValue": v.order_id}
             refused = [e for e in s.get("errors", []) if ref in e.get("errorReferences", [])]
@@ -425,7 +439,7 @@ class MasterControl:
                           header_id=next(self._header), map_id=self.cfg.map_id, actions=v.leg_actions,
                           speed_floor=self.cfg.speed_floor)
         if self._send(v.serial, "order", msg):
-            v.order_id, v.update_id = order_id, 0
+            v.order_id, v.update_id, v.acked = order_id, 0, False
             v.sent_nodes, v.sent_released, v.arrived = list(nodes), released, False
             return
         task = self.tasks.get(v.task or "")
