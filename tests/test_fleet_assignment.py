@@ -60,7 +60,7 @@ def test_a_task_goes_to_the_nearest_and_a_low_forklift_goes_to_charge():
 
 
 def test_a_forklift_that_comes_back_without_its_order_releases_only_once_it_stands():
-    m, sent = master_with({"FL-1": ("start", 80.0)})
+    m, _ = master_with({"FL-1": ("start", 80.0)})
     task = m.submit([Leg("bay_1")])
     for k in range(3):
         m.tick(0.1 * k)
