@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from robot.geometry import Pose2D
@@ -29,3 +31,15 @@ def twin_rooms(aisle_width_m: float = 1.3, room_m: float = 6.7, aisle_m: float =
                 "east": Pose2D(x3 - 1.7, 4.0, np.pi), "west_n": Pose2D(2.0, 6.5, 0.0),
                 "east_n": Pose2D(x3 - 1.7, 6.5, 0.0)}
     return MapBundle(g, stations, [], name="twin")
+
+
+@functools.cache
+def station_graph():
+    """The service station's derived route graph, built once per test session (with its resources)."""
+    from robot.mapfile import load_map
+    from server.fleet.graph import derive
+    from server.settings import REPO_ROOT
+
+    g = derive(load_map(str(REPO_ROOT / "maps" / "service_station.yaml")))
+    g.resources()
+    return g

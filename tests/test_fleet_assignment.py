@@ -3,13 +3,11 @@ broker: vehicles are set up as the master would have learnt them, orders go to a
 
 from __future__ import annotations
 
-from robot.mapfile import load_map
 from robot.vda5050 import schema
-from server.fleet.graph import derive
 from server.fleet.master import Leg, MasterConfig, MasterControl, Vehicle, choose_vehicle, pick
-from server.settings import REPO_ROOT
+from tests.fleet_maps import station_graph
 
-GRAPH = derive(load_map(str(REPO_ROOT / "maps" / "service_station.yaml")))
+GRAPH = station_graph()
 
 
 def master_with(vehicles: dict[str, tuple[str, float | None]]) -> tuple[MasterControl, list]:

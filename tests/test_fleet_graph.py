@@ -23,7 +23,9 @@ def station_map():
 
 @pytest.fixture(scope="module")
 def station_graph(station_map):
-    return derive(station_map)
+    from tests.fleet_maps import station_graph as shared
+
+    return shared()
 
 
 def test_every_station_is_a_node_and_reachable_from_every_other(station_map, station_graph):

@@ -6,16 +6,14 @@ from __future__ import annotations
 
 import pytest
 
-from robot.mapfile import load_map
 from robot.vda5050 import schema
 from robot.vda5050.order import OrderBook
 from robot.vda5050.protocol import DIALECTS
-from server.fleet.graph import derive
 from server.fleet.orders import build_order, instant_actions, node_action
 from server.fleet.traffic import Traffic
-from server.settings import REPO_ROOT
+from tests.fleet_maps import station_graph
 
-GRAPH = derive(load_map(str(REPO_ROOT / "maps" / "service_station.yaml")))
+GRAPH = station_graph()
 
 
 @pytest.mark.parametrize("version", ["3.0.0", "2.0.0"])

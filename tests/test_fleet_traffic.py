@@ -12,13 +12,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from robot.mapfile import load_map
 from server.fleet.graph import derive
 from server.fleet.traffic import Traffic, TrafficError
-from server.settings import REPO_ROOT
-from tests.fleet_maps import twin_rooms
+from tests.fleet_maps import station_graph, twin_rooms
 
-STATION_GRAPH = derive(load_map(str(REPO_ROOT / "maps" / "service_station.yaml")))
+STATION_GRAPH = station_graph()
 TWIN_GRAPH = derive(twin_rooms(1.3))
 
 
