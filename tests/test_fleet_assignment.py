@@ -3,23 +3,29 @@ broker: vehicles are set up as the master would have learnt them, orders go to a
 
 from __future__ import annotations
 
+import pytest
+
 from robot.vda5050 import schema
+from robot.vda5050.protocol import DIALECTS
 from server.fleet.master import Leg, MasterConfig, MasterControl, Vehicle, choose_vehicle, pick
 from tests.fleet_maps import station_graph
 
 GRAPH = station_graph()
 
 
-def master_with(vehicles: dict[str, tuple[str, float | None]]) -> tuple[MasterControl, list]:
-    m = MasterControl(GRAPH, MasterConfig(mqtt_url="mqtt://127.0.0.1:1", map_id="service_station"))
+def master_with(vehicles: dict[str, tuple[str, float | None]], version: str = "3.0.0"
+                ) -> tuple[MasterControl, list]:
+    m = MasterControl(GRAPH, MasterConfig(mqtt_url="mqtt://127.0.0.1:1", map_id="service_station",
+                                          version=version))
+    d = DIALECTS[version]
     sent: list = []
     m.publish = lambda topic, msg: sent.append((topic, msg))
     for serial, (node, soc) in vehicles.items():
         n = GRAPH.nodes[node]
         state = {"orderId": "", "nodeStates": [], "actionStates": [], "errors": [], "information": [],
-                 "mobileRobotPosition": {"x": n.x, "y": n.y, "theta": 0.0, "mapId": "service_station",
-                                         "localized": True},
-                 "powerSupply": {"stateOfCharge": soc if soc is not None else 0.0, "charging": False}}
+                 d.position: {"x": n.x, "y": n.y, "theta": 0.0, "mapId": "service_station",
+                              d.position_ok: True},
+                 d.power: {d.charge: soc if soc is not None else 0.0, "charging": False}}
         if soc is None:
             state["information"] = [{"infoType": "BATTERY_NOT_MEASURED", "infoLevel": "INFO"}]
         m.vehicles[serial] = Vehicle(serial, connection="ONLINE", state=state)
@@ -35,9 +41,10 @@ def test_nearest_idle_forklift_with_enough_charge_gets_the_job():
     assert choose_vehicle(GRAPH, "bay_3_dock", {"FL-3": ("bay_3", None)}, 40.0)[0] == "FL-3"  # not measured
 
 
-def test_a_task_goes_to_the_nearest_and_a_low_forklift_goes_to_charge():
+@pytest.mark.parametrize("version", ["3.0.0", "2.0.0"])
+def test_a_task_goes_to_the_nearest_and_a_low_forklift_goes_to_charge(version):
     m, sent = master_with({"FL-1": ("start", 80.0), "FL-2": ("rack_4_entry", 85.0),
-                           "FL-3": ("shelf_2_entry", 12.0)})
+                           "FL-3": ("shelf_2_entry", 12.0)}, version)
     task = m.submit([Leg("rack_3", [pick("x")])])
     m.tick(0.0)
     assert all(v.placed for v in m.vehicles.values())
@@ -47,8 +54,10 @@ def test_a_task_goes_to_the_nearest_and_a_low_forklift_goes_to_charge():
     assert [t.vehicle for t in charge] == ["FL-3"] and charge[0].legs[0].goal == "charger"
     orders = [(t, msg) for t, msg in sent if t.endswith("/order")]
     assert {t.split("/")[3] for t, _ in orders} == {"FL-2", "FL-3"}
+    prefix = "vda5050/v3/" if version == "3.0.0" else "uagv/v2/"
     for t, msg in sent:
-        assert schema.errors("3.0.0", t.rsplit("/", 1)[1], msg) == []
+        assert t.startswith(prefix + "forklift-station/")
+        assert schema.errors(version, t.rsplit("/", 1)[1], msg) == []
     fl2 = next(msg for t, msg in orders if "/FL-2/" in t)
     assert fl2["nodes"][-1]["nodeId"] == "rack_3"
     assert [a["actionType"] for a in fl2["nodes"][-1]["actions"]] == ["pick"]
