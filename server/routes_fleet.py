@@ -1,98 +1,45 @@
-"""REST: the route graph of a map version, and the master control's traffic, tasks and orders."""
+"""REST: every forklift on the VDA 5050 broker, and pause/resume/cancel per forklift."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Literal
 
-from fastapi import APIRouter, Body, HTTPException
-from pydantic import BaseModel, Field
+from fastapi import APIRouter, HTTPException
 
-from server.deps import Admin, Operator, StationDep, VersionQuery, Viewer
-from server.fleet.graph import GraphError, RouteGraph
-from server.fleet.master import Leg, MasterControl, drop, pick
-from server.fleet.traffic import TrafficError
+from server.deps import Operator, StationDep, Viewer
+from server.fleet_service import FleetUnavailable, UnknownForklift
 from server.models import ERROR_RESPONSES
 
-router = APIRouter(tags=["fleet"], responses=ERROR_RESPONSES)
+router = APIRouter(prefix="/api", responses=ERROR_RESPONSES, tags=["fleet"])
 
 
-def _graph_out(name: str, row: dict, graph: RouteGraph) -> dict[str, Any]:
-    return {"map": name, "version": row["version"], "version_id": row["id"], "derived": graph.derived,
-            "graph": graph.to_json()}
+@router.get("/fleet")
+def fleet(*, station: StationDep, _: Viewer) -> dict:
+    """Every forklift heard on the broker: ``forklifts`` by serial number (``own_serial``: the
+    station's own robot, the console's), each with its connection
+    state (VDA 5050 ``connection``), pose and velocity, a summary of its last ``state`` (order,
+    driving, paused, errors, ...), its footprint from the factsheet and its colour on the map.
+    ``vda5050`` is false (and ``forklifts`` empty) when the station has no broker."""
+    svc = station.fleet_service
+    if svc is None:
+        return {"vda5050": False, "broker_connected": False, "forklifts": {}}
+    return {"vda5050": True, "broker_connected": svc.connected.is_set(), "own_serial": station.own_serial(),
+            "forklifts": svc.snapshot()}
 
 
-@router.get("/api/maps/{name}/route-graph")
-def get_route_graph(*, name: str, version: VersionQuery = None, station: StationDep, _: Viewer) -> dict:
-    """The version's route graph (derived from its stations and free space unless edited)."""
-    row, graph = station.route_graphs.get(name, version)
-    return _graph_out(name, row, graph)
-
-
-@router.put("/api/maps/{name}/route-graph")
-def put_route_graph(*, name: str, version: VersionQuery = None,
-                    body: Annotated[dict[str, Any], Body(description="nodes and edges, as GET's 'graph'")],
-                    station: StationDep, who: Admin) -> dict:
-    """Replace the version's route graph whole; 422 naming the field when it is not a graph."""
+@router.post("/fleet/{serial}/{action}", status_code=202)
+def fleet_action(*, serial: str, action: Literal["pause", "resume", "cancel"], station: StationDep,
+                 who: Operator) -> dict:
+    """Pause (``startPause``), resume (``stopPause``) or cancel the order (``cancelOrder``) of one
+    forklift, as a VDA 5050 instant action; the forklift's state reports the outcome (202)."""
+    svc = station.fleet_service
+    if svc is None:
+        raise HTTPException(409, "VDA 5050 is off (no MQTT broker): no fleet to command")
     try:
-        row, graph = station.route_graphs.put(name, version, body, who.name)
-    except GraphError as exc:
-        raise HTTPException(422, str(exc)) from exc
-    station.store.audit(who.name, who.role, "route_graph_edit", f"map/{name}/{row['version']}",
-                        {"nodes": len(graph.nodes), "edges": len(graph.edges)})
-    return _graph_out(name, row, graph)
-
-
-@router.delete("/api/maps/{name}/route-graph")
-def reset_route_graph(*, name: str, version: VersionQuery = None, station: StationDep, who: Admin) -> dict:
-    """Drop the edit: the version's graph is derived from the map again."""
-    row, graph = station.route_graphs.reset(name, version)
-    station.store.audit(who.name, who.role, "route_graph_reset", f"map/{name}/{row['version']}")
-    return _graph_out(name, row, graph)
-
-
-def _master(station) -> MasterControl:
-    m = station.fleet_master
-    if m is None:
-        raise HTTPException(409, "no master control runs (it runs with several forklifts: --robots N)")
-    return m
-
-
-@router.get("/api/fleet/traffic")
-def traffic(*, station: StationDep, _: Viewer) -> dict:
-    """Per forklift: connection, node, task, order, route, released base, reserved nodes and edges, and
-    why it waits; the task queue with assignments; deadlocks found and unresolved; recent events."""
-    return _master(station).snapshot()
-
-
-class LegIn(BaseModel):
-    goal: str = Field(min_length=1, max_length=64, description="a node of the route graph")
-    action: Literal["pick", "drop"] | None = Field(None, description="a node action at the goal")
-
-
-class TaskIn(BaseModel):
-    legs: list[LegIn] = Field(min_length=1, max_length=32)
-    vehicle: str | None = Field(None, max_length=64, description="a serial; default: the nearest idle one")
-
-
-@router.post("/api/fleet/tasks", status_code=201)
-def create_task(*, body: TaskIn, station: StationDep, who: Operator) -> dict:
-    """Queue a transport task (legs driven one after the other, each one VDA 5050 order)."""
-    m = _master(station)
-    legs = [Leg(leg.goal, [pick("p") if leg.action == "pick" else drop("d")] if leg.action else [])
-            for leg in body.legs]
-    try:
-        t = m.submit(legs, vehicle=body.vehicle)
-    except TrafficError as exc:
-        raise HTTPException(422, str(exc)) from exc
-    station.store.audit(who.name, who.role, "fleet_task", t.id, t.as_dict())
-    return t.as_dict()
-
-
-@router.post("/api/fleet/tasks/{task_id}/cancel")
-def cancel_task(*, task_id: str, station: StationDep, who: Operator) -> dict:
-    m = _master(station)
-    if task_id not in m.tasks:
-        raise HTTPException(404, f"no fleet task {task_id!r}")
-    t = m.cancel_task(task_id)
-    station.store.audit(who.name, who.role, "fleet_task_cancel", task_id)
-    return t.as_dict()
+        action_id = svc.instant(serial, action)
+    except UnknownForklift as exc:
+        raise HTTPException(404, str(exc)) from exc
+    except FleetUnavailable as exc:
+        raise HTTPException(409, str(exc)) from exc
+    station.store.audit(who.name, who.role, f"fleet_{action}", serial, {"action_id": action_id})
+    return {"ok": True, "serial": serial, "action": action, "action_id": action_id}
