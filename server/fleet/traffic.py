@@ -70,7 +70,7 @@ class Wait:
 class StepResult:
     extended: dict[str, int] = field(default_factory=dict)  # vehicle -> new released index
     waits: dict[str, Wait] = field(default_factory=dict)
-    deadlocks: list[tuple[str, ...]] = field(default_factory=list)  # cycles found this step
+    deadlocks: list[tuple[str, ...]] = field(default_factory=list)  # wait cycles this step
     resolved: list[tuple[str, str]] = field(default_factory=list)  # (vehicle, how) re-routed
     unresolved: list[tuple[str, ...]] = field(default_factory=list)
     blocked_by_parked: dict[str, str] = field(default_factory=dict)  # waiting vehicle -> parked one
@@ -90,6 +90,7 @@ class Traffic:
         self._prio = 0
         self._stop_ok = self._stop_nodes()
         self._held: dict[str, frozenset[str]] = {}  # cache, cleared on every change
+        self._stuck: set[frozenset[str]] = set()  # deadlocks left unresolved in the last step
 
     # --- what is held ---------------------------------------------------------------------
     def held(self, vehicle: str) -> frozenset[str]:
@@ -274,20 +275,24 @@ class Traffic:
         for v, w in self.waits.items():
             for b in w.blockers:
                 wf.add_edge(v, b)
+        stuck: set[frozenset[str]] = set()
         for cycle in nx.simple_cycles(wf):
             cyc = tuple(cycle)
             if any(v not in self.waits for v in cyc):
                 continue  # already resolved in this step
             out.deadlocks.append(cyc)
-            self.deadlocks_found += 1
+            known = frozenset(cyc) in self._stuck  # the same deadlock as in the last step
+            self.deadlocks_found += not known
             how = self._resolve(cyc)
             if how is None:
                 out.unresolved.append(cyc)
-                self.deadlocks_unresolved += 1
+                stuck.add(frozenset(cyc))
+                self.deadlocks_unresolved += not known
             else:
                 out.resolved.append(how)
                 for v in cyc:
                     self.waits.pop(v, None)
+        self._stuck = stuck
         return out
 
     def _resolve(self, cycle: tuple[str, ...]) -> tuple[str, str] | None:
