@@ -19,12 +19,22 @@ def fleet(*, station: StationDep, _: Viewer) -> dict:
     station's own robot, the console's), each with its connection
     state (VDA 5050 ``connection``), pose and velocity, a summary of its last ``state`` (order,
     driving, paused, errors, ...), its footprint from the factsheet and its colour on the map.
-    ``vda5050`` is false (and ``forklifts`` empty) when the station has no broker."""
+    ``vda5050`` is false (and ``forklifts`` empty) when the station has no broker. With the master
+    control running (several forklifts), ``traffic``: its task, node, route, released base and
+    reserved nodes and edges, and why it waits (as ``/api/fleet/traffic``)."""
     svc = station.fleet_service
     if svc is None:
         return {"vda5050": False, "broker_connected": False, "forklifts": {}}
+    forklifts = svc.snapshot()
+    if station.fleet_master is not None:  # the master control's view: task, route, reservations
+        traffic = station.fleet_master.snapshot()["vehicles"]
+        for serial, f in forklifts.items():
+            t = traffic.get(serial)
+            if t is not None:
+                keys = ("task", "node", "route", "released_to", "reserved", "waiting")
+                f["traffic"] = {k: t[k] for k in keys}
     return {"vda5050": True, "broker_connected": svc.connected.is_set(), "own_serial": station.own_serial(),
-            "forklifts": svc.snapshot()}
+            "forklifts": forklifts}
 
 
 @router.post("/fleet/{serial}/{action}", status_code=202)
