@@ -31,6 +31,7 @@ from server import (
     routes_missions,
     routes_robot,
     routes_station,
+    routes_traffic,
 )
 from server.auth import AuthFailures, Principal, install_log_redaction
 from server.guard import BODY_LIMIT_SCOPE_KEY, RequestGuard, client_address, too_large
@@ -163,7 +164,7 @@ def create_app(station: Station, manage_station: bool = True) -> FastAPI:
     app.add_exception_handler(ValueError, handler(422))
 
     for r in (routes_robot.router, routes_missions.router, routes_maps.router, routes_admin.router,
-              routes_station.router, routes_mapping.router, routes_fleet.router):
+              routes_station.router, routes_mapping.router, routes_fleet.router, routes_traffic.router):
         app.include_router(r)
     _json_errors_in_openapi(app)
 

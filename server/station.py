@@ -28,6 +28,8 @@ from server.auth import TokenStore
 from server.charging import ChargerModel
 from server.db import Store
 from server.errors import ErrorBook
+from server.fleet.graph_store import RouteGraphStore
+from server.fleet.master import MasterControl
 from server.inventory import Inventory, StationFigures
 from server.mapping_service import MappingService, status_dict
 from server.maps import MapStore
@@ -123,6 +125,8 @@ class Station:
         self.generated_admin_token = self.tokens.bootstrap_admin(settings.admin_token)
         self.maps = MapStore(self.store, settings.data_dir / "maps", max_pixels=settings.map_max_pixels,
                              max_upload_bytes=settings.map_max_upload_bytes)
+        self.route_graphs = RouteGraphStore(self.store, self.maps)  # issue 15: traffic graph per map version
+        self.fleet_master: MasterControl | None = None  # VDA 5050 master control, when fleet dispatch runs
         self._ensure_map()
         active = self.maps.active()
         assert active is not None
@@ -211,6 +215,19 @@ class Station:
         configs = configs[:1] + [c.with_(publish_scans=False) for c in configs[1:]]
         return FleetWorld(configs, robot_target, restart_delay_s=s.restart_delay_s, lock_dir=s.data_dir)
 
+    def _master_control(self) -> MasterControl:
+        """The VDA 5050 master control for the fleet, on the active map's route graph and the
+        vehicles' broker and topic levels (server.fleet.master)."""
+        from server.fleet.master import MasterConfig
+
+        active = self.maps.active()
+        assert active is not None and self.fleet is not None
+        row, bundle = active
+        vda = self.fleet.configs[0].vda5050
+        cfg = MasterConfig(mqtt_url=vda.mqtt_url, map_id=bundle.name, version=vda.version,
+                           interface_name=vda.interface_name, manufacturer=vda.manufacturer)
+        return MasterControl(self.route_graphs.of_version(row["id"]), cfg)
+
     def _send_robot(self, command: Any) -> None:
         """To the station's robot; with several forklifts in one world a pack put into or taken out
         of the simulated world goes to every process (each simulates the packs of its world; the
@@ -278,6 +295,8 @@ class Station:
         self.supervisor.start()
         if self.fleet is not None:
             self.fleet.start(first=False)
+            self.fleet_master = self._master_control()
+            self.fleet_master.start()
         if self.fleet_service is not None:
             self.fleet_service.start()
         if self.settings.viser_port:
@@ -294,6 +313,8 @@ class Station:
     def stop(self) -> None:
         if self.view3d is not None:
             self.view3d.stop()
+        if self.fleet_master is not None:
+            self.fleet_master.stop()
         if self.fleet_service is not None:
             self.fleet_service.stop()
         if self.fleet is not None:
