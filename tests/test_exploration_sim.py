@@ -134,3 +134,27 @@ def test_a_robot_map_other_than_the_world_keeps_the_world_true(explored):
             not np.array_equal(world.data, load_map(built).grid.data)
     finally:
         handles.close()
+
+
+def test_a_built_map_says_where_it_lies_and_sim_run_gives_goals_in_its_frame(explored):
+    """``--save-map`` writes the built map's frame in the world; ``sim run --robot-map`` hands the
+    robot its goals in that frame (as stations taught on the new map) and judges them in the world."""
+    from robot.scenario.runner import robot_map_frame, run_trial
+
+    rec, d = explored
+    built = d / "built" / "map.yaml"
+    frame = robot_map_frame(built)
+    a = rec.result.alignment
+    assert (frame.x, frame.y) == pytest.approx((a["dx"], a["dy"]), abs=1e-3)
+    assert abs(frame.x) < 0.1 and abs(frame.y) < 0.1 and abs(frame.yaw) < 0.035, "the map starts at the start"
+    (d / "to_corner.yaml").write_text(yaml.safe_dump({
+        "name": "to_corner", "map": "room.yaml", "start": {"station": "start"},
+        "goals": [{"x": 2.6, "y": 2.3, "yaw": 0.0, "xy_tolerance": 0.05, "yaw_tolerance": 0.05}],
+        "time_limit_s": 60}))
+    trial = run_trial(load_scenario(d / "to_corner.yaml"), seed=2, robot_map=built)
+    assert trial.result.outcome == "succeeded", trial.result.reason
+    bad = d / "bad"
+    bad.mkdir()
+    (bad / "map.world_frame.yaml").write_text("x: 1\n")
+    with pytest.raises(ValueError, match="x, y, yaw"):
+        robot_map_frame(bad / "map.yaml")

@@ -23,13 +23,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from robot.geometry import Pose2D
 from robot.grid import OccupancyGrid
 from robot.mapfile import load_map
 from robot.runtime import interface as ri
 from robot.scenario import map_score
-from robot.scenario.runner import DEFAULT_CONTROLLER, DEFAULT_PLANNER, make_config
+from robot.scenario.runner import DEFAULT_CONTROLLER, DEFAULT_PLANNER, FRAME_SUFFIX, make_config
 from robot.scenario.scenario import Scenario
 
 DEFAULT_TIME_LIMIT_S = 900.0
@@ -185,6 +186,11 @@ def run_exploration(scenario: Scenario, *, time_limit_s: float = DEFAULT_TIME_LI
         moved = map_score.rigid_transform(nodes[:, 1:3], ref) if len(nodes) >= 3 else Pose2D()
         align = {"dx": moved.x, "dy": moved.y, "dyaw_deg": math.degrees(moved.yaw)}
         aligned = OccupancyGrid(built.data, built.resolution, moved.compose(built.origin))
+        if tmp is None:  # what teaching the stations on the new map amounts to, for `sim run --robot-map`
+            (out / "map.yaml").with_suffix(FRAME_SUFFIX).write_text(
+                "# simulation only: this map's frame in the true world (the rigid alignment of the\n"
+                "# trajectory to the truth); `forklift sim run --robot-map` gives goals in this frame\n"
+                + yaml.safe_dump({"x": moved.x, "y": moved.y, "yaw": moved.yaw}))
         score = map_score.score_map(aligned, truth_grid, start)
         frame_score = map_score.score_map(built, truth_grid, start)
     else:

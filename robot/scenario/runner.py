@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from robot.geometry import Pose2D, wrap_angle
 from robot.mapfile import load_map
@@ -90,6 +91,22 @@ def draw_initial_estimate(scenario: Scenario, start: Pose2D, stations: dict[str,
     return Pose2D(base.x + dx, base.y + dy, wrap_angle(base.yaw + dyaw))
 
 
+FRAME_SUFFIX = ".world_frame.yaml"  # beside a map built in simulation: its frame in the true world
+
+
+def robot_map_frame(map_yaml: str | Path) -> Pose2D:
+    """Where a map's frame lies in the simulated world: ``MAP.world_frame.yaml`` beside the map
+    (``{x, y, yaw}``, written by ``forklift sim explore --save-map``), else the world's own frame."""
+    path = Path(map_yaml).with_suffix(FRAME_SUFFIX)
+    if not path.exists():
+        return Pose2D()
+    data = yaml.safe_load(path.read_text()) or {}
+    try:
+        return Pose2D(float(data["x"]), float(data["y"]), float(data["yaw"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: needs numbers x, y, yaw ({exc})") from exc
+
+
 def make_config(scenario: Scenario, *, planner: str, controller: str, sensor: str, seed: int,
                 stations: dict[str, Pose2D]) -> RuntimeConfig:
     start = scenario.start.resolve(stations)
@@ -125,7 +142,10 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
     ``record``: write the trial as an MCAP file there (``robot.recording.mcap_log``: every scan the
     stack took, odometry, the estimate, the frames, the plans and the ground truth of each cycle).
     ``robot_map``: give the robot this map instead of the scenario's (e.g. one it built by
-    ``forklift sim explore``); the world, the start and the goals stay the scenario's.
+    ``forklift sim explore``); the world, the start and the goals stay the scenario's. A map built
+    in another frame says where it lies in the world (``robot_map_frame``): the robot is then given
+    the goals and its initial estimate in its own map's frame, as stations taught on that map would
+    be, and is judged where the goals are in the world.
     """
     from robot.runtime.stack import RobotStack
 
@@ -136,8 +156,12 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
     goals = [g.target.resolve(stations) for g in scenario.goals]
     config = make_config(scenario, planner=planner, controller=controller, sensor=sensor, seed=seed,
                          stations=stations)
+    frame = Pose2D()  # the robot's map frame in the world's
     if robot_map is not None:
-        config = config.with_(map_yaml=str(robot_map), world_map_yaml=str(scenario.map_path))
+        frame = robot_map_frame(robot_map)
+        estimate = frame.inverse().compose(config.initial_estimate) if config.initial_estimate else None
+        config = config.with_(map_yaml=str(robot_map), world_map_yaml=str(scenario.map_path),
+                              initial_estimate=estimate)
     wall0 = time.perf_counter()
     stack = RobotStack(config)
     writer = None
@@ -159,14 +183,15 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
     t0 = stack.now
     try:
         for gi, (goal, spec) in enumerate(zip(goals, scenario.goals, strict=True)):
-            stack.handle(ri.NavigateTo(goal, spec.xy_tolerance, spec.yaw_tolerance, spec.docking))
+            stack.handle(ri.NavigateTo(frame.inverse().compose(goal), spec.xy_tolerance, spec.yaw_tolerance,
+                                       spec.docking))
             settle_until: float | None = None
             last_plan = None
             while True:
                 stack.tick()
                 now = stack.now
                 truth = stack.sim_truth()
-                est = stack.pose
+                est = frame.compose(stack.pose)  # in the world's frame, as the truth
                 truth_log.append(truth.as_tuple())
                 est_log.append(est.as_tuple())
                 t_log.append(now - t0)
