@@ -63,6 +63,7 @@ __all__ = [
     "SyncASGIClient",
     "auth",
     "fake_station",
+    "fake_station_server",
     "fake_station_settings",
     "free_port",
     "make_map",
@@ -154,3 +155,16 @@ def station_server(settings_kw: dict, robot_target: str | None = None):
     finally:
         server.should_exit = True
         thread.join(30)
+
+
+@contextmanager
+def fake_station_server(folder: Path):
+    """``station_server`` on the fake robot in ``folder`` (``fake_station_settings``), once the robot
+    has sent its first state: yields ``(station, client, port)``, ``client`` an admin ``httpx.Client``
+    on it. The module-scoped server of the API and console tests that need no navigation stack."""
+    import httpx
+
+    with station_server(fake_station_settings(folder), FAKE_TARGET) as (station, port):
+        station.supervisor.wait_for_state(timeout=60)
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=auth(), timeout=30) as client:
+            yield station, client, port
