@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # Install forklift-station with its test tools and run the whole test suite.
 # Used by the README's test command and by .ci/run. Exit code 5 from pytest (no tests ran)
-# counts as a failure.
+# counts as a failure. The tests run in FORKLIFT_TEST_WORKERS (default 2) pytest-xdist workers, one
+# test file per worker at a time (--dist loadfile: a file's module-scoped servers are started once and
+# its tests run in file order); FORKLIFT_TEST_WORKERS=0 runs them in this process. Arguments go on to
+# pytest (a later -n overrides).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v chromium >/dev/null 2>&1; then
@@ -14,7 +17,12 @@ fi
 python3 -m pip install -q -c constraints.txt -e '.[test,bench]'
 python3 -m ruff check .
 set +e
-python3 -m pytest "$@"
+workers="${FORKLIFT_TEST_WORKERS:-2}"
+if [ "$workers" = "0" ]; then
+  python3 -m pytest "$@"
+else
+  python3 -m pytest -n "$workers" --dist loadfile "$@"
+fi
 rc=$?
 set -e
 if [ "$rc" -eq 5 ]; then
