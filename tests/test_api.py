@@ -19,6 +19,8 @@ from server.app import create_app
 from server.settings import Settings
 from server.station import Station
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture(scope="module")
 def station(tmp_path_factory):

@@ -13,6 +13,8 @@ from server_support import fake_station_server, wait_until
 
 from server.errors import ErrorBook
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory):

@@ -34,6 +34,8 @@ from server.db import Store
 from server.settings import Settings
 from server.station import Station
 
+pytestmark = pytest.mark.integration
+
 MiB = 1024 * 1024
 UPLOAD_LIMIT = 4 * MiB
 

@@ -25,6 +25,8 @@ from websockets.sync.client import connect
 from robot.recording.mcap_log import CHANNELS, read_mcap
 from server.settings import REPO_ROOT
 
+pytestmark = pytest.mark.integration
+
 SIM_SPEED = 5.0
 
 

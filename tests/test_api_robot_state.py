@@ -11,6 +11,8 @@ import json
 import pytest
 from server_support import fake_station_server, wait_until
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory):

@@ -18,6 +18,8 @@ from schemathesis.core.failures import Failure, FailureGroup
 from schemathesis.specs.openapi.checks import response_schema_conformance, status_code_conformance
 from server_support import FAKE_TARGET, auth, fake_station_settings, station_server
 
+pytestmark = pytest.mark.integration
+
 EXAMPLES = 12  # per operation and generation mode
 CHECKS = [not_a_server_error, status_code_conformance, response_schema_conformance]
 # Revoking token ids at random would revoke the admin token this run signs in with: those calls use

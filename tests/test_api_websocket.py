@@ -12,6 +12,8 @@ from server_support import ADMIN, fake_station_server
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory):

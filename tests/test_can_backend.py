@@ -13,6 +13,8 @@ from robot.sim.clock import RealTimeClock, SteppedClock
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World, make_hall_grid
 
+pytestmark = pytest.mark.integration
+
 
 def test_can_backend_drives_the_simulated_forklift():
     sim = ForkliftSimulator(World(make_hall_grid()), seed=4, steering_start_angle_rad=math.radians(-30.0),

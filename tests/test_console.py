@@ -4,7 +4,9 @@ serve`` on loopback with the simulated forklift in fast simulation.
 The tests run in file order on one server and one browser page, as an operator's shift would:
 sign in, set the initial pose by press-and-drag, send a goal by drag and see the robot arrive,
 edit the map and save a version, compose and run a two-step mission (pausing and resuming it),
-find the run in history, drive by keyboard with the deadman, press the e-stop. What the robot did
+find the run in history, drive by keyboard with the deadman, press the e-stop. Each test also runs
+alone (``pytest tests/test_console.py::test_run_in_history``): it signs in and opens its own view,
+and the history test runs its mission through the API when the composing test did not run. What the robot did
 is checked on the server (``sim_truth``, the audit log, missions, runs), never by reading the UI
 back. Screenshots of each view go to artifacts/screenshots/.
 """
@@ -23,7 +25,10 @@ from console_support import ADMIN, CHROMIUM, CHROMIUM_ARGS, running_server, shot
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed"),
+]
 
 START = (3.0, 7.5, 0.0)  # the service-station map's start station (the simulator's true start)
 GOAL = (4.6, 7.5, 0.0)  # straight ahead, inside the bay apron
@@ -105,8 +110,18 @@ def last_audit(server, action: str) -> dict:
     return json.loads(rows[0]["detail_json"]) if rows else {}
 
 
+def sign_in(page) -> None:
+    """Sign the page in as admin unless it already is (the token stays in the tab's session)."""
+    page.wait_for_selector("#signin:not([hidden]), #shell:not([hidden])")
+    if page.is_visible("#signin"):
+        page.fill("#signin-token", ADMIN)
+        page.click("#signin-submit")
+        page.wait_for_selector("#shell:not([hidden])")
+
+
 def goto(page, server, view: str) -> None:
     page.goto(f"{server.url}/#/{view}")
+    sign_in(page)
     page.wait_for_selector(f"#view[data-view='{view}']")
 
 
@@ -175,6 +190,8 @@ def test_set_initial_pose_by_drag(page, server):
 
 
 def test_goal_by_drag_and_robot_arrives(page, server):
+    goto(page, server, "map")
+    wait_map(page, "#live-map")
     n_before = len(server.http.get("/api/missions").json())
     page.click("#tool-goal")
     drag_pose(page, "#live-map", GOAL[0], GOAL[1], GOAL[2])
@@ -204,6 +221,8 @@ def test_goal_by_drag_and_robot_arrives(page, server):
 
 
 def test_live_map_pan_and_zoom(page, server):
+    goto(page, server, "map")
+    wait_map(page, "#live-map")
     view = "document.querySelector('#live-map').mapView"
     before = page.evaluate(f"[{view}.scale, {view}.cx, {view}.cy]")
     cx, cy = to_page(page, "#live-map", before[1], before[2])
@@ -335,6 +354,9 @@ def test_export_and_import_ros_map_files(page, server, tmp_path):
     import zipfile
 
     name = server.http.get("/api/maps").json()[0]["name"]
+    goto(page, server, "editor")
+    wait_map(page, "#view .mapbox")
+    page.wait_for_function(f"document.getElementById('editor-map').value === {json.dumps(name)}")
     with page.expect_download() as dl:
         page.click("#btn-export")
     path = tmp_path / dl.value.suggested_filename
@@ -417,8 +439,24 @@ def test_compose_and_run_two_step_mission(page, server):
     page.mission_run_id = done["run_id"]
 
 
+def run_bay_1_and_lift(server) -> int:
+    """The composing test's mission sent through the API: the id of its run once it succeeded."""
+    r = server.http.post("/api/missions", json={"name": "bay 1 and lift", "steps": [
+        {"type": "navigate", "station": "bay_1"}, {"type": "lift", "height": 0.1}]})
+    assert r.status_code == 201, r.text
+    mid = r.json()["id"]
+    done = wait_for(
+        lambda: (m := server.http.get(f"/api/missions/{mid}").json())["status"] in ("succeeded", "failed")
+        and m,
+        120,
+        "the mission to end",
+    )
+    assert done["status"] == "succeeded", (done["reason"], done["steps"])
+    return done["run_id"]
+
+
 def test_run_in_history(page, server):
-    run_id = page.mission_run_id
+    run_id = getattr(page, "mission_run_id", None) or run_bay_1_and_lift(server)
     goto(page, server, "history")
     row = f"#runs-table tr[data-id='{run_id}']"
     page.wait_for_selector(row)

@@ -20,7 +20,10 @@ import pytest
 from console_support import ADMIN, CHROMIUM, CHROMIUM_ARGS, running_server, shot, wait_for
 
 playwright_api = pytest.importorskip("playwright.sync_api")
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed"),
+]
 
 TRUTH = (3.0, 7.5, 0.0)  # the service-station map's start station: where the simulated robot stands
 OFF_16M = (19.0, 7.5, 0.0)  # free floor 16 m east, by the shelves

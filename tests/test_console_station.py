@@ -17,7 +17,10 @@ import pytest
 from console_support import CHROMIUM, CHROMIUM_ARGS, running_server, shot, wait_for
 
 playwright_api = pytest.importorskip("playwright.sync_api")
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed"),
+]
 
 SIM_SPEED = 20.0
 

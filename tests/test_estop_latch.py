@@ -11,6 +11,8 @@ from server_support import ADMIN, SyncASGIClient, fake_station, fake_station_set
 
 from server.app import create_app
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture
 def station(tmp_path):

@@ -7,6 +7,9 @@ and the history must be kept. The full script (robot process and server kills to
 from __future__ import annotations
 
 import fault_injection
+import pytest
+
+pytestmark = pytest.mark.integration
 
 
 def test_a_silent_can_bus_stops_the_forklift_and_keeps_the_history(tmp_path):

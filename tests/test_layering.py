@@ -15,6 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 FORBIDDEN = {
     "robot": ("server",),
@@ -68,6 +70,7 @@ def test_the_static_check_sees_relative_and_function_level_imports() -> None:
     assert {"robot.sim", "robot.nav", "server.app"} <= names
 
 
+@pytest.mark.integration  # one Python subprocess per package
 def test_importing_every_module_loads_no_forbidden_layer() -> None:
     for package, forbidden in FORBIDDEN.items():
         modules = [module_name(p) for p in modules_under(package)]

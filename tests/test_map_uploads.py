@@ -38,6 +38,8 @@ from server.maps import BUNDLE_CACHE_SIZE, MapStore
 from server.settings import Settings
 from server.station import Station
 
+pytestmark = pytest.mark.integration
+
 EVIL = "evil.pth"
 
 

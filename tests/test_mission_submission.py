@@ -22,6 +22,8 @@ from server import mission_service
 from server.app import create_app
 from server.auth import Principal
 
+pytestmark = pytest.mark.integration
+
 CHARGER = [[7.0, 5.0], [9.0, 5.0], [9.0, 7.0], [7.0, 7.0]]  # keep-out zone 'charger'
 
 

@@ -16,6 +16,8 @@ from robot.runtime.config import RuntimeConfig
 from robot.runtime.process import Shutdown, run_robot_process
 from tests.test_stack import START, make_room
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture(scope="module")
 def room(tmp_path_factory):

@@ -13,10 +13,13 @@ import threading
 import time
 
 import httpx
+import pytest
 from server_support import wait_until
 
 from server.serve import build_parser
 from server.settings import REPO_ROOT
+
+pytestmark = pytest.mark.integration
 
 
 def free_port() -> int:

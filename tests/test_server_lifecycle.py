@@ -29,6 +29,8 @@ from server.settings import Settings
 from server.station import Station
 from server.supervisor import ROBOT_LOCKED_EXIT, RobotSupervisor
 
+pytestmark = pytest.mark.integration
+
 
 def _settings(tmp_path: Path, **kw) -> Settings:
     base = {"data_dir": tmp_path / "data", "map": make_map(tmp_path), "viser_port": 0, "admin_token": ADMIN,

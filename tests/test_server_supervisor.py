@@ -21,6 +21,8 @@ from server.settings import Settings
 from server.station import Station
 from server.supervisor import RobotSupervisor, RobotUnavailable, describe_exit
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture
 def station(tmp_path):

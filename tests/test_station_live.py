@@ -26,7 +26,7 @@ from robot.mapfile import load_map
 from robot.payload import pack_pose_for_dock
 from server.settings import REPO_ROOT
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(600)]
 MAP = REPO_ROOT / "maps" / "service_station.yaml"
 STATIONS = load_map(str(MAP)).stations
 START = "start: {x: 14.0, y: 5.4, yaw: 1.570796}"  # in the aisle, facing bay_3

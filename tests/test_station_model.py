@@ -17,6 +17,8 @@ from server.missions import drop_refusal
 from server.settings import REPO_ROOT, Settings
 from server.station import Station
 
+pytestmark = pytest.mark.integration
+
 MAP = REPO_ROOT / "maps" / "service_station.yaml"
 
 

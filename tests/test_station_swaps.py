@@ -19,6 +19,8 @@ from server.settings import REPO_ROOT, Settings
 from server.station import Station
 from server.swap_jobs import SWAP_PHASES
 
+pytestmark = pytest.mark.integration
+
 MAP = REPO_ROOT / "maps" / "service_station.yaml"
 START = Pose2D(3.0, 7.5, 0.0)
 ENDED = ("succeeded", "failed", "canceled", "interrupted")

@@ -14,12 +14,15 @@ import subprocess
 import sys
 
 import httpx
+import pytest
 
 from robot.vda5050.protocol import VdaConfig
 from server.serve import start_broker
 from server.settings import REPO_ROOT, Settings
 from tests.server_support import ADMIN, free_port, make_map, wait_until
 from tests.vda_support import Master, node, order
+
+pytestmark = pytest.mark.integration
 
 
 def _env() -> dict[str, str]:

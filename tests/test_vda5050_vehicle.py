@@ -20,6 +20,8 @@ from tests.server_support import free_port, wait_until
 from tests.test_stack import START, make_room
 from tests.vda_support import Master, RobotProc, node, order
 
+pytestmark = pytest.mark.integration
+
 SIM_SPEED = 4.0
 
 

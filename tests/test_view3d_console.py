@@ -12,7 +12,10 @@ from console_support import CHROMIUM, CHROMIUM_ARGS, shot
 from server_support import ADMIN, FAKE_TARGET, fake_station_settings, free_port, station_server, wait_until
 
 playwright_api = pytest.importorskip("playwright.sync_api")
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed"),
+]
 
 
 def test_console_button_opens_the_3d_view_signed_in_without_the_token(tmp_path):

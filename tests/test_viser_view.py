@@ -36,6 +36,8 @@ from server.station import Station
 from server.view3d import TwoClickPose, ground_point, map_image, map_node
 from server.view3d_auth import TicketBook, ticket_from_path
 
+pytestmark = pytest.mark.integration
+
 REPO = Path(__file__).resolve().parents[1]
 
 
