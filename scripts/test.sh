@@ -3,7 +3,7 @@
 # Used by the README's test command and by .ci/run. Exit code 5 from pytest (no tests ran)
 # counts as a failure. The tests run in FORKLIFT_TEST_WORKERS (default 2) pytest-xdist workers, one
 # test file per worker at a time (--dist loadfile: a file's module-scoped servers are started once and
-# its tests run in file order); FORKLIFT_TEST_WORKERS=0 runs them in this process. Arguments go on to
+# its tests run in file order; long files first, see tests/conftest.py); FORKLIFT_TEST_WORKERS=0 runs them in this process. Arguments go on to
 # pytest (a later -n overrides).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,7 +21,7 @@ workers="${FORKLIFT_TEST_WORKERS:-2}"
 if [ "$workers" = "0" ]; then
   python3 -m pytest "$@"
 else
-  python3 -m pytest -n "$workers" --dist loadfile "$@"
+  python3 -m pytest -n "$workers" --dist loadfile --no-loadscope-reorder "$@"
 fi
 rc=$?
 set -e
