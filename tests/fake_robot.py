@@ -8,7 +8,8 @@ run time. A goal with x or y below 0.3 m (the test map's walls) is refused (``ab
 is a goal within 0.1 m of UNMAPPED_OBSTACLE (an obstacle its sensors see that the map lacks, which
 only the robot can judge: the server's submission check passes it).
 Its battery starts at 80 % and loses BATTERY_DRAIN_PCT_S per robot second while driving; while the
-e-stop is pressed it reports an ``estop_active`` warning. Every NavigateTo's ``command_id`` is
+e-stop is pressed its drives report the quick stop as the real drive train does (a ``drive_fault``
+warning "quick stop active", ``drives_ok`` false). Every NavigateTo's ``command_id`` is
 echoed as ``nav_command_id`` with its outcome (a refused one too, ``aborted``), as the real stack
 does. A SetMap is loaded with the real map
 loader and answered like the real robot does (``map_command_id``, ``map_refused``, ``map_yaml``);
@@ -19,9 +20,12 @@ a GlobalLocalization (which this fake answers at once, localized where it stands
 Like the real loop it moves its world by
 one step per cycle and reports the speed-up it achieved; ``FAKE_ROBOT_EXTRA_CYCLE_S`` in the
 environment adds that much wall time to every cycle (a host too slow for the requested speed-up).
-Battery packs (``SimSpawnPack``/``SimRemovePack``) are points: a pack rides with the forks when they
-are lifted past ``ENGAGE_HEIGHT_M`` within PACK_CATCH_M of it, and stays where it is set down; the
-load is "sensed" exactly while a pack rides (no current model: the real one is robot.sim's).
+Its odometry (``odom_pose``) integrates its motion from the origin; its localization level is
+"localized" or "lost". tests/test_fake_robot_contract.py holds its states and error codes to the
+real robot process's. Battery packs (``SimSpawnPack``/``SimRemovePack``) are points: a pack
+rides with the forks when they are lifted past ``ENGAGE_HEIGHT_M`` within PACK_CATCH_M of it, and
+stays where it is set down; the load is "sensed" exactly while a pack rides (no current model: the
+real one is robot.sim's).
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ PACK_CATCH_M = 0.08
 def run_fake_robot(config, commands, states) -> None:
     speed = float(config.sim_speed or 20.0)
     pose = config.start_pose or Pose2D(0.0, 0.0, 0.0)
+    odom = Pose2D(0.0, 0.0, 0.0)  # base_link in odom: the motion integrated, not the pose set
     t = 0.0
     localized = True
     cannot = ""  # why an initial pose could not be matched ("" : it could)
@@ -139,6 +144,7 @@ def run_fake_robot(config, commands, states) -> None:
                     map_yaml, map_answer = cmd.grid_yaml_path, (cmd.command_id, "")
         step = dt * speed
         v = w = 0.0
+        before = pose
         if not estop:
             if nav_state == "following" and goal is not None:
                 d = pose.distance_to(goal)
@@ -166,6 +172,8 @@ def run_fake_robot(config, commands, states) -> None:
                 )
             if lift != lift_target:
                 lift += math.copysign(min(abs(lift_target - lift), LIFT_MPS * step), lift_target - lift)
+        if v or w:
+            odom = odom.compose(pose.relative_to(before))
         forks = pack_pose_for_dock(pose)
         riding = [k for k, q in packs.items() if q[1]]
         if lift >= ENGAGE_HEIGHT_M and not riding:
@@ -185,8 +193,8 @@ def run_fake_robot(config, commands, states) -> None:
         t += step
         meter.sample(t)
         errors = [I.RobotError("fake_map", map_yaml, "warning")]
-        if estop:
-            errors.append(I.RobotError("estop_active", "the e-stop is pressed", "warning"))
+        if estop:  # the drive train's quick stop, as robot.sim.direct and robot.can.drivetrain report it
+            errors.append(I.RobotError("drive_fault", "quick stop active", "warning"))
         if cannot:
             errors.append(I.RobotError("cannot_localize", cannot, "fatal"))
         errors += [I.RobotError("pack_refused", m, "warning") for _, m in refused[:1]]
@@ -198,11 +206,13 @@ def run_fake_robot(config, commands, states) -> None:
                 covariance=np.eye(3) * 1e-3,
                 localized=localized,
                 localization_score=0.9 if localized else 0.0,
+                localization_level="localized" if localized else "lost",
+                localization_reason=cannot if cannot else ("" if localized else "not localized"),
                 v=v,
                 w=w,
                 steering_rad=0.0,
                 lift_height_m=lift,
-                drives_ok=True,
+                drives_ok=not estop,
                 homed=True,
                 errors=errors,
                 estop=estop,
@@ -216,6 +226,7 @@ def run_fake_robot(config, commands, states) -> None:
                 if goal is None
                 else np.array([[pose.x, pose.y, pose.yaw, 1.0], [goal.x, goal.y, goal.yaw, 1.0]]),
                 sim_truth=truth,
+                odom_pose=odom,
                 battery_charge=battery,
                 charging=False,
                 map_yaml=map_yaml,

@@ -30,7 +30,7 @@ def press_estop(client, what: str) -> dict:
     """E-stop, then the robot state once it shows the e-stop and its error."""
     assert client.post("/api/robot/estop").status_code == 200
     return wait_until(
-        lambda: (x := state(client))["estop"] and "estop_active" in [e["code"] for e in x["errors"]] and x,
+        lambda: (x := state(client))["estop"] and "drive_fault" in [e["code"] for e in x["errors"]] and x,
         timeout=10,
         what=what,
     )
@@ -50,7 +50,7 @@ def test_errors_have_timestamps_and_are_acknowledged_apart_from_the_estop(srv):
     opc = {"Authorization": f"Bearer {op}"}
     t_before = dt.datetime.now(dt.UTC)
     s = press_estop(client, "estop error")
-    e = next(e for e in s["errors"] if e["code"] == "estop_active")
+    e = next(e for e in s["errors"] if e["code"] == "drive_fault")
     since = dt.datetime.fromisoformat(e["since"])
     assert since >= t_before - dt.timedelta(seconds=1)
     assert e["since_robot_t"] is not None and e["since_robot_t"] <= s["stamp"]
@@ -62,13 +62,13 @@ def test_errors_have_timestamps_and_are_acknowledged_apart_from_the_estop(srv):
     assert r.status_code == 403
     r = client.post("/api/robot/errors/clear", headers=opc, json={"codes": ["no_such_code"]})
     assert r.status_code == 422 and "no_such_code" in r.json()["detail"]
-    r = client.post("/api/robot/errors/clear", headers=opc, json={"codes": ["estop_active"]})
-    assert r.status_code == 200 and r.json()["acknowledged"] == ["estop_active"]
+    r = client.post("/api/robot/errors/clear", headers=opc, json={"codes": ["drive_fault"]})
+    assert r.status_code == 200 and r.json()["acknowledged"] == ["drive_fault"]
 
     s = state(client)
     assert s["estop"] is True  # acknowledging is not releasing
     assert [e["code"] for e in s["errors"]] == ["fake_map"]
-    assert [e["code"] for e in s["acknowledged_errors"]] == ["estop_active"]
+    assert [e["code"] for e in s["acknowledged_errors"]] == ["drive_fault"]
     assert s["acknowledged_errors"][0]["since"] == e["since"]
 
     assert client.post("/api/robot/reset", headers=opc).status_code == 200
@@ -76,11 +76,11 @@ def test_errors_have_timestamps_and_are_acknowledged_apart_from_the_estop(srv):
     wait_until(lambda: not state(client)["acknowledged_errors"], timeout=10, what="occurrence ended")
     time.sleep(0.05)
     s = press_estop(client, "the estop error again, unacknowledged")
-    again = next(e for e in s["errors"] if e["code"] == "estop_active")
+    again = next(e for e in s["errors"] if e["code"] == "drive_fault")
     assert again["acknowledged"] is False and again["since"] > e["since"]
     # no codes: everything listed
     r = client.post("/api/robot/errors/clear", headers=opc)
-    assert r.json()["acknowledged"] == ["estop_active", "fake_map"]
+    assert r.json()["acknowledged"] == ["drive_fault", "fake_map"]
     assert state(client)["errors"] == []
     assert client.post("/api/robot/reset", headers=opc).status_code == 200
     wait_until(lambda: not state(client)["estop"], timeout=10, what="estop released")

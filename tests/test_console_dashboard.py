@@ -83,18 +83,18 @@ def test_acknowledge_errors_keeps_the_estop(page, srv):
     url, client = srv
     goto(page, url, "dashboard")
     assert client.post("/api/robot/estop").status_code == 200
-    page.wait_for_selector("#errors li[data-code='estop_active']", timeout=10000)
-    assert "since" in page.text_content("#errors li[data-code='estop_active'] .since")
+    page.wait_for_selector("#errors li[data-code='drive_fault']", timeout=10000)
+    assert "since" in page.text_content("#errors li[data-code='drive_fault'] .since")
     shot(page, "20_dashboard_errors_battery")
     page.click("#btn-ack-errors")
     wait_until(
-        lambda: "estop_active" in [e["code"] for e in state(client)["acknowledged_errors"]],
+        lambda: "drive_fault" in [e["code"] for e in state(client)["acknowledged_errors"]],
         timeout=10,
         what="acknowledged on the server",
     )
     assert state(client)["estop"] is True
     page.wait_for_selector("#errors-acked", timeout=10000)
-    assert page.locator("#errors li[data-code='estop_active']").count() == 0
+    assert page.locator("#errors li[data-code='drive_fault']").count() == 0
     page.click("#btn-clear-errors")  # the reset button releases the e-stop
     wait_until(lambda: not state(client)["estop"], timeout=10, what="e-stop released")
     assert not page.errors, page.errors
