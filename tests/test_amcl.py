@@ -14,7 +14,7 @@ import pytest
 from robot.geometry import Pose2D, wrap_angle
 from robot.grid import OCCUPIED, OccupancyGrid
 from robot.messages import Odometry
-from robot.nav.amcl import Amcl, AmclConfig
+from robot.nav.amcl import Amcl, AmclConfig, tempered_weights
 from robot.nav.amcl_motion import OdometryNoise, odometry_delta, sample_motion_model_odometry
 from robot.nav.amcl_sampling import (
     best_cluster_estimate,
@@ -316,16 +316,18 @@ def test_rotated_map_origin_localizes_the_same(laser):
     assert est.pose.distance_to(truth.compose(Pose2D(0.2 * (3 % 2), 0.0, 0.0))) < 0.05
 
 
-def test_one_scan_cannot_collapse_the_set(hall):
-    """Likelihood tempering: the effective sample size stays at min_effective_fraction of the set."""
-    amcl = _filter(hall, min_particles=1000, max_particles=1000, min_effective_fraction=0.05)
+def test_one_scan_cannot_collapse_the_set():
+    """Likelihood tempering: the effective sample size stays at the target (5 % of 1000 particles)."""
+    power = AmclConfig().likelihood_power
     rng = np.random.default_rng(8)
+    prior = np.full(1000, math.log(1e-3))
     total = rng.normal(0.0, 1.0, 1000) * 200.0  # wildly different log-likelihoods
-    w = amcl._tempered_weights(np.full(1000, math.log(1e-3)), total)
+    w, used = tempered_weights(prior, total, power, target=50.0)
     assert 1.0 / np.sum(w**2) >= 50.0
-    assert amcl._likelihood_power_used < amcl.config.likelihood_power
-    calm = amcl._tempered_weights(np.full(1000, math.log(1e-3)), rng.normal(0.0, 0.1, 1000))
-    assert amcl._likelihood_power_used == amcl.config.likelihood_power  # tracking: untouched
+    assert used < power
+    assert w.sum() == pytest.approx(1.0)
+    calm, used = tempered_weights(prior, rng.normal(0.0, 0.1, 1000), power, target=50.0)
+    assert used == power  # tracking: untouched
     assert calm.sum() == pytest.approx(1.0)
 
 

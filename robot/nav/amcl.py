@@ -231,6 +231,35 @@ class _Jump:
     reject: int = 0
 
 
+TEMPERING_LADDER = (0.7, 0.5, 0.35, 0.25, 0.17, 0.12, 0.08, 0.05, 0.03, 0.02, 0.01)
+
+
+def tempered_weights(log_prior: np.ndarray, total: np.ndarray, power: float,
+                     target: float) -> tuple[np.ndarray, float]:
+    """Posterior weights ``prior * exp(p * total)`` (normalised) and the power ``p`` used.
+
+    A single scan must not wipe out all but a handful of particles (the sample set would collapse
+    onto whichever hypothesis happened to fit best first: fatal for global localization and kidnap
+    recovery). ``p`` is ``power`` when the effective sample size ``1 / sum(w^2)`` stays at ``target``
+    or more (the usual case while tracking: one evaluation); otherwise the largest of
+    ``power * TEMPERING_LADDER`` that keeps it there (likelihood tempering), the smallest if none does.
+    """
+    full = log_prior + power * total
+    w = np.exp(full - full.max())
+    w /= w.sum()
+    if 1.0 / float(w @ w) >= target:
+        return w, power
+    lams = power * np.array(TEMPERING_LADDER)
+    logw = log_prior[None, :] + lams[:, None] * total[None, :]
+    logw -= logw.max(axis=1, keepdims=True)
+    w = np.exp(logw)
+    w /= w.sum(axis=1, keepdims=True)
+    neff = 1.0 / np.sum(w * w, axis=1)
+    ok = np.flatnonzero(neff >= target)
+    i = int(ok[0]) if len(ok) else len(lams) - 1
+    return w[i], float(lams[i])
+
+
 class Amcl:
     """Adaptive Monte Carlo localization over an occupancy grid; see the module docstring."""
 
@@ -671,32 +700,12 @@ class Amcl:
 
     def _tempered_weights(self, log_prior: np.ndarray, total: np.ndarray,
                           target: float | None = None) -> np.ndarray:
-        """Posterior weights ``prior * exp(power * total)``, with the power lowered if need be.
-
-        A single scan must not wipe out all but a handful of particles (the sample set would
-        collapse onto whichever hypothesis happened to fit best first: fatal for global
-        localization and kidnap recovery). The power is reduced (likelihood tempering) until the
-        effective sample size stays at ``min_effective_fraction`` of the set; while tracking, the
-        cloud is compact and the full power applies.
-        """
+        """``tempered_weights`` with the configured power, by default keeping an effective sample size
+        of ``min_effective_fraction`` of the set."""
         c = self.config
         target = max(c.min_effective_fraction * len(total) if target is None else target, 1.0)
-        full = log_prior + c.likelihood_power * total
-        w = np.exp(full - full.max())
-        w /= w.sum()
-        if 1.0 / float(w @ w) >= target:  # the usual case while tracking: one evaluation
-            self._likelihood_power_used = c.likelihood_power
-            return w
-        lams = c.likelihood_power * np.array([0.7, 0.5, 0.35, 0.25, 0.17, 0.12, 0.08, 0.05, 0.03, 0.02, 0.01])
-        logw = log_prior[None, :] + lams[:, None] * total[None, :]
-        logw -= logw.max(axis=1, keepdims=True)
-        w = np.exp(logw)
-        w /= w.sum(axis=1, keepdims=True)
-        neff = 1.0 / np.sum(w * w, axis=1)
-        ok = np.flatnonzero(neff >= target)
-        i = int(ok[0]) if len(ok) else len(lams) - 1
-        self._likelihood_power_used = float(lams[i])
-        return w[i]
+        w, self._likelihood_power_used = tempered_weights(log_prior, total, c.likelihood_power, target)
+        return w
 
     def _estimate(self, w: np.ndarray) -> tuple[Pose2D, np.ndarray]:
         c = self.config
