@@ -166,6 +166,7 @@ def _room() -> OccupancyGrid:
     return g
 
 
+@pytest.mark.integration  # a closed-loop simulated run
 def test_closed_loop_stops_before_a_wall():
     world = World(_room())
     sim, actions = _drive_at(world, Pose2D(0.0, 0.0, 0.0), 0.8, 25.0, CollisionMonitor())
@@ -179,6 +180,7 @@ def test_closed_loop_stops_before_a_wall():
     assert sim2.ever_collided
 
 
+@pytest.mark.integration  # a closed-loop simulated run
 def test_closed_loop_stops_for_an_object_not_on_the_map():
     world = World(_room(), [Box(4.0, 0.15, 0.0, 0.3, 0.3)])  # in front of the right tine
     sim, actions = _drive_at(world, Pose2D(0.0, 0.0, 0.0), 0.5, 20.0, CollisionMonitor())

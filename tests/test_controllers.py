@@ -25,6 +25,8 @@ from robot.sim.clock import SteppedClock
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World
 
+pytestmark = pytest.mark.integration
+
 CONTROLLERS = ["rpp", "dwa", "mppi"]
 
 

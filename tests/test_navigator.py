@@ -41,6 +41,8 @@ from robot.sim.clock import SteppedClock
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import Box, World, make_hall_grid
 
+pytestmark = pytest.mark.integration
+
 MAPS = FsPath(__file__).resolve().parents[1] / "maps"
 DT = 0.05
 

@@ -96,6 +96,7 @@ def test_pivot_spots_leave_plans_in_open_space_alone():
         np.testing.assert_array_equal(r_on.path.poses, r_off.path.poses)
 
 
+@pytest.mark.integration  # a closed-loop simulated run
 def test_simulated_round_bay_turns_round_by_ground_truth(tmp_path):
     """One end-to-end trial (AMCL, controller, collision monitor) of maps/scenarios/pivot_round_bay:
     succeeded by ground truth (no contact), and the true pose turned round inside the bay.

@@ -65,6 +65,7 @@ def messages(path: Path) -> dict[str, list[dict]]:
     return out
 
 
+@pytest.mark.integration  # a closed-loop simulated trial
 def test_a_rough_initial_estimate_is_refined_and_the_trial_succeeds(recorded):
     result, _ = recorded
     assert result["outcome"] == "succeeded", result["reason"]

@@ -7,6 +7,8 @@ import pytest
 
 from server.cli import main
 
+pytestmark = pytest.mark.integration
+
 
 def run_json(capsys, *args):
     assert main(["sim", *args, "--json"]) == 0

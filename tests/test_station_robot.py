@@ -354,6 +354,7 @@ def test_commands_refused_on_hardware_and_for_bad_packs(tmp_path):
         handles.close()
 
 
+@pytest.mark.integration  # the whole stack on a simulated run
 def test_pick_and_place_in_rack_slots_on_the_canopen_stack():
     """Dock forks-first under a pack in rack_1, lift (load sensed over CANopen: loaded mode), carry
     it to rack_2 at the loaded speed cap, dock, lower, back out: the pack lies within 1 cm and 0.5 deg
