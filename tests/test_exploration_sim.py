@@ -18,6 +18,8 @@ from robot.mapfile import MapBundle, load_map, save_map
 from robot.scenario.explore import run_exploration
 from robot.scenario.scenario import load_scenario
 
+pytestmark = pytest.mark.integration
+
 
 def _rect(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
     return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])

@@ -8,6 +8,8 @@ import pytest
 from server.app import create_app
 from tests.server_support import ADMIN, SyncASGIClient, fake_station, fake_station_settings
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):

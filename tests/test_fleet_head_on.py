@@ -20,6 +20,8 @@ from tests.fleet_maps import twin_rooms
 from tests.fleet_support import fleet_world
 from tests.server_support import wait_until
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)

@@ -22,6 +22,8 @@ from robot.runtime.interface import NavigateTo, Teleop
 from tests.fleet_support import fleet_world
 from tests.test_stack import make_room
 
+pytestmark = pytest.mark.integration
+
 FL1_START = Pose2D(2.0, 2.0, 0.0)
 FL2_START = Pose2D(9.0, 4.3, math.pi)
 FL2_GOAL = Pose2D(5.3, 2.0, math.pi)  # straight ahead of FL-1, facing it

@@ -27,6 +27,8 @@ from server.fleet_world import fleet_configs, fleet_serials, fleet_starts
 from server.mqtt_broker import EmbeddedBroker
 from tests.server_support import FAKE_TARGET, fake_station_settings, free_port, wait_until
 
+pytestmark = pytest.mark.integration
+
 DT = 0.05
 
 

@@ -17,7 +17,8 @@ from slam_support import ROOM_DRIVE, mapping_room, wall_distances
 from robot.mapfile import load_map
 
 SIM_SPEED = 8.0
-pytestmark = pytest.mark.slow  # a server start, two mapping drives, a browser: ~40 s on a loaded host
+# a server start, two mapping drives, a browser: ~40 s on a loaded host
+pytestmark = [pytest.mark.slow, pytest.mark.integration, pytest.mark.browser]
 
 
 @pytest.fixture(scope="module")

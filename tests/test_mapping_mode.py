@@ -17,6 +17,8 @@ from robot.runtime import interface as ri
 from robot.runtime.config import RuntimeConfig
 from robot.runtime.stack import RobotStack
 
+pytestmark = pytest.mark.integration
+
 START = ROOM_START
 DRIVE = ROOM_DRIVE
 

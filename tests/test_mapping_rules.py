@@ -9,6 +9,8 @@ from server_support import ADMIN, SyncASGIClient, fake_station, fake_station_set
 
 from server.app import create_app
 
+pytestmark = pytest.mark.integration
+
 
 @pytest.fixture(scope="module")
 def station(tmp_path_factory):

@@ -22,6 +22,8 @@ from server.supervisor import RobotSupervisor
 from tests.server_support import ADMIN
 from tests.test_stack import make_room
 
+pytestmark = pytest.mark.integration
+
 
 def test_lockstep_holds_at_its_lead_until_an_ack_and_lapses_for_a_silent_server():
     wall = [0.0]
