@@ -236,7 +236,7 @@ def test_local_clearance_field_equals_scipy_distance_transform() -> None:
     """The compiled capped field is scipy's EDT (less half a cell, capped) to the last bit or so."""
     from scipy.ndimage import distance_transform_edt
 
-    from robot.nav.controllers.clearance import CLEARANCE_CAP_M
+    from robot.nav.controllers.clearance import FIELD_CAP_M
 
     rng = np.random.default_rng(3)
     for res in (0.05, 0.025, 0.1):
@@ -245,8 +245,8 @@ def test_local_clearance_field_equals_scipy_distance_transform() -> None:
             lethal[rng.integers(lethal.shape[0]), :] |= density > 0.01  # a wall across
             got = ObstacleField(lethal, res).local(0.5 * lethal.shape[1] * res, 0.5 * lethal.shape[0] * res,
                                                    10.0).field
-            want = np.full(lethal.shape, CLEARANCE_CAP_M)
+            want = np.full(lethal.shape, FIELD_CAP_M)
             if lethal.any():
-                want = np.minimum(distance_transform_edt(~lethal, sampling=res) - 0.5 * res, CLEARANCE_CAP_M)
+                want = np.minimum(distance_transform_edt(~lethal, sampling=res) - 0.5 * res, FIELD_CAP_M)
             assert got.shape == want.shape
             assert np.abs(got - want).max() < 1e-15

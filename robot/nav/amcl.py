@@ -66,9 +66,17 @@ from robot.params import DEFAULT_PARAMS, RobotParams
 
 
 def _dilate_disk(mask: np.ndarray, k: int) -> np.ndarray:
-    """``mask`` grown by a disk of ``k`` cells."""
+    """``mask`` grown by a disk of ``k`` cells. Only the marks' bounding box grown by ``k`` can
+    change, so only that window is dilated (the same result; the whole grid cost 1.5 ms a scan)."""
+    out = np.zeros_like(mask, dtype=bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return out
+    r0, r1 = max(rows[0] - k, 0), min(rows[-1] + k + 1, mask.shape[0])
+    c0, c1 = max(cols[0] - k, 0), min(cols[-1] + k + 1, mask.shape[1])
     yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
-    return binary_dilation(mask, structure=(xx * xx + yy * yy) <= k * k)
+    out[r0:r1, c0:c1] = binary_dilation(mask[r0:r1, c0:c1], structure=(xx * xx + yy * yy) <= k * k)
+    return out
 
 
 @dataclass(frozen=True)

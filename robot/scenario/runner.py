@@ -54,6 +54,7 @@ class TrialResult:
     reversals: int
     goals_reached: int
     wall_time_s: float
+    cpu_time_s: float  # of this process during the trial: what the trial costs, whatever the load
     error_covariance_m2: list[list[float]]  # 2x2, estimate about truth (thesis eq. 6.1 to 6.3)
 
     def to_json(self) -> dict[str, Any]:
@@ -133,7 +134,7 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
     goals = [g.target.resolve(stations) for g in scenario.goals]
     config = make_config(scenario, planner=planner, controller=controller, sensor=sensor, seed=seed,
                          stations=stations)
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     stack = RobotStack(config)
     writer = None
     if record is not None:
@@ -217,7 +218,7 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
         localization_rmse_m=metrics.localization_rmse(truth_a, est_a),
         path_length_m=metrics.path_length(truth_a), duration_s=duration, plan_time_ms=plan_times,
         reversals=metrics.count_reversals(np.asarray(v_log)), goals_reached=goals_reached,
-        wall_time_s=time.perf_counter() - wall0,
+        wall_time_s=time.perf_counter() - wall0, cpu_time_s=time.process_time() - cpu0,
         error_covariance_m2=metrics.error_covariance(truth_a, est_a).tolist(),
     )
     start = config.start_pose or Pose2D()

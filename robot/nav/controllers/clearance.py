@@ -25,6 +25,10 @@ from robot.params import RobotParams
 
 CLEARANCE_CAP_M = 0.45
 """Distances beyond this are reported as this (the crop is sized so values below it are exact)."""
+FIELD_CAP_M = CLEARANCE_CAP_M + 0.35
+"""The field itself is kept to this larger cap: a probe group's bound (the field at its centre less
+its radius, up to 0.2 m, and the slack) can then reach ``CLEARANCE_CAP_M``, so groups in free space
+are skipped. With the field capped at the reported cap no bound could, and every point was read."""
 
 
 def outline_points(params: RobotParams, spacing_m: float = 0.03) -> np.ndarray:
@@ -117,7 +121,7 @@ def _clearance(poses: np.ndarray, pts: np.ndarray, offsets: np.ndarray, centres:
                 for j in range(offsets[gi], offsets[gi + 1]):
                     wx = px + c * pts[j, 0] - s * pts[j, 1] - ox
                     wy = py + s * pts[j, 0] + c * pts[j, 1] - oy
-                    d = _lookup(field, wx, wy, res, c0, r0, oc, osn, cap)
+                    d = min(_lookup(field, wx, wy, res, c0, r0, oc, osn, cap), cap)
                     if d < best:
                         best = d
         out[i] = best
@@ -152,7 +156,8 @@ def _capped_field(lethal: np.ndarray, res: float, cap: float) -> np.ndarray:  # 
 class LocalField:
     """A clearance field (metres, capped) on a crop of the grid; see ``ObstacleField.local``."""
 
-    field: np.ndarray  # (h, w) float64: distance to the nearest lethal cell minus half a cell
+    field: np.ndarray  # (h, w) float64: distance to the nearest lethal cell minus half a cell,
+    # capped at FIELD_CAP_M (clearances are reported up to CLEARANCE_CAP_M)
     resolution: float
     col0: int
     row0: int
@@ -226,7 +231,7 @@ class ObstacleField:
         if c0 >= c1 or r0 >= r1:
             return LocalField(np.full((1, 1), CLEARANCE_CAP_M), res, -(10**9), -(10**9), o)
         crop = self.lethal[r0:r1, c0:c1]
-        field = _capped_field(np.ascontiguousarray(crop), res, CLEARANCE_CAP_M)
+        field = _capped_field(np.ascontiguousarray(crop), res, FIELD_CAP_M)
         return LocalField(np.ascontiguousarray(field, dtype=float), res, c0, r0, o)
 
     def footprint_collides(self, pose: Pose2D, params: RobotParams, spacing_m: float | None = None) -> bool:
