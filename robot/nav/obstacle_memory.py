@@ -36,6 +36,19 @@ def _keys(xy: np.ndarray, cell: float) -> np.ndarray:
     return ij[:, 0] * (2 * _KEY_OFFSET) + ij[:, 1]
 
 
+def _sorted_union(known: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """``np.union1d(known, keys)`` for a sorted unique ``known``: only the keys not in it yet are
+    sorted and inserted (most samples of a scan fall in cells already observed; sorting them all
+    every scan was a sixth of a depth-camera trial's time)."""
+    if len(known) == 0:
+        return np.unique(keys)
+    pos = np.searchsorted(known, keys)
+    new = np.unique(keys[known[np.minimum(pos, len(known) - 1)] != keys])
+    if len(new) == 0:
+        return known
+    return np.insert(known, np.searchsorted(known, new), new)
+
+
 def _centres(keys: np.ndarray, cell: float) -> np.ndarray:
     i = keys // (2 * _KEY_OFFSET) - _KEY_OFFSET
     j = keys % (2 * _KEY_OFFSET) - _KEY_OFFSET
@@ -143,7 +156,7 @@ class ObstacleMemory:
             xy = np.zeros((0, 2))
         if footprint_base is not None and len(footprint_base):
             xy = np.vstack([xy, odom_pose.transform_points(footprint_base)])
-        keys = np.union1d(self._observed, np.unique(_keys(xy, c.observed_cell_m)))
+        keys = _sorted_union(self._observed, _keys(xy, c.observed_cell_m))
         if len(keys) > 4 * len(self._observed) + 20000 or len(keys) > 200000:
             centres = _centres(keys, c.observed_cell_m)
             near = np.hypot(centres[:, 0] - odom_pose.x, centres[:, 1] - odom_pose.y) <= c.radius_m + 1.0
