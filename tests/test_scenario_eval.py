@@ -73,6 +73,19 @@ def test_report_quotes_the_thesis_next_to_ours():
     assert "| door_challenge | laser, lattice, dwa | 1 | collision | why |" in md
 
 
+def test_report_states_the_trials_cpu_time_and_the_load():
+    scenarios = [s for _, s in discover()]
+    results = [_trial("succeeded", 0), _trial("collision", 1)]
+    meta = {"command": "forklift eval", "date": "today", "machine": "test", "trials_total": 2,
+            "wall_time_s": 60.0, "jobs": 2, "planners": ["lattice"], "controllers": ["dwa"],
+            "sensors": ["laser"], "cpu_time_s": 12.0, "load_average_1min_end": 3.5}
+    md = render_markdown(results, aggregate(results), scenarios, meta, None, REPO_ROOT / "docs")
+    assert "(0.2 CPU-min of trials, 6.0 s per trial; load average 3.5 at the end)" in md
+    del meta["cpu_time_s"]  # a report from before the trials kept their CPU time
+    md = render_markdown(results, aggregate(results), scenarios, meta, None, REPO_ROOT / "docs")
+    assert "CPU-min" not in md
+
+
 def test_suite_files_are_valid_and_poses_free():
     from robot.mapfile import load_map
     from robot.runtime.config import RuntimeConfig

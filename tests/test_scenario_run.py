@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -44,6 +45,7 @@ def test_short_run_reaches_the_goal_by_ground_truth(short_scenario):
     assert r.path_length_m > 2.0  # at least the straight-line distance
     assert 2.0 / 0.5 < r.duration_s < 60.0  # no faster than the cruise speed allows
     assert len(r.plan_time_ms) >= 1 and all(t > 0 for t in r.plan_time_ms)
+    assert 0.0 < r.cpu_time_s <= r.wall_time_s * (os.cpu_count() or 1) + 0.05  # this process's only
     assert len(rec.truth) == len(rec.estimate) == len(rec.times)
 
 
