@@ -24,6 +24,28 @@ CPU second.) The scenario results (outcome, final errors, path length, duration)
 Where the CPU goes now, per 50 ms control cycle (about 1.7 ms in all): the controller 0.36 ms,
 AMCL 0.33 ms, the simulated laser 0.30 ms, the rest of the simulator 0.17 ms, the costmap update
 0.15 ms, the collision monitor 0.13 ms.
+
+Issue 16 pass (branch perf), profiled with cProfile on CPU time. Two things dominated that the
+table above did not show: AMCL grew the costmap's unmapped marks over the whole grid whenever
+they changed (about every second scan; some 13 % of an rpp trial: now only their bounding box),
+and the controllers' footprint clearance read every outline point of every rollout pose, since
+the field was capped at the reported 0.45 m and no group bound could ever skip a group (the field
+is now kept to 0.8 m, values reported as before: 5.5x less kernel time; it was about 40 % of an
+MPPI trial). The depth camera's obstacle memory sorted all its observed cells every scan (now
+only the new ones). Every trial compared is identical to before bar the timings (door challenge
+rpp seeds 0-2, mppi and dwa seed 0; door + obstacles depth rpp; ``forklift sim run --trials 2``
+of tracked room + obstacle with mppi and bay docking with dwa + depth). The machine was shared and
+heavily loaded throughout (load average 12-32 on 2 cores), so only the per-CPU-second figures
+mean anything, and they too are lower than on an idle machine. Before (35b73e7) and after, run
+back to back, ``--warmup``, each the median of 3 runs:
+
+- rpp: before 11.3x, after 12.3x per CPU second (load 31); again, after first: 17.9x against
+  14.7x (load 12-16)
+- ``--controller mppi``: before 5.4x, after 9.6x per CPU second (load 29 / 16)
+
+So the 50x of issue 16 is not reached for rpp (about 30x expected on an idle machine); what is
+left is spread over many small numpy calls per cycle (laser, AMCL's per-scan score, costmap,
+monitor, five physics steps), none above a tenth of the cycle.
 """
 
 from __future__ import annotations
