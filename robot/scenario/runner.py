@@ -55,6 +55,7 @@ class TrialResult:
     reversals: int
     goals_reached: int
     wall_time_s: float
+    cpu_time_s: float  # of this process during the trial: what the trial costs, whatever the load
     error_covariance_m2: list[list[float]]  # 2x2, estimate about truth (thesis eq. 6.1 to 6.3)
 
     def to_json(self) -> dict[str, Any]:
@@ -162,7 +163,7 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
         estimate = frame.inverse().compose(config.initial_estimate) if config.initial_estimate else None
         config = config.with_(map_yaml=str(robot_map), world_map_yaml=str(scenario.map_path),
                               initial_estimate=estimate)
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     stack = RobotStack(config)
     writer = None
     if record is not None:
@@ -247,7 +248,7 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
         localization_rmse_m=metrics.localization_rmse(truth_a, est_a),
         path_length_m=metrics.path_length(truth_a), duration_s=duration, plan_time_ms=plan_times,
         reversals=metrics.count_reversals(np.asarray(v_log)), goals_reached=goals_reached,
-        wall_time_s=time.perf_counter() - wall0,
+        wall_time_s=time.perf_counter() - wall0, cpu_time_s=time.process_time() - cpu0,
         error_covariance_m2=metrics.error_covariance(truth_a, est_a).tolist(),
     )
     start = config.start_pose or Pose2D()
