@@ -35,8 +35,9 @@ import numpy as np
 
 from robot.geometry import Pose2D, wrap_angle
 from robot.slam.logs import ScanRecord
+from robot.slam.odomcal import OdomCalibration
 from robot.slam.posegraph import Edge, PoseGraph
-from robot.slam.scanmatch import LikelihoodField, match, voxel_filter
+from robot.slam.scanmatch import LikelihoodField, match, refine_pose, voxel_filter
 
 
 @dataclass(frozen=True)
@@ -62,11 +63,13 @@ class SlamConfig:
     seq_sigma_th: float = math.radians(0.5)
     odo_sigma_xy: float = 0.10  # odometry fallback edge, plus 10 % of the motion
     odo_sigma_th: float = math.radians(5.0)
-    prior_sigma_xy: float = 0.02  # odometry as a prior of a front-end match, plus per metre
-    prior_sigma_xy_per_m: float = 0.05
-    prior_sigma_th: float = math.radians(1.0)  # plus per radian turned and per metre
+    # calibrated odometry (``calibrate_odom``) as a prior of a front-end match: what is left of
+    # its error once the scale and heading biases are taken out, plus per metre / radian
+    prior_sigma_xy: float = 0.01
+    prior_sigma_xy_per_m: float = 0.02
+    prior_sigma_th: float = math.radians(0.3)
     prior_sigma_th_per_rad: float = 0.1
-    prior_sigma_th_per_m: float = math.radians(0.5)
+    prior_sigma_th_per_m: float = math.radians(0.2)
     loop_min_path: float = 10.0  # a loop candidate lies at least this far back along the path, m
     loop_radius: float = 2.0  # loop search radius, m, plus loop_radius_per_m since the last closure
     loop_radius_per_m: float = 0.05
@@ -99,6 +102,8 @@ class SlamConfig:
     info_max_xy: float = 0.01  # a match never claims better than this, m
     info_max_th: float = math.radians(0.1)
     use_info: bool = True
+    calibrate_odom: bool = True  # learn the odometry's scale and heading biases from matches
+    calib_prior_weight: float = 5.0  # the no-error prior, in well-matched 1 m steps
 
 
 @dataclass(frozen=True)
@@ -138,6 +143,13 @@ def _match_info(c: SlamConfig, info: np.ndarray, extra: np.ndarray | None = None
     return m + 1e-6 * np.eye(3)
 
 
+def _in_frame(info: np.ndarray, turn: float) -> np.ndarray:
+    """A pose's 3x3 information (its own frame) expressed in the frame ``turn`` behind it."""
+    c, s = math.cos(turn), math.sin(turn)
+    r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return r @ info @ r.T
+
+
 class GraphSlam:
     """Incremental graph SLAM; ``poses`` is the current estimate of every scan's base_link pose."""
 
@@ -156,6 +168,7 @@ class GraphSlam:
         self._scan_odom: list[Pose2D] = []  # per scan: its odometry
         self._node_scan: list[int] = []  # per node: its scan's index
         self._path = 0.0  # odometry path driven up to the last scan, m
+        self.calibration = OdomCalibration(prior_weight=self.config.calib_prior_weight)
 
     @property
     def poses(self) -> list[Pose2D]:
@@ -204,7 +217,8 @@ class GraphSlam:
             self.graph.add_node(rec.odom)
             return 0
         prev = len(self.nodes) - 1
-        delta = rec.odom.relative_to(self.nodes[prev].odom)
+        raw = rec.odom.relative_to(self.nodes[prev].odom)
+        delta = self._odom_step(raw)
         dist = math.hypot(delta.x, delta.y)
         prior = self.graph.poses[prev].compose(delta)
         self.nodes.append(node)
@@ -227,10 +241,19 @@ class GraphSlam:
             rel = res.pose.relative_to(self.graph.poses[prev])
             info = _match_info(c, res.information) if c.use_info else None
             self.graph.add_edge(Edge(prev, k, rel, c.seq_sigma_xy, c.seq_sigma_th, info=info))
+            if c.calibrate_odom:
+                # the scan's own answer (the prior pulled res.pose towards the current calibration)
+                own = refine_pose(lf, scan, res.pose)
+                self.calibration.observe(raw, own.relative_to(self.graph.poses[prev]),
+                                         _in_frame(res.information - odo, rel.yaw))
         else:
             self.graph.add_edge(Edge(prev, k, delta, sxy, sth, kind="odom"))
         self._close_loops(k)
         return k
+
+    def _odom_step(self, raw: Pose2D) -> Pose2D:
+        """An odometry step (earlier pose's frame) corrected by the calibration learnt so far."""
+        return self.calibration.correct(raw) if self.config.calibrate_odom else raw
 
     def _seen_by(self, idx, scan: np.ndarray, pose: Pose2D) -> np.ndarray:
         """The points of ``scan`` (base_link, placed at ``pose``) that at least one node of ``idx``
@@ -369,12 +392,12 @@ class GraphSlam:
         out = []
         for s, (a, odo) in enumerate(zip(self._scan_node, self._scan_odom, strict=True)):
             sa = self._node_scan[a]
-            pa = poses[a].compose(odo.relative_to(self.nodes[a].odom))
+            pa = poses[a].compose(self._odom_step(odo.relative_to(self.nodes[a].odom)))
             if s == sa or a + 1 >= len(self.nodes):
                 out.append(poses[a] if s == sa else pa)
                 continue
             sb = self._node_scan[a + 1]
-            pb = poses[a + 1].compose(odo.relative_to(self.nodes[a + 1].odom))
+            pb = poses[a + 1].compose(self._odom_step(odo.relative_to(self.nodes[a + 1].odom)))
             f = (s - sa) / (sb - sa)
             out.append(Pose2D(pa.x + f * (pb.x - pa.x), pa.y + f * (pb.y - pa.y),
                               wrap_angle(pa.yaw + f * wrap_angle(pb.yaw - pa.yaw))))
