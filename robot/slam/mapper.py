@@ -78,7 +78,7 @@ class SlamConfig:
     loop_th_per_m: float = math.radians(0.1)
     loop_th_max: float = math.radians(30.0)
     loop_run_pad: int = 4  # nodes added on each side of a candidate run for its submap
-    loop_max_runs: int = 2  # runs tried per scan (nearest first)
+    loop_max_runs: int = 3  # runs tried per scan (nearest first; a side loop is a third run)
     loop_min_score: float = 0.55
     loop_margin: float = 0.15  # the best clearly different pose must score this much lower
     loop_sigma_xy: float = 0.05
