@@ -173,7 +173,9 @@ def test_crash_loop_backs_off_and_reports_the_exit_code(tmp_path):
     sup = RobotSupervisor(object(), target=crash_at_once, restart_delay_s=0.05)
     sup.start()
     try:
-        wait_until(lambda: len(sup.deaths) >= 4, timeout=30, what="four deaths")
+        # four spawns of a fresh interpreter: the wait bounds the host's spawn time (seconds each on a
+        # loaded 2-core machine), what is asserted is the supervisor's own record below
+        wait_until(lambda: len(sup.deaths) >= 4, timeout=90, what="four deaths")
         assert all(d["reason"] == "robot process exited with code 3" for d in sup.deaths)
         # each quick death doubles the wait before the next restart
         assert [d["restart_in_s"] for d in sup.deaths[:4]] == pytest.approx([0.05, 0.1, 0.2, 0.4])
