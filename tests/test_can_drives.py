@@ -27,6 +27,8 @@ from robot.sim.canopen_drives import (
 )
 from robot.sim.clock import SteppedClock
 
+pytestmark = pytest.mark.integration
+
 INC_PER_DEG = P.steering_increments_per_180deg / 180.0
 
 

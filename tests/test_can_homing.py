@@ -20,6 +20,8 @@ from robot.params import DEFAULT_PARAMS as P
 from robot.sim.canopen_drives import start_simulated_drives
 from robot.sim.clock import SteppedClock
 
+pytestmark = pytest.mark.integration
+
 TRUE_INC_PER_DEG = P.steering_increments_per_180deg / 180.0
 
 
