@@ -18,8 +18,8 @@ import time
 import uuid
 
 from robot.can import od as odx
+from robot.runtime.clock import SteppedClock
 from robot.sim.canopen_drives import start_simulated_can_drivetrain
-from robot.sim.clock import SteppedClock
 
 
 def run_once(cycles: int, seed: int) -> tuple[float, float]:

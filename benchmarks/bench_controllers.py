@@ -34,7 +34,7 @@ from robot.mapfile import load_map
 from robot.nav.controllers import available_controllers, make_controller
 from robot.nav.costmap import Costmap
 from robot.nav.planners import make_planner
-from robot.sim.clock import SteppedClock
+from robot.runtime.clock import SteppedClock
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import Box, Circle, World, make_hall_grid
 

@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from robot.geometry import Pose2D
-from robot.sim.clock import SteppedClock
+from robot.runtime.clock import SteppedClock
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World, make_hall_grid
 from robot.testdrive import OdometryDriver

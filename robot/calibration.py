@@ -36,7 +36,8 @@ from robot.geometry import Pose2D, wrap_angle
 from robot.grid import OccupancyGrid
 from robot.messages import LaserScan
 from robot.params import RobotParams
-from robot.testdrive import ClockLike, OdometryDriver
+from robot.runtime.clock import Clock
+from robot.testdrive import OdometryDriver
 
 DEFAULT_OUT = os.path.join("data", "robot_calibration.yaml")
 
@@ -180,7 +181,7 @@ def estimate(stops: list[Stop], configured: RobotParams, mean_steering_rad: floa
                        configured.wheel_radius_m, float(s.sum()), len({st.run for st in stops}), rms)
 
 
-def drive_and_match(driver: OdometryDriver, clock: ClockLike, scan_source: Callable[[], LaserScan | None],
+def drive_and_match(driver: OdometryDriver, clock: Clock, scan_source: Callable[[], LaserScan | None],
                     matcher: MapMatcher, start_guess: Pose2D, distance_m: float = 5.0, segment_m: float = 1.0,
                     runs: int = 2, scans_per_stop: int = 3,
                     on_stop: Callable[[Stop], None] | None = None) -> tuple[list[Stop], float]:

@@ -1,6 +1,6 @@
 """The forklift's figures, in SI units, in one place.
 
-Values come from the thesis (Kaltner 2015) unless marked *assumed* in ``shared/DESIGN.md``.
+Values come from the thesis (Kaltner 2015) unless marked *assumed* (``docs/architecture.md``).
 Everything that needs a dimension, a limit or a conversion factor takes a ``RobotParams``
 so that tests and calibration can vary them (e.g. the thesis' wrong 0.060 m wheel radius).
 """
@@ -9,6 +9,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+
+# The goal tolerance a navigation goal gets when it names none: REST, scenarios, the robot's
+# command and the controllers all default to these.
+GOAL_XY_TOLERANCE_M = 0.05
+GOAL_YAW_TOLERANCE_RAD = 0.035  # 2.0 deg
 
 
 @dataclass(frozen=True)
@@ -57,8 +62,8 @@ class RobotParams:
     depth_rate_hz: float = 30.0
     depth_beams: int = 160
     # Goal accuracy
-    goal_xy_tolerance_m: float = 0.05
-    goal_yaw_tolerance_rad: float = math.radians(2.0)
+    goal_xy_tolerance_m: float = GOAL_XY_TOLERANCE_M
+    goal_yaw_tolerance_rad: float = GOAL_YAW_TOLERANCE_RAD
     extra: dict[str, float] = field(default_factory=dict)
 
     @property

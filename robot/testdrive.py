@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Protocol
 
 from robot.drivetrain import DriveTrain
 from robot.geometry import Pose2D, wrap_angle
@@ -20,12 +19,7 @@ from robot.kinematics import twist_to_limited_wheel
 from robot.messages import Odometry
 from robot.odometry import WheelOdometry
 from robot.params import DEFAULT_PARAMS, RobotParams
-
-
-class ClockLike(Protocol):
-    def now(self) -> float: ...
-
-    def sleep(self, dt: float) -> None: ...
+from robot.runtime.clock import Clock
 
 
 class TestDriveError(RuntimeError):
@@ -35,7 +29,7 @@ class TestDriveError(RuntimeError):
 class OdometryDriver:
     """Runs a control loop at ``period_s``: read feedback, update odometry, command the wheel."""
 
-    def __init__(self, drivetrain: DriveTrain, clock: ClockLike, params: RobotParams = DEFAULT_PARAMS,
+    def __init__(self, drivetrain: DriveTrain, clock: Clock, params: RobotParams = DEFAULT_PARAMS,
                  odometry: WheelOdometry | None = None, period_s: float = 0.02,
                  speed_mps: float | None = None, yaw_rate_rad_s: float = 0.5,
                  steering_tolerance_rad: float = math.radians(4.0),

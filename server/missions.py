@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from robot.geometry import Pose2D
+from robot.navstate import RESULTS, NavState
 from robot.runtime.interface import (
     CancelNavigation,
     Command,
@@ -52,7 +53,6 @@ log = logging.getLogger("forklift.missions")
 
 TERMINAL = ("succeeded", "failed", "canceled")
 ACTIVE = ("running", "paused")
-NAV_TERMINAL = ("succeeded", "aborted", "canceled")
 LIFT_TOLERANCE_M = 0.005
 LOAD_SETTLE_S = 0.5  # robot seconds at the pick/drop height before the load sensor is believed
 LOAD_WAIT_S = 3.0  # robot seconds at that height for the sensor to confirm, else the step fails
@@ -456,12 +456,12 @@ class MissionExecutor:
         if step["type"] in ("navigate", "dock"):
             # only the outcome of this step's own command counts: an earlier navigation's result
             # (to the same pose, say, before an e-stop) is never taken for this one's
-            if state.nav_command_id == a.nav_id and state.nav_state in NAV_TERMINAL:
-                if state.nav_state == "succeeded":
+            if state.nav_command_id == a.nav_id and state.nav_state in RESULTS:
+                if state.nav_state == NavState.SUCCEEDED:
                     done = True
-                elif state.nav_state == "aborted":
+                elif state.nav_state == NavState.ABORTED:
                     failure = f"navigation aborted: {state.nav_reason or 'no reason given'}"
-                elif state.nav_state == "canceled":
+                elif state.nav_state == NavState.CANCELED:
                     failure = f"navigation canceled by the robot: {state.nav_reason or 'no reason given'}"
         elif step["type"] == "lift":
             done = abs(state.lift_height_m - float(step["height"])) <= LIFT_TOLERANCE_M

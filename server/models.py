@@ -13,6 +13,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from robot.params import GOAL_XY_TOLERANCE_M, GOAL_YAW_TOLERANCE_RAD
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 MAX_COORD_M = 1e5  # |x|, |y| of anything on a map: 100 km is already far beyond any station
 MAX_YAW = 4 * math.pi  # two turns either way: headings are angles, not accumulated windings
@@ -97,8 +99,8 @@ class NavigateStep(Strict):
     type: Literal["navigate"]
     station: str | None = None
     pose: PoseIn | None = None
-    xy_tolerance: float = Field(0.05, gt=0, le=1.0)
-    yaw_tolerance: float = Field(0.035, gt=0, le=math.pi)
+    xy_tolerance: float = Field(GOAL_XY_TOLERANCE_M, gt=0, le=1.0)
+    yaw_tolerance: float = Field(GOAL_YAW_TOLERANCE_RAD, gt=0, le=math.pi)
     timeout_s: float | None = Field(None, gt=0, le=36000)
 
     @model_validator(mode="after")

@@ -19,9 +19,11 @@ from typing import Any
 import numpy as np
 
 from robot.calibration import apply_calibration
+from robot.can.bus import CanBusConfig
 from robot.geometry import Pose2D
+from robot.navstate import ACTIVE
 from robot.params import DEFAULT_PARAMS, RobotParams
-from robot.runtime.config import CanBusConfig, RuntimeConfig
+from robot.runtime.config import RuntimeConfig
 from robot.runtime.interface import EStop, RobotState, SimRemovePack, SimSpawnPack
 from robot.vda5050.protocol import VdaConfig
 from server.auth import TokenStore
@@ -41,7 +43,6 @@ from server.supervisor import DEFAULT_TARGET, RobotSupervisor, RobotUnavailable
 from server.swap_jobs import SwapCoordinator
 
 log = logging.getLogger("forklift.station")
-NAV_ACTIVE = ("planning", "following", "recovering", "paused")  # a global path is shown only in these
 # as Starlette's JSONResponse: compact, UTF-8, NaN refused (JSON has none)
 JSON_OPTIONS: dict[str, Any] = {"ensure_ascii": False, "allow_nan": False, "separators": (",", ":")}
 ROBOT_MAP_KEY = "robot_map_yaml"  # the map file the robot last said it runs on (its start fallback)
@@ -396,7 +397,7 @@ class Station:
             arrays = {
                 "scan_points": _arr(s.scan_points),
                 # a finished navigation's path is history, not a plan: shown only while navigating
-                "global_path": _arr(s.global_path) if s.nav_state in NAV_ACTIVE else None,
+                "global_path": _arr(s.global_path) if s.nav_state in ACTIVE else None,
                 "local_path": _arr(s.local_path),
                 "particles": _arr(s.particles),
             }

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from robot.geometry import Pose2D
+from robot.navstate import NavState
 from robot.params import DEFAULT_PARAMS
 from robot.runtime.interface import RobotState
 from server import robot_service
@@ -417,7 +418,7 @@ class View3D:
         if s.goal is not None:
             self.goal.position = (s.goal.x, s.goal.y, 0.02)
             self.goal.wxyz = yaw_wxyz(s.goal.yaw)
-            self.goal.visible = s.nav_state not in ("idle",)
+            self.goal.visible = s.nav_state != NavState.IDLE
         else:
             self.goal.visible = False
         self.info.content = (

@@ -39,6 +39,7 @@ import numpy as np
 
 from robot.geometry import Pose2D, wrap_angle
 from robot.mapfile import load_map
+from robot.params import GOAL_XY_TOLERANCE_M, GOAL_YAW_TOLERANCE_RAD
 from robot.payload import ENGAGE_HEIGHT_M, pack_pose_for_dock
 from robot.runtime import interface as I
 from robot.runtime.pacing import SpeedMeter
@@ -60,7 +61,7 @@ def run_fake_robot(config, commands, states) -> None:
     localized = True
     cannot = ""  # why an initial pose could not be matched ("" : it could)
     goal: Pose2D | None = None
-    tol = (0.05, 0.035)
+    tol = (GOAL_XY_TOLERANCE_M, GOAL_YAW_TOLERANCE_RAD)
     nav_state, nav_reason = "idle", ""
     nav_id = 0  # the NavigateTo whose outcome nav_state reports (echoed as the real stack does)
     lift, lift_target = 0.0, 0.0

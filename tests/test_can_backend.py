@@ -8,8 +8,8 @@ import uuid
 
 import pytest
 
+from robot.runtime.clock import RealTimeClock, SteppedClock
 from robot.sim.canopen_drives import attach_can_drivetrain, start_simulated_can_drivetrain
-from robot.sim.clock import RealTimeClock, SteppedClock
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World, make_hall_grid
 

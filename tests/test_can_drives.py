@@ -19,13 +19,13 @@ from robot.can.bus import CanBusConfig
 from robot.can.ds402 import State, decode_state, next_controlword
 from robot.can.master import DriveMaster, MasterConfig
 from robot.params import DEFAULT_PARAMS as P
+from robot.runtime.clock import SteppedClock
 from robot.sim.canopen_drives import (
     NMT_OPERATIONAL,
     NMT_PRE_OPERATIONAL,
     start_simulated_can_drivetrain,
     start_simulated_drives,
 )
-from robot.sim.clock import SteppedClock
 
 pytestmark = pytest.mark.integration
 

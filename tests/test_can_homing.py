@@ -17,8 +17,8 @@ from robot.can.cli import main as can_main
 from robot.can.homing import HomingConfig, home_steering
 from robot.can.master import DriveMaster, MasterConfig
 from robot.params import DEFAULT_PARAMS as P
+from robot.runtime.clock import SteppedClock
 from robot.sim.canopen_drives import start_simulated_drives
-from robot.sim.clock import SteppedClock
 
 pytestmark = pytest.mark.integration
 

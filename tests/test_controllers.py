@@ -21,7 +21,7 @@ from robot.nav.controllers.clearance import FootprintProbe, ObstacleField, outli
 from robot.nav.controllers.model import rollout
 from robot.nav.controllers.tracking import split_legs
 from robot.params import DEFAULT_PARAMS
-from robot.sim.clock import SteppedClock
+from robot.runtime.clock import SteppedClock
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World
 

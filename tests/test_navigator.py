@@ -25,19 +25,11 @@ from robot.kinematics import wheel_to_twist
 from robot.mapfile import load_map
 from robot.nav.collision_monitor import CollisionMonitor
 from robot.nav.costmap import Costmap, CostmapConfig
-from robot.nav.navigator import (
-    ABORTED,
-    CANCELED,
-    PAUSED,
-    PLANNING,
-    SUCCEEDED,
-    Navigator,
-    NavigatorConfig,
-    WallHaloFilter,
-)
+from robot.nav.navigator import Navigator, NavigatorConfig, WallHaloFilter
 from robot.nav.planners import make_planner
+from robot.navstate import NavState
 from robot.params import DEFAULT_PARAMS
-from robot.sim.clock import SteppedClock
+from robot.runtime.clock import SteppedClock
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import Box, World, make_hall_grid
 
@@ -93,7 +85,7 @@ class Run:
             self.trace.append((self.clock.now(), p.x, p.y, p.yaw, fb.wheel_speed_mps, fb.steering_angle_rad,
                                out.wheel_speed))
             self.outputs.append(out)
-            if out.state in (SUCCEEDED, ABORTED, CANCELED):
+            if out.state in (NavState.SUCCEEDED, NavState.ABORTED, NavState.CANCELED):
                 break
             self.drv.command(out.wheel_speed, out.steering_rad)
             self.clock.sleep(DT)
@@ -118,7 +110,7 @@ def test_straight_corridor(controller: str) -> None:
     No laser here (the costmap is the map): the corridor is about tracking, not perception.
     """
     run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), controller=controller, laser=False)
-    assert run.go(Pose2D(6.0, 0.2, 0.0), t_max=40.0) == SUCCEEDED
+    assert run.go(Pose2D(6.0, 0.2, 0.0), t_max=40.0) == NavState.SUCCEEDED
     dxy, dyaw = run.errors()
     assert dxy < 0.05 and dyaw < math.radians(2.0)
     assert not run.sim.ever_collided
@@ -134,7 +126,7 @@ def test_turn_that_needs_reversing(controller: str) -> None:
     """
     bundle = load_map(MAPS / "test_room.yaml")
     run = Run(bundle, Pose2D(-0.1, -1.35, math.pi), controller=controller)
-    assert run.go(Pose2D(2.9, 1.2, math.pi / 2), t_max=60.0) == SUCCEEDED
+    assert run.go(Pose2D(2.9, 1.2, math.pi / 2), t_max=60.0) == NavState.SUCCEEDED
     dxy, dyaw = run.errors()
     assert dxy < 0.05 and dyaw < math.radians(2.0)
     assert not run.sim.ever_collided
@@ -154,7 +146,7 @@ def test_door_challenge_90cm_at_an_acute_angle(controller: str) -> None:
     """
     bundle = load_map(MAPS / "institute_floor.yaml")
     run = Run(bundle, Pose2D(8.5, 1.3, math.pi), controller=controller)
-    assert run.go(bundle.station("lab_goal"), t_max=90.0) == SUCCEEDED
+    assert run.go(bundle.station("lab_goal"), t_max=90.0) == NavState.SUCCEEDED
     dxy, dyaw = run.errors()
     assert dxy < 0.05 and dyaw < math.radians(2.0)
     assert not run.sim.ever_collided
@@ -172,7 +164,7 @@ def test_a_goal_given_before_the_first_scan_waits_for_it() -> None:
         if not plans and r.nav.global_path is not None:
             plans.append(r.nav.global_path.poses)
 
-    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=90.0, hook=first_plan) == SUCCEEDED
+    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=90.0, hook=first_plan) == NavState.SUCCEEDED
     assert not run.sim.ever_collided
     first = plans[0]
     beside = np.abs(first[:, 0] - 3.2) < 0.3
@@ -192,7 +184,7 @@ def test_goal_behind_a_box_that_is_not_on_the_map(controller: str) -> None:
     box = Box(3.2, 0.0, 0.0, 0.4, 1.2)
     run = Run(grid, Pose2D(0.0, 0.0, 0.0), obstacles=[box], controller=controller,
               config=NavigatorConfig(synchronous=True, first_scan_wait_s=0.0))
-    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=90.0) == SUCCEEDED
+    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=90.0) == NavState.SUCCEEDED
     assert not run.sim.ever_collided
     assert run.nav.replans >= 1
     dxy, dyaw = run.errors()
@@ -209,7 +201,8 @@ def test_docking_pose_reached_within_5cm_and_2deg() -> None:
     start = bundle.station("bay_2")
     dock = bundle.station("bay_2_dock")
     run = Run(bundle, start)
-    assert run.go(dock, t_max=60.0, docking=True, xy_tol=0.05, yaw_tol=math.radians(2.0)) == SUCCEEDED
+    state = run.go(dock, t_max=60.0, docking=True, xy_tol=0.05, yaw_tol=math.radians(2.0))
+    assert state == NavState.SUCCEEDED
     dxy, dyaw = run.errors()
     assert dxy < 0.05 and dyaw < math.radians(2.0)
     assert not run.sim.ever_collided
@@ -234,12 +227,12 @@ def test_pause_resume_and_cancel() -> None:
             r.nav.resume()
             marks["resumed"] = r.t
 
-    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=60.0, hook=hook) == SUCCEEDED
+    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=60.0, hook=hook) == NavState.SUCCEEDED
     tr = run.tr()
     t = tr[:, 0]
     during = (t > marks["paused"]) & (t < marks["resumed"])
     states = [o.state for o, m in zip(run.outputs, during, strict=True) if m]
-    assert all(s == PAUSED for s in states)
+    assert all(s == NavState.PAUSED for s in states)
     assert all(o.wheel_speed == 0.0 for o, m in zip(run.outputs, during, strict=True) if m)
     held = (t > marks["paused"] + 1.5) & (t < marks["resumed"])
     assert np.ptp(tr[held, 1]) < 0.005  # standing while paused
@@ -249,10 +242,10 @@ def test_pause_resume_and_cancel() -> None:
     run2 = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), laser=False)
 
     def cancel_at_3s(r: Run) -> None:
-        if r.t >= 3.0 and r.nav.state not in (CANCELED,):
+        if r.t >= 3.0 and r.nav.state not in (NavState.CANCELED,):
             r.nav.cancel()
 
-    assert run2.go(Pose2D(6.0, 0.0, 0.0), t_max=20.0, hook=cancel_at_3s) == CANCELED
+    assert run2.go(Pose2D(6.0, 0.0, 0.0), t_max=20.0, hook=cancel_at_3s) == NavState.CANCELED
     assert run2.outputs[-1].wheel_speed == 0.0
     assert run2.sim.ground_truth().x < 3.0
 
@@ -264,7 +257,7 @@ def test_estop_wins_over_everything() -> None:
     def hook(r: Run) -> None:
         r.estop = 3.0 <= r.t < 6.0
 
-    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=60.0, hook=hook) == SUCCEEDED
+    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=60.0, hook=hook) == NavState.SUCCEEDED
     tr = run.tr()
     held = (tr[:, 0] >= 3.0) & (tr[:, 0] < 6.0)
     assert all(o.wheel_speed == 0.0 for o, m in zip(run.outputs, held, strict=True) if m)
@@ -289,7 +282,7 @@ def test_collision_monitor_stops_for_a_sudden_obstacle() -> None:
             box["x"] = p.x + r.sim.params.tine_x_m[1] + 1.2
             r.sim.world.add_obstacle(Box(box["x"] + 0.1, 0.0, 0.0, 0.2, 2.0))
 
-    assert run.go(Pose2D(7.0, 0.0, 0.0), t_max=30.0, hook=hook) == ABORTED
+    assert run.go(Pose2D(7.0, 0.0, 0.0), t_max=30.0, hook=hook) == NavState.ABORTED
     assert run.nav.reason.startswith("collision risk")
     assert not run.sim.ever_collided
     assert not blind.lethal_mask()[grid.world_to_cell(box["x"] + 0.1, 0.0)[::-1]]  # costmap never saw it
@@ -302,7 +295,7 @@ def test_collision_monitor_stops_for_a_sudden_obstacle() -> None:
 def test_unreachable_goal_aborts_with_no_plan_after_bounded_recoveries() -> None:
     cfg = NavigatorConfig(synchronous=True, max_recoveries=2, wait_s=0.5)
     run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), config=cfg, laser=False)
-    assert run.go(Pose2D(3.0, 1.15, 0.0), t_max=20.0) == ABORTED  # inside the wall
+    assert run.go(Pose2D(3.0, 1.15, 0.0), t_max=20.0) == NavState.ABORTED  # inside the wall
     assert run.nav.reason.startswith("no plan")
     assert run.nav.recoveries_used == 2
     assert not run.sim.ever_collided
@@ -314,7 +307,7 @@ def test_localization_lost_aborts() -> None:
     def hook(r: Run) -> None:
         r.localized = r.t < 2.0
 
-    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=20.0, hook=hook) == ABORTED
+    assert run.go(Pose2D(6.0, 0.0, 0.0), t_max=20.0, hook=hook) == NavState.ABORTED
     assert run.nav.reason == "localization lost"
     lost = run.tr()[:, 0] >= 2.0
     assert all(o.wheel_speed == 0.0 for o, m in zip(run.outputs, lost, strict=True) if m)
@@ -345,8 +338,8 @@ def test_planning_in_the_worker_does_not_block_the_loop() -> None:
 
     state = run.go(Pose2D(4.0, 0.0, 0.0), t_max=60.0, hook=pace)
     run.nav.close()
-    assert state == SUCCEEDED
-    planning = [o for o in run.outputs if o.state == PLANNING]
+    assert state == NavState.SUCCEEDED
+    planning = [o for o in run.outputs if o.state == NavState.PLANNING]
     assert len(planning) >= 5  # several control cycles passed during the first plan
     assert all(o.wheel_speed == 0.0 for o in planning)
 
@@ -359,7 +352,7 @@ def test_a_plan_over_budget_is_abandoned_with_a_reason() -> None:
     def pace(r: Run) -> None:
         time.sleep(0.02)
 
-    assert run.go(Pose2D(4.0, 0.0, 0.0), t_max=30.0, hook=pace) == ABORTED
+    assert run.go(Pose2D(4.0, 0.0, 0.0), t_max=30.0, hook=pace) == NavState.ABORTED
     run.nav.close()
     assert "longer than" in run.nav.reason
 
@@ -382,7 +375,7 @@ def test_synchronous_plans_are_budgeted_in_cpu_time_not_wall_time() -> None:
     does not advance; the same seed then gives the same trial whatever else runs."""
     planner = ClockRecordingPlanner()
     run = Run(corridor_grid(), Pose2D(0.0, 0.0, 0.0), planner=planner, laser=False)
-    assert run.go(Pose2D(4.0, 0.0, 0.0), t_max=30.0) == SUCCEEDED
+    assert run.go(Pose2D(4.0, 0.0, 0.0), t_max=30.0) == NavState.SUCCEEDED
     assert planner.clocks and all(c is not None for c in planner.clocks)
     clock = planner.clocks[0]
     t0 = clock()

@@ -26,7 +26,7 @@ from robot.nav.recovery import (
     straight_path,
 )
 from robot.params import DEFAULT_PARAMS
-from robot.sim.clock import SteppedClock
+from robot.runtime.clock import SteppedClock
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World
 

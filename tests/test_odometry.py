@@ -11,7 +11,7 @@ from robot.geometry import Pose2D, integrate_arc, wrap_angle, yaw_from_quaternio
 from robot.messages import DriveFeedback
 from robot.odometry import WheelOdometry, orientation_quaternion
 from robot.params import DEFAULT_PARAMS
-from robot.sim.clock import SteppedClock
+from robot.runtime.clock import SteppedClock
 from robot.sim.physics import IDEAL
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World, make_hall_grid

@@ -248,7 +248,7 @@ def test_same_seed_same_run():
 
 
 def test_direct_drive_train_converts_like_the_host():
-    from robot.sim.clock import SteppedClock
+    from robot.runtime.clock import SteppedClock
     from robot.sim.direct import DirectDriveTrain
 
     start = math.radians(-20.0)

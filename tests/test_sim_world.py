@@ -9,7 +9,7 @@ from robot.footprint import sample_footprint_points
 from robot.geometry import Pose2D, integrate_arc, wrap_angle
 from robot.grid import OCCUPIED, OccupancyGrid
 from robot.params import DEFAULT_PARAMS
-from robot.sim.clock import RealTimeClock, SteppedClock
+from robot.runtime.clock import RealTimeClock, SteppedClock
 from robot.sim.physics import IDEAL, ForkliftBody, SlipModel
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import Box, Circle, World

@@ -36,12 +36,12 @@ from robot.payload import (
     pack_pose_for_dock,
 )
 from robot.runtime import interface as ri
+from robot.runtime.clock import SteppedClock
 from robot.runtime.config import RuntimeConfig
 from robot.runtime.simbuild import build_simulation
 from robot.runtime.stack import RobotStack
 from robot.scenario.metrics import WindowTopSpeed
 from robot.sim.canopen_drives import start_simulated_drives
-from robot.sim.clock import SteppedClock
 from robot.sim.packs import PackRefused
 from robot.sim.world import World, _polygons_overlap
 

@@ -43,7 +43,7 @@ def _parser() -> argparse.ArgumentParser:
 def _setup(args: argparse.Namespace, start_deg: float = 0.0, seed: int = 0, lift_start_m: float = 0.0):
     """Master (and simulated drives unless --real) on a fresh bus; returns (master, sim or None)."""
     if args.real:
-        from robot.sim.clock import RealTimeClock
+        from robot.runtime.clock import RealTimeClock
 
         clock = RealTimeClock()
         config = MasterConfig(bus=CanBusConfig.from_env())
@@ -51,8 +51,8 @@ def _setup(args: argparse.Namespace, start_deg: float = 0.0, seed: int = 0, lift
         master.start()
         return master, None
     # The command line is the edge where the simulator may be chosen explicitly.
+    from robot.runtime.clock import SteppedClock
     from robot.sim.canopen_drives import start_simulated_drives
-    from robot.sim.clock import SteppedClock
 
     limit = math.degrees(DEFAULT_PARAMS.steering_mechanical_limit_rad)
     if not abs(start_deg) < limit:

@@ -36,6 +36,7 @@ from robot.can.bus import CanBusConfig
 from robot.can.drives import Drive, DriveFaultReport, LiftDrive, SteeringDrive, TractionDrive
 from robot.can.ds402 import CW_FAULT_RESET, State, next_controlword
 from robot.params import DEFAULT_PARAMS, RobotParams
+from robot.runtime.clock import Clock
 
 log = logging.getLogger(__name__)
 
@@ -43,11 +44,6 @@ log = logging.getLogger(__name__)
 class DriveError(RuntimeError):
     """A drive did not do what the master asked (no boot-up, no feedback, stuck state)."""
 
-
-class _Clock:  # the part of robot.sim.clock.Clock the master needs (structural)
-    def now(self) -> float: ...
-
-    def sleep(self, dt: float) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -92,10 +88,10 @@ class DriveMaster:
     ``exchange()`` is one control cycle; ``close()`` leaves the bus.
     """
 
-    def __init__(self, config: MasterConfig | None = None, clock: _Clock | None = None,
+    def __init__(self, config: MasterConfig | None = None, clock: Clock | None = None,
                  params: RobotParams = DEFAULT_PARAMS, background: bool = False) -> None:
         if clock is None:
-            raise ValueError("DriveMaster needs a clock (robot.sim.clock.RealTimeClock for real time)")
+            raise ValueError("DriveMaster needs a clock (robot.runtime.clock.RealTimeClock for real time)")
         self.config = config or MasterConfig()
         self.clock = clock
         self.params = params

@@ -39,19 +39,8 @@ from robot.nav.collision import FootprintChecker
 from robot.nav.controllers import Controller, ControlOutput, make_controller
 from robot.nav.path import FORWARD, Path
 from robot.nav.recovery import escape_path, fine_positioning_path, fine_positioning_paths, path_is_free
+from robot.navstate import TERMINAL, AbortReason, NavState
 from robot.params import DEFAULT_PARAMS, RobotParams
-
-IDLE, PLANNING, FOLLOWING, RECOVERING, PAUSED = "idle", "planning", "following", "recovering", "paused"
-SUCCEEDED, ABORTED, CANCELED = "succeeded", "aborted", "canceled"
-STATES = (IDLE, PLANNING, FOLLOWING, RECOVERING, PAUSED, SUCCEEDED, ABORTED, CANCELED)
-TERMINAL = (IDLE, SUCCEEDED, ABORTED, CANCELED)
-
-# abort reasons (prefixes; details follow after ": ")
-NO_PLAN = "no plan"
-STUCK = "stuck"
-LOCALIZATION_LOST = "localization lost"
-COLLISION_RISK = "collision risk"
-TOLERANCE = "goal tolerance not met"
 
 
 @dataclass
@@ -253,7 +242,7 @@ class Navigator:
         self._pool: ThreadPoolExecutor | None = None
         self.last_plan_wall_s = 0.0
         self.last_plan_stats: dict[str, Any] = {}
-        self._state = IDLE
+        self._state = NavState.IDLE
         self._reason = ""
         self.goal: Pose2D | None = None
         self._global_path: Path | None = None
@@ -277,7 +266,7 @@ class Navigator:
         self.xy_tol, self.yaw_tol, self.docking = xy, yaw, bool(docking)
         self._global_path = None
         self._clear_paths()
-        self._set_state(PLANNING, "")
+        self._set_state(NavState.PLANNING, "")
         self._plan_wanted = True
 
     def set_params(self, params: RobotParams) -> None:
@@ -294,11 +283,11 @@ class Navigator:
         if callable(set_costmap):
             set_costmap(params)
         self._ahead_checker = None
-        if self._state in (PLANNING, FOLLOWING, RECOVERING):
+        if self._state in (NavState.PLANNING, NavState.FOLLOWING, NavState.RECOVERING):
             self._request_replan(0.0)
-            self._set_state(PLANNING, "footprint changed: replanning")
-        elif self._state == PAUSED:
-            self._paused_from = PLANNING
+            self._set_state(NavState.PLANNING, "footprint changed: replanning")
+        elif self._state == NavState.PAUSED:
+            self._paused_from = NavState.PLANNING
 
     def prepare_params(self, params: RobotParams) -> None:
         """Build (and prepare on the map) the planner and controllers for another footprint now,
@@ -339,19 +328,19 @@ class Navigator:
         if self._state not in TERMINAL:
             self._abandon_plan()
             self._clear_paths()
-            self._set_state(CANCELED, "canceled")
+            self._set_state(NavState.CANCELED, "canceled")
 
     def pause(self) -> None:
-        if self._state in (PLANNING, FOLLOWING, RECOVERING):
+        if self._state in (NavState.PLANNING, NavState.FOLLOWING, NavState.RECOVERING):
             self._paused_from = self._state
-            self._set_state(PAUSED, "paused")
+            self._set_state(NavState.PAUSED, "paused")
 
     def resume(self) -> None:
-        if self._state == PAUSED:
+        if self._state == NavState.PAUSED:
             # the robot may have been moved while paused: plan again from where it is now
             self._abandon_plan()
             self._plan_wanted = True
-            self._set_state(PLANNING, "resumed")
+            self._set_state(NavState.PLANNING, "resumed")
 
     def close(self) -> None:
         """Stop the planning worker (a running plan finishes in the background)."""
@@ -445,23 +434,23 @@ class Navigator:
             return self._zero(steering_rad, reason="e-stop")
         if self._estop:  # released: the world may have changed, plan again
             self._estop = False
-            if self._state in (FOLLOWING, RECOVERING, PLANNING):
+            if self._state in (NavState.FOLLOWING, NavState.RECOVERING, NavState.PLANNING):
                 self._request_replan(now)
         st = self._state
-        if st in TERMINAL or st == PAUSED:
+        if st in TERMINAL or st == NavState.PAUSED:
             return self._zero(steering_rad)
         if not localized:
             if self._lost_since is None:
                 self._lost_since = now
             if now - self._lost_since > self.config.localization_abort_s:
-                self._abort(LOCALIZATION_LOST)
-            why = self._reason if self._state == ABORTED else LOCALIZATION_LOST
+                self._abort(AbortReason.LOCALIZATION_LOST)
+            why = self._reason if self._state == NavState.ABORTED else AbortReason.LOCALIZATION_LOST
             return self._zero(steering_rad, reason=why)
         self._lost_since = None
         self._last_pose = pose_map
-        if self._state == PLANNING:
+        if self._state == NavState.PLANNING:
             return self._planning(now, pose_map, steering_rad)
-        if self._state == RECOVERING:
+        if self._state == NavState.RECOVERING:
             return self._recovering(now, pose_map, v, w, steering_rad)
         return self._following(now, pose_map, v, w, steering_rad)
 
@@ -500,7 +489,7 @@ class Navigator:
             return self._plan_failed(now, why)
         self._global_path = path
         self._drive(self.controller, path, self.xy_tol, self.yaw_tol, self.docking)
-        self._set_state(FOLLOWING, "")
+        self._set_state(NavState.FOLLOWING, "")
         self._mark_motion(now, pose)
         self._blocked_since = None
         return self._zero(steering_rad, info={"plan_s": wall})
@@ -516,7 +505,7 @@ class Navigator:
             return self._arrived(now, pose, steering_rad)
         if out.info.get("off_path"):
             if self._replans >= self.config.max_replans:
-                return self._fail(now, f"{STUCK}: keeps leaving the path", steering_rad)
+                return self._fail(now, f"{AbortReason.STUCK}: keeps leaving the path", steering_rad)
             self._replans += 1
             self._request_replan(now)
             return self._zero(steering_rad, reason="off path: replanning")
@@ -526,7 +515,7 @@ class Navigator:
             if now - self._blocked_since > self.config.blocked_replan_s:
                 self._blocked_since = None
                 if self._replans >= self.config.max_replans:
-                    return self._fail(now, f"{COLLISION_RISK}: path stays blocked", steering_rad)
+                    return self._fail(now, f"{AbortReason.COLLISION_RISK}: path stays blocked", steering_rad)
                 self._replans += 1
                 self._request_replan(now)
                 return self._zero(steering_rad, reason="path blocked: replanning")
@@ -536,7 +525,8 @@ class Navigator:
         if self._moved(pose):
             self._mark_motion(now, pose)
         elif now - self._motion_t > self.config.stuck_s:
-            return self._fail(now, f"{STUCK}: no motion for {self.config.stuck_s:.0f} s", steering_rad)
+            why = f"{AbortReason.STUCK}: no motion for {self.config.stuck_s:.0f} s"
+            return self._fail(now, why, steering_rad)
         return self._emit(out, now)
 
     def _recovering(self, now: float, pose: Pose2D, v: float, w: float, steering_rad: float) -> NavOutput:
@@ -568,7 +558,7 @@ class Navigator:
         info = {"xy_error": dxy, "yaw_error": dyaw}
         if dxy <= self.xy_tol and dyaw <= self.yaw_tol:
             self._clear_paths()
-            self._set_state(SUCCEEDED, "")
+            self._set_state(NavState.SUCCEEDED, "")
             return self._zero(steering_rad, info=info)
         if self._fine_attempts < self.config.max_fine_attempts:
             self._fine_attempts += 1
@@ -578,11 +568,11 @@ class Navigator:
                     self._mark_motion(now, pose)
                     return self._zero(steering_rad, reason="fine positioning", info=info)
         self._clear_paths()
-        self._abort(f"{TOLERANCE}: {dxy * 100:.1f} cm, {math.degrees(dyaw):.1f} deg")
+        self._abort(f"{AbortReason.TOLERANCE_NOT_MET}: {dxy * 100:.1f} cm, {math.degrees(dyaw):.1f} deg")
         return self._zero(steering_rad, info=info)
 
     def _plan_failed(self, now: float, why: str) -> NavOutput:
-        return self._fail(now, f"{NO_PLAN}: {why}", self.controller_steer_hint)
+        return self._fail(now, f"{AbortReason.NO_PLAN}: {why}", self.controller_steer_hint)
 
     def _fail(self, now: float, reason: str, steering_rad: float) -> NavOutput:
         """Something went wrong: start the next recovery, or abort when they are used up."""
@@ -596,7 +586,7 @@ class Navigator:
         self._last_failure = reason
         self._recovery_kind = kind
         self._recovery_t0 = now
-        self._set_state(RECOVERING, f"recovering ({kind}) after: {reason}")
+        self._set_state(NavState.RECOVERING, f"recovering ({kind}) after: {reason}")
         if kind == "clear":
             self.costmap.clear_obstacles()
             return self._after_recovery(now, steering_rad)
@@ -619,12 +609,12 @@ class Navigator:
         self._abandon_plan()
         self._clear_paths()
         self._plan_wanted = True
-        self._set_state(PLANNING, self._reason)
+        self._set_state(NavState.PLANNING, self._reason)
 
     def _abort(self, reason: str) -> None:
         self._abandon_plan()
         self._clear_paths()
-        self._set_state(ABORTED, reason)
+        self._set_state(NavState.ABORTED, reason)
 
     # --- planning worker -----------------------------------------------------------------------
     def _snapshot(self) -> _Snapshot:
@@ -681,7 +671,7 @@ class Navigator:
     @property
     def plan_in_flight(self) -> bool:
         """Is an asynchronous plan running (or done and not yet taken up by ``update``)?"""
-        return self._state == PLANNING and self._future is not None
+        return self._state == NavState.PLANNING and self._future is not None
 
     def _abandon_plan(self) -> None:
         if self._future is not None:
@@ -825,8 +815,9 @@ class Navigator:
                 self._mark_motion(now, self._last_pose or Pose2D())
                 if now - self._monitor_stop_since > self.config.monitor_stop_abort_s:
                     self._monitor_stop_since = None
-                    return self._fail(now, f"{COLLISION_RISK}: collision monitor stopped the robot", steer)
-                reason = reason or f"{COLLISION_RISK}: monitor {action}"
+                    why = f"{AbortReason.COLLISION_RISK}: collision monitor stopped the robot"
+                    return self._fail(now, why, steer)
+                reason = reason or f"{AbortReason.COLLISION_RISK}: monitor {action}"
             else:
                 self._monitor_stop_since = None
         self.controller_steer_hint = steer
@@ -874,4 +865,4 @@ def _run_plan(planner: Any, start: Pose2D, goal: Pose2D, world: _Snapshot, budge
     return path, reason, dict(getattr(res, "stats", {}) or {}), wall
 
 
-__all__ = ["STATES", "NavOutput", "Navigator", "NavigatorConfig"]
+__all__ = ["NavOutput", "Navigator", "NavigatorConfig"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+from robot.can.bus import CanBusConfig
 from robot.geometry import Pose2D
 from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.vda5050.protocol import VdaConfig
@@ -47,15 +48,6 @@ class CircleObstacle:
 
 
 Obstacle = BoxObstacle | CircleObstacle
-
-
-@dataclass(frozen=True)
-class CanBusConfig:
-    """python-can bus settings: switch from the virtual bus to ``socketcan``/``pcan`` by config alone."""
-
-    interface: str = "virtual"
-    channel: str = "forklift"
-    bitrate: int = 500_000
 
 
 @dataclass(frozen=True)

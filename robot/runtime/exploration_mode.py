@@ -28,12 +28,12 @@ from robot.geometry import Pose2D
 from robot.grid import FREE, UNKNOWN, OccupancyGrid
 from robot.nav.explorer import STOPPED, Explorer, ExplorerConfig
 from robot.nav.frontiers import mark_swept_free
+from robot.navstate import ACTIVE
 from robot.params import DEFAULT_PARAMS, RobotParams
 
 GOAL_XY_TOL_M = 0.25
 GOAL_YAW_TOL_RAD = 0.35
 RECHECK_S = 2.0
-NAVIGATING = ("planning", "following", "recovering", "paused")
 
 
 def no_return_free(grid: OccupancyGrid, records: list[Any], poses: list[Pose2D]) -> OccupancyGrid:
@@ -135,7 +135,7 @@ class ExplorationSession:
         decide on (``planning_grid``), called only when a decision or a check is due."""
         if not self.active:
             return None
-        if self._goal_active and nav_state not in NAVIGATING:
+        if self._goal_active and nav_state not in ACTIVE:
             self.goal_ended(nav_state, nav_reason, grid_version)
         if self.explorer.check_time(now):
             cancel, self._goal_active = self._goal_active, False
@@ -152,7 +152,7 @@ class ExplorationSession:
                     self._wait_version = grid_version - 1  # decide at once on this grid
                     return Action("cancel")
             return None
-        if nav_state in NAVIGATING:  # someone else's navigation: not ours to interrupt
+        if nav_state in ACTIVE:  # someone else's navigation: not ours to interrupt
             return None
         if grid_version <= self._wait_version:
             return None

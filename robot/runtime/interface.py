@@ -14,6 +14,7 @@ import numpy as np
 from robot.geometry import Pose2D
 from robot.grid import OccupancyGrid
 from robot.messages import LaserScan
+from robot.params import GOAL_XY_TOLERANCE_M, GOAL_YAW_TOLERANCE_RAD
 
 
 # --- commands ---------------------------------------------------------------------------
@@ -31,8 +32,8 @@ class GlobalLocalization:
 @dataclass
 class NavigateTo:
     goal: Pose2D
-    xy_tolerance: float = 0.05
-    yaw_tolerance: float = 0.035
+    xy_tolerance: float = GOAL_XY_TOLERANCE_M
+    yaw_tolerance: float = GOAL_YAW_TOLERANCE_RAD
     docking: bool = False  # final approach: straight, slow, no overshoot
     # echoed as ``RobotState.nav_command_id``: tells whose outcome ``nav_state`` reports (0: unnumbered)
     command_id: int = 0

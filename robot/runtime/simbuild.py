@@ -27,9 +27,9 @@ from robot.drivetrain import DriveTrain
 from robot.geometry import Pose2D
 from robot.mapfile import MapBundle
 from robot.messages import LaserScan
+from robot.runtime.clock import Clock, SteppedClock
 from robot.runtime.config import BoxObstacle, CircleObstacle, RuntimeConfig
 from robot.runtime.interface import SimPackState
-from robot.sim.clock import Clock, SteppedClock
 from robot.sim.physics import DEFAULT_SLIP, IDEAL
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import Box, Circle, World
@@ -180,7 +180,7 @@ def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock)
     channel (``<channel>.<pid>.<n>``) so that several simulated robots in one process never
     hear each other.
     """
-    from robot.can.bus import CanBusConfig as BusConfig
+    from robot.can.bus import CanBusConfig
     from robot.can.master import MasterConfig
     from robot.sim.canopen_drives import attach_can_drivetrain
 
@@ -199,7 +199,7 @@ def _can_drivetrain(config: RuntimeConfig, sim: ForkliftSimulator, clock: Clock)
     # which a loaded host delays by more than the 0.25 s a real drive is allowed. They become
     # liveness bounds of SIM_WALL_TIMEOUT_S: a drive that never answers is still reported, within
     # that much wall time, while the world stands still (the loop, blocked, does not advance it).
-    master_cfg = MasterConfig(bus=BusConfig("virtual", channel, config.can.bitrate),
+    master_cfg = MasterConfig(bus=CanBusConfig("virtual", channel, config.can.bitrate),
                               boot_timeout_s=SIM_WALL_TIMEOUT_S, feedback_timeout_s=SIM_WALL_TIMEOUT_S,
                               sdo_timeout_s=SIM_WALL_TIMEOUT_S)
     drivetrain, drives = attach_can_drivetrain(sim, clock, channel=channel, home=True, config=master_cfg,

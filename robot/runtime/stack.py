@@ -42,6 +42,7 @@ from robot.nav.localization import (
     LocalizationJudgement,
     judge_localization,
 )
+from robot.navstate import ACTIVE, TERMINAL, NavState
 from robot.payload import (
     PACK_LENGTH_M,
     PACK_WIDTH_M,
@@ -51,8 +52,8 @@ from robot.payload import (
     pack_pose_for_dock,
 )
 from robot.runtime import interface as ri
+from robot.runtime.clock import Clock, SteppedClock
 from robot.runtime.config import RuntimeConfig
-from robot.sim.clock import Clock, SteppedClock
 
 ScanSource = Callable[[], "LaserScan | None"]  # the newest scan not yet returned, or None
 
@@ -111,13 +112,12 @@ def _open_hardware(config: RuntimeConfig) -> tuple[DriveTrain, Clock]:
     No laser driver exists yet: without a scan source AMCL holds the set pose and the collision
     monitor reports stale scans, so nothing moves until a scan source is given to the stack.
     """
-    from robot.can.bus import CanBusConfig as BusConfig
     from robot.can.drivetrain import CanDriveTrain
     from robot.can.master import MasterConfig
-    from robot.sim.clock import RealTimeClock
+    from robot.runtime.clock import RealTimeClock
 
     clock = RealTimeClock(1.0)
-    bus = BusConfig(config.can.interface, config.can.channel, config.can.bitrate)
+    bus = config.can
     return CanDriveTrain.open(clock, MasterConfig(bus=bus), config.params, home=True), clock
 
 
@@ -248,7 +248,7 @@ class RobotStack:
         self._score = 0.0
         self._covariance = DEFAULT_INITIAL_COV.copy()
         self._particles: np.ndarray | None = None
-        self._nav_state = "idle"
+        self._nav_state = NavState.IDLE
         self._nav_reason = ""
         self._goal: Pose2D | None = None
         self._lift_target = 0.0
@@ -598,14 +598,14 @@ class RobotStack:
                 return WheelCommand(0.0, fb.steering_angle_rad)
             if self._refine_failed is not None:  # no match: do not drive on a pose that fits nowhere
                 self.navigator.cancel()
-                self._nav_state, self._nav_reason = "aborted", self._refine_failed.reason
+                self._nav_state, self._nav_reason = NavState.ABORTED, self._refine_failed.reason
                 return WheelCommand(0.0, fb.steering_angle_rad)
         if self.navigator is not None and self._navigating and not fb.ok:
             # a drive that lost the host or faulted stops itself; the navigation it served ends
             # here, so the mission fails with the reason instead of waiting on a robot that stands
             self.navigator.cancel()
             faults = "; ".join(fb.faults) or "drives not ready"
-            self._nav_state, self._nav_reason = "aborted", f"drive fault: {faults}"
+            self._nav_state, self._nav_reason = NavState.ABORTED, f"drive fault: {faults}"
             return WheelCommand(0.0, fb.steering_angle_rad)
         if self.navigator is not None and self._navigating:
             margin = self.marking_wall_margin_m
@@ -651,9 +651,9 @@ class RobotStack:
         if not fb.ok:
             self._pending_goal = None
             faults = "; ".join(fb.faults) or "drives not ready"
-            self._nav_state, self._nav_reason = "aborted", f"drive fault: {faults}"
+            self._nav_state, self._nav_reason = NavState.ABORTED, f"drive fault: {faults}"
             return True
-        if self.warming_up or self._nav_state == "paused":
+        if self.warming_up or self._nav_state == NavState.PAUSED:
             return False
         self._pending_goal = None
         self._sync_navigator()  # the warm navigator takes up the footprint of now
@@ -663,7 +663,7 @@ class RobotStack:
         self._dock_goal = self._face_dock
         self._face_samples = []
         self.navigator.set_goal(cmd.goal, cmd.xy_tolerance, cmd.yaw_tolerance, docking=cmd.docking)
-        self._nav_state, self._nav_reason = "planning", ""
+        self._nav_state, self._nav_reason = NavState.PLANNING, ""
         return True
 
     def _cancel_navigation(self) -> None:
@@ -710,10 +710,9 @@ class RobotStack:
             self._estop = True
             self._teleop = None
             self.drivetrain.quick_stop()
-            if self.navigator is not None and self._nav_state not in ("idle", "succeeded", "aborted",
-                                                                      "canceled"):
+            if self.navigator is not None and self._nav_state not in TERMINAL:
                 self._cancel_navigation()
-                self._nav_state, self._nav_reason = "canceled", "e-stop"
+                self._nav_state, self._nav_reason = NavState.CANCELED, "e-stop"
         elif isinstance(command, ri.Reset):
             self.drivetrain.reset()
             self._estop = False
@@ -744,17 +743,17 @@ class RobotStack:
             if self.navigator is not None:
                 self._cancel_navigation()
                 if self._navigating:
-                    self._nav_state, self._nav_reason = "canceled", "canceled by operator"
+                    self._nav_state, self._nav_reason = NavState.CANCELED, "canceled by operator"
         elif isinstance(command, ri.PauseNavigation):
             if self.navigator is not None and self._navigating:
                 if self._pending_goal is None:
                     self.navigator.pause()
-                self._nav_state = "paused"
+                self._nav_state = NavState.PAUSED
         elif isinstance(command, ri.ResumeNavigation):
-            if self.navigator is not None and self._nav_state == "paused":
+            if self.navigator is not None and self._nav_state == NavState.PAUSED:
                 if self._pending_goal is None:
                     self.navigator.resume()
-                self._nav_state = "planning"
+                self._nav_state = NavState.PLANNING
         elif isinstance(command, ri.SetLift):
             lo, hi = self.params.lift_stroke_m
             if not (math.isfinite(command.height_m) and lo <= command.height_m <= hi):
@@ -808,7 +807,7 @@ class RobotStack:
 
     @property
     def _navigating(self) -> bool:
-        return self._nav_state in ("planning", "following", "recovering", "paused")
+        return self._nav_state in ACTIVE
 
     def _set_initial_pose(self, pose: Pose2D, covariance: np.ndarray | None, refine: bool = True) -> None:
         if not all(math.isfinite(c) for c in pose.as_tuple()):
@@ -845,7 +844,7 @@ class RobotStack:
             if self._navigating:  # the goal it replaces does not drive on unreported
                 self._cancel_navigation()
             why = str(exc)
-            self._nav_state = "aborted"
+            self._nav_state = NavState.ABORTED
             self._nav_reason = why if why.startswith("navigation refused") else f"navigation refused: {why}"
             raise
 
@@ -865,7 +864,7 @@ class RobotStack:
         self._goal = g
         if self.warming_up:
             self._pending_goal = command
-            self._nav_state, self._nav_reason = "planning", "waiting for the navigator's warm-up"
+            self._nav_state, self._nav_reason = NavState.PLANNING, "waiting for the navigator's warm-up"
             return
         self._pending_goal = None
         self._sync_navigator()
@@ -875,7 +874,7 @@ class RobotStack:
         self._dock_goal = self._face_dock
         self._face_samples = []
         self.navigator.set_goal(g, command.xy_tolerance, command.yaw_tolerance, docking=command.docking)
-        self._nav_state, self._nav_reason = "planning", ""
+        self._nav_state, self._nav_reason = NavState.PLANNING, ""
 
     def _set_map(self, yaml_path: str) -> None:
         """Switch to the map at ``yaml_path``, all or nothing: on any failure the old map, AMCL and
@@ -890,12 +889,12 @@ class RobotStack:
         except Exception:
             self.bundle, self.amcl, self.navigator = old
             raise
-        if self._nav_state in ("planning", "following", "recovering", "paused") and old[2] is not None:
+        if self._nav_state in ACTIVE and old[2] is not None:
             if self._pending_goal is not None:
                 self._pending_goal = None
             elif not self.warming_up:  # a warming navigator is dropped with its thread
                 old[2].cancel()
-            self._nav_state, self._nav_reason = "canceled", "map changed"
+            self._nav_state, self._nav_reason = NavState.CANCELED, "map changed"
         self.map_yaml = yaml_path
         self._set_initial_pose(keep, self._covariance, refine=False)  # the pose was the robot's own
 
@@ -1043,7 +1042,7 @@ class RobotStack:
     def _stop_exploration(self) -> None:
         if self._exploration.stop() and self._navigating:
             self._cancel_navigation()
-            self._nav_state, self._nav_reason = "canceled", "exploration stopped"
+            self._nav_state, self._nav_reason = NavState.CANCELED, "exploration stopped"
 
     def _exploration_step(self, now: float) -> None:
         m = self._mapping
@@ -1056,7 +1055,7 @@ class RobotStack:
         if action.kind == "cancel":
             if self._navigating:
                 self._cancel_navigation()
-                self._nav_state, self._nav_reason = "canceled", "exploration: next frontier"
+                self._nav_state, self._nav_reason = NavState.CANCELED, "exploration: next frontier"
             return
         from robot.runtime.exploration_mode import GOAL_XY_TOL_M, GOAL_YAW_TOL_RAD
 

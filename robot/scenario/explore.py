@@ -28,6 +28,7 @@ import yaml
 from robot.geometry import Pose2D
 from robot.grid import OccupancyGrid
 from robot.mapfile import load_map
+from robot.navstate import ACTIVE
 from robot.runtime import interface as ri
 from robot.scenario import map_score
 from robot.scenario.runner import DEFAULT_CONTROLLER, DEFAULT_PLANNER, FRAME_SUFFIX, make_config
@@ -150,7 +151,7 @@ def run_exploration(scenario: Scenario, *, time_limit_s: float = DEFAULT_TIME_LI
             if g is not None and g is not last_goal:
                 goals.append(g)
                 last_goal = g
-            if not ex.active and stack.nav_state not in ("planning", "following", "recovering", "paused"):
+            if not ex.active and stack.nav_state not in ACTIVE:
                 outcome, reason = ex.outcome, ex.reason
                 break
             if now - t0 > time_limit_s + MARGIN_S:
@@ -162,7 +163,7 @@ def run_exploration(scenario: Scenario, *, time_limit_s: float = DEFAULT_TIME_LI
         stats = live.stats() if live is not None else {"scans": 0, "nodes": 0, "loop_closures": 0}
         explorer = stack.exploration.explorer
         history = list(stack.exploration.history)
-        if stack.nav_state in ("planning", "following", "recovering", "paused"):
+        if stack.nav_state in ACTIVE:
             stack.handle(ri.CancelNavigation())
         try:
             stack.handle(ri.StopMapping(command_id=2, out_dir=str(out)))

@@ -25,6 +25,7 @@ import yaml
 
 from robot.geometry import Pose2D, wrap_angle
 from robot.mapfile import load_map
+from robot.navstate import NavState
 from robot.runtime import interface as ri
 from robot.runtime.config import RuntimeConfig
 from robot.scenario import metrics
@@ -212,10 +213,10 @@ def run_trial(scenario: Scenario, *, planner: str | None = None, controller: str
                     outcome, reason = "timeout", f"time limit {scenario.time_limit_s:g} s on goal {gi}"
                     break
                 state = stack.nav_state
-                if state in ("aborted", "canceled"):
+                if state in (NavState.ABORTED, NavState.CANCELED):
                     outcome, reason = "goal_not_reached", f"goal {gi}: navigator {state}: {stack.nav_reason}"
                     break
-                if state == "succeeded":
+                if state == NavState.SUCCEEDED:
                     if settle_until is None:
                         settle_until = now + SETTLE_S
                     elif now >= settle_until:

@@ -28,10 +28,11 @@ from typing import Any
 import yaml
 
 from robot.geometry import Pose2D
+from robot.params import GOAL_XY_TOLERANCE_M, GOAL_YAW_TOLERANCE_RAD
 from robot.runtime.config import SENSORS, BoxObstacle, CircleObstacle, Obstacle
 
-DEFAULT_XY_TOL = 0.05
-DEFAULT_YAW_TOL = 0.035
+DEFAULT_XY_TOL = GOAL_XY_TOLERANCE_M
+DEFAULT_YAW_TOL = GOAL_YAW_TOLERANCE_RAD
 
 
 @dataclass(frozen=True)

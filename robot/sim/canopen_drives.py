@@ -41,7 +41,7 @@ from robot.can.ds402 import (
     command_name,
 )
 from robot.params import DEFAULT_PARAMS, RobotParams
-from robot.sim.clock import Clock
+from robot.runtime.clock import Clock
 from robot.sim.drives import LiftDriveModel, SteeringDriveModel, TractionDriveModel
 
 NMT_INITIALISING = 0

@@ -11,7 +11,7 @@ from __future__ import annotations
 from robot.can.units import DriveUnits, check_lift_command, check_wheel_command
 from robot.messages import DriveFeedback
 from robot.params import DEFAULT_PARAMS, RobotParams
-from robot.sim.clock import Clock
+from robot.runtime.clock import Clock
 from robot.sim.drives import LiftDriveModel, SteeringDriveModel, TractionDriveModel
 
 

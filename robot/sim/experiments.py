@@ -16,7 +16,7 @@ import numpy as np
 
 from robot.geometry import Pose2D, wrap_angle
 from robot.params import DEFAULT_PARAMS, RobotParams
-from robot.sim.clock import SteppedClock
+from robot.runtime.clock import SteppedClock
 from robot.sim.physics import DEFAULT_SLIP, IDEAL, SlipModel
 from robot.sim.simulator import ForkliftSimulator
 from robot.sim.world import World, make_hall_grid

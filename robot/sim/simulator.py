@@ -24,8 +24,8 @@ from robot.geometry import Pose2D
 from robot.messages import LaserScan
 from robot.params import DEFAULT_PARAMS, RobotParams
 from robot.payload import pack_polygon
+from robot.runtime.clock import Clock, SteppedClock
 from robot.sim.bodies import Body, ContactJudge, body_of
-from robot.sim.clock import Clock, SteppedClock
 from robot.sim.direct import DirectDriveTrain
 from robot.sim.drives import LiftDriveModel, SteeringDriveModel, TractionDriveModel
 from robot.sim.packs import PackWorld

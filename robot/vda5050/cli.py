@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
-    from robot.runtime.config import CanBusConfig, RuntimeConfig
+    from robot.can.bus import CanBusConfig
+    from robot.runtime.config import RuntimeConfig
     from robot.runtime.process import run_robot_process
     from robot.vda5050.protocol import VdaConfig
 

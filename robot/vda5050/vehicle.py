@@ -37,6 +37,7 @@ from pathlib import PurePath
 from typing import Any
 
 from robot.geometry import Pose2D
+from robot.navstate import ACTIVE, NavState
 from robot.params import RobotParams
 from robot.runtime import interface as ri
 from robot.vda5050 import messages, schema
@@ -50,7 +51,6 @@ except ImportError:  # before the battery-exchange station's robot side is merge
 LIFT_REACHED_M = 0.01
 LOAD_GRACE_S = 2.0  # robot time to sense the load (debounced) once the lift is at its height
 LIFT_TIMEOUT_S = 20.0  # robot time for the whole pick/drop
-NAV_ACTIVE = ("planning", "following", "recovering", "paused")
 MAX_INSTANT_STATES = 50  # the newest instant actions' states kept in the state message
 RETRY_REFUSED_S = 2.0  # wall time before a refused NavigateTo is tried again (e.g. after an e-stop)
 
@@ -226,7 +226,7 @@ class Vehicle:
         if kind == "stopPause":
             self.paused = False
             st["actionStatus"] = "FINISHED"
-            return [ri.ResumeNavigation()] if s is not None and s.nav_state == "paused" else []
+            return [ri.ResumeNavigation()] if s is not None and s.nav_state == NavState.PAUSED else []
         if kind in POSITION_ACTIONS:
             try:
                 x, y, theta = float(p["x"]), float(p["y"]), float(p["theta"])
@@ -285,7 +285,7 @@ class Vehicle:
         return cmds
 
     def _step_instants(self, s: ri.RobotState) -> None:
-        if self._cancel is not None and not messages.driving(s) and s.nav_state not in NAV_ACTIVE:
+        if self._cancel is not None and not messages.driving(s) and s.nav_state not in ACTIVE:
             self._cancel["actionStatus"] = "FINISHED"
             self._cancel = None
         if self._pause_action is not None and not messages.driving(s):
@@ -336,10 +336,10 @@ class Vehicle:
                 return
             if not seen:
                 self._nav = (node, goal, cid, True)
-            if s.nav_state == "succeeded":
+            if s.nav_state == NavState.SUCCEEDED:
                 self._nav = None
                 self._enqueue(self.book.traverse())
-            elif s.nav_state in ("aborted", "canceled") and not self.book.canceled:
+            elif s.nav_state in (NavState.ABORTED, NavState.CANCELED) and not self.book.canceled:
                 self._nav = None
                 self.run_errors.append(Problem(self.d.node_unreachable, f"node {node['nodeId']!r}: "
                                                f"{s.nav_state} ({s.nav_reason})", level="CRITICAL",

@@ -1,4 +1,4 @@
-"""Clocks for the simulated world: real time (optionally scaled) or stepped as fast as possible.
+"""The robot's clocks: real time (hardware; optionally scaled) or stepped as fast as possible (simulation).
 
 Code that waits (control loops, homing, test drives) calls ``clock.sleep(dt)`` and reads
 ``clock.now()``; it never calls ``time`` directly. With a ``SteppedClock``, ``sleep`` advances
@@ -18,6 +18,8 @@ TickListener = Callable[[float, float], None]  # (time before the step, dt)
 
 
 class Clock(Protocol):
+    """What code that waits needs of a clock (the CAN master, test drives, the control loop)."""
+
     def now(self) -> float: ...
 
     def sleep(self, dt: float) -> None: ...
