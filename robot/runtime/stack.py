@@ -1200,7 +1200,7 @@ class RobotStack:
             localization_level=self._localization.level, localization_reason=self._localization.reason,
             v=v, w=w,
             steering_rad=fb.steering_angle_rad, lift_height_m=fb.lift_height_m,
-            drives_ok=fb.ok, homed=fb.homed, estop=self._estop, nav_state=self._nav_state,
+            drives_ok=fb.ok, homed=fb.homed, estop=self._estop, nav_state=str(self._nav_state),
             nav_command_id=self._nav_command_id,
             nav_reason=self._nav_reason, goal=self._goal, errors=errors,
             global_path=None if nav is None or nav.global_path is None else np.asarray(nav.global_path.poses),

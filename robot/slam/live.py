@@ -59,6 +59,15 @@ class MappingStats:
     free_area_m2: float  # free cells of the latest ``grid`` times the cell area
 
 
+# The front end's odometry prior for this forklift's own wheel odometry while it maps live. The
+# defaults of ``SlamConfig`` are tight, for the recorded logs' odometry once its scale and heading
+# biases are learnt (``calibrate_odom``); the forklift's odometry (steered wheel, slip) keeps more
+# random error per metre, and with the tight prior the simulated ring drive ends 17 cm off the
+# truth instead of 12 cm (tests/test_live_mapper.py). Calibration stays on.
+LIVE_SLAM = replace(SlamConfig(), prior_sigma_xy=0.02, prior_sigma_xy_per_m=0.05,
+                    prior_sigma_th=math.radians(1.0), prior_sigma_th_per_m=math.radians(0.5))
+
+
 class TooFewScans(ValueError):
     """``finish`` with fewer than ``MIN_NODES`` nodes: nothing to save."""
 
@@ -73,7 +82,7 @@ class LiveMapper:
         self.frame = map_to_odom or Pose2D()
         self.resolution = resolution
         self.min_nodes = min_nodes
-        self.slam = GraphSlam(config or SlamConfig())
+        self.slam = GraphSlam(config or LIVE_SLAM)
         self.scans = 0
         self._canvas: np.ndarray | None = None  # log-odds, rows = y
         self._origin = (0.0, 0.0)  # world position of the canvas' cell (0, 0) corner
