@@ -37,7 +37,7 @@ def test_two_forklifts_head_on_into_one_narrow_aisle_one_waits_both_finish(tmp_p
         master.start()
         try:
             wait_until(lambda: all(v.placed for v in master.vehicles.values()) and len(master.vehicles) == 2,
-                       30.0, what="both forklifts on the route graph")
+                       120.0, what="both forklifts on the route graph")  # two process starts on a busy host
             waited_in_aisle = []
             at_end: dict[str, object] = {}  # the true pose when its task succeeded (it may move
             # out of the other's way afterwards)
