@@ -615,3 +615,17 @@ def _text(raw: bytes, where: str) -> str:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise MapFileError(f"{where}: not UTF-8 text ({exc})") from exc
+
+def station_or_pose(text: str, stations: dict[str, Pose2D], what: str) -> Pose2D:
+    """A station name or ``x,y,yaw``; ``ValueError`` naming ``what`` and the choices."""
+    text = text.strip()
+    if text in stations:
+        return stations[text]
+    try:
+        x, y, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"{what} must be a station of the map ({', '.join(sorted(stations))}) or x,y,yaw; "
+                         f"got {text!r}") from None
+    if not all(math.isfinite(v) for v in (x, y, yaw)):
+        raise ValueError(f"{what} must be finite, got {text!r}")
+    return Pose2D(x, y, yaw)

@@ -19,11 +19,11 @@ reachable as VDA 5050 vehicles. With N = 1 nothing of this runs: the server is a
 from __future__ import annotations
 
 import dataclasses
-import math
 import secrets
 from typing import Any
 
 from robot.geometry import Pose2D
+from robot.mapfile import station_or_pose
 from robot.runtime.config import CanBusConfig, RuntimeConfig, WorldConfig
 from robot.sim.bodies import body_of, touching
 from robot.vda5050.protocol import VdaConfig
@@ -38,19 +38,6 @@ def fleet_serials(n: int, prefix: str = "FL-") -> list[str]:
     return [f"{prefix}{i}" for i in range(1, n + 1)]
 
 
-def parse_pose(text: str, stations: dict[str, Pose2D], what: str) -> Pose2D:
-    """A station name or ``x,y,yaw``; ``ValueError`` naming ``what`` and the choices."""
-    text = text.strip()
-    if text in stations:
-        return stations[text]
-    try:
-        x, y, yaw = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"{what} must be a station of the map ({', '.join(sorted(stations))}) or x,y,yaw; "
-                         f"got {text!r}") from None
-    if not all(math.isfinite(v) for v in (x, y, yaw)):
-        raise ValueError(f"{what} must be finite, got {text!r}")
-    return Pose2D(x, y, yaw)
 
 
 def fleet_starts(n: int, stations: dict[str, Pose2D], starts: str = "") -> list[Pose2D]:
@@ -61,7 +48,7 @@ def fleet_starts(n: int, stations: dict[str, Pose2D], starts: str = "") -> list[
     out = []
     for i in range(n):
         if i < len(given):
-            out.append(parse_pose(given[i], stations, f"fleet_starts entry {i + 1}"))
+            out.append(station_or_pose(given[i], stations, f"fleet_starts entry {i + 1}"))
             continue
         name = "start" if i == 0 else f"start_{i + 1}"
         if name not in stations:

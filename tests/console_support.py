@@ -145,3 +145,32 @@ def shot(page, name: str) -> Path:
     path = SCREENSHOTS / f"{name}.png"
     page.screenshot(path=str(path))
     return path
+
+
+@contextlib.contextmanager
+def signed_in_page(url: str, token: str):
+    """A headless Chromium page on the console at ``url``, signed in with ``token``; the page's
+    script errors are collected in ``page.errors``."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        ctx = browser.new_context(viewport={"width": 1440, "height": 900})
+        page = ctx.new_page()
+        page.errors = []
+        page.on("pageerror", lambda e: page.errors.append(str(e)))
+        page.goto(url + "/")
+        page.fill("#signin-token", token)
+        page.click("#signin-submit")
+        page.wait_for_selector("#shell:not([hidden])")
+        try:
+            yield page
+        finally:
+            ctx.close()
+            browser.close()
+
+
+def open_view(page, url: str, view: str) -> None:
+    """Open a console view by its route and wait until it is mounted."""
+    page.goto(f"{url}/#/{view}")
+    page.wait_for_selector(f"#view[data-view='{view}']")

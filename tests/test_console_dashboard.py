@@ -10,7 +10,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from console_support import CHROMIUM, CHROMIUM_ARGS, shot
+from console_support import CHROMIUM, open_view, shot, signed_in_page
 from server_support import (
     ADMIN,
     FAKE_TARGET,
@@ -36,25 +36,8 @@ def srv(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def page(srv):
-    url, _ = srv
-    with playwright_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        ctx = b.new_context(viewport={"width": 1440, "height": 900})
-        pg = ctx.new_page()
-        pg.errors = []
-        pg.on("pageerror", lambda e: pg.errors.append(str(e)))
-        pg.goto(url + "/")
-        pg.fill("#signin-token", ADMIN)
-        pg.click("#signin-submit")
-        pg.wait_for_selector("#shell:not([hidden])")
+    with signed_in_page(srv[0], ADMIN) as pg:
         yield pg
-        ctx.close()
-        b.close()
-
-
-def goto(page, url: str, view: str) -> None:
-    page.goto(f"{url}/#/{view}")
-    page.wait_for_selector(f"#view[data-view='{view}']")
 
 
 def state(client) -> dict:
@@ -63,7 +46,7 @@ def state(client) -> dict:
 
 def test_dashboard_shows_the_battery(page, srv):
     url, client = srv
-    goto(page, url, "dashboard")
+    open_view(page, url, "dashboard")
     page.wait_for_selector("#kpi-battery .value")
     charge = state(client)["battery_state"]["battery_charge"]  # idle: it does not drain
     assert charge is not None
@@ -81,7 +64,7 @@ def test_dashboard_shows_the_battery(page, srv):
 
 def test_acknowledge_errors_keeps_the_estop(page, srv):
     url, client = srv
-    goto(page, url, "dashboard")
+    open_view(page, url, "dashboard")
     assert client.post("/api/robot/estop").status_code == 200
     page.wait_for_selector("#errors li[data-code='drive_fault']", timeout=10000)
     assert "since" in page.text_content("#errors li[data-code='drive_fault'] .since")
@@ -104,7 +87,7 @@ def test_console_shows_the_queue_held_after_an_estop_and_resumes_it(page, srv):
     """A mission sent during an e-stop is held; the release does not start it; the operator's
     "Resume queue" does (EN ISO 13850: a reset never starts motion)."""
     url, client = srv
-    goto(page, url, "dashboard")
+    open_view(page, url, "dashboard")
     assert client.post("/api/robot/estop").status_code == 200
     page.wait_for_selector("#estop-banner:not([hidden])", timeout=10000)
     note = page.text_content("#estop-banner")
@@ -160,7 +143,7 @@ def test_dashboard_shows_a_degraded_speed_up(page, tmp_path, monkeypatch):
             pg.fill("#signin-token", ADMIN)
             pg.click("#signin-submit")
             pg.wait_for_selector("#shell:not([hidden])")
-            goto(pg, url, "dashboard")
+            open_view(pg, url, "dashboard")
             pg.wait_for_selector("#dash-speed[data-degraded='true']", timeout=10000)
             text = pg.text_content("#dash-speed")
             assert text.startswith("sim 20× (actual ") and text.endswith("×)"), text

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from console_support import CHROMIUM, CHROMIUM_ARGS
+from console_support import CHROMIUM, open_view, signed_in_page
 from server_support import (
     ADMIN,
     fake_station_server,
@@ -31,25 +31,8 @@ def srv(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def page(srv):
-    url, _ = srv
-    with playwright_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        ctx = b.new_context(viewport={"width": 1440, "height": 900})
-        pg = ctx.new_page()
-        pg.errors = []
-        pg.on("pageerror", lambda e: pg.errors.append(str(e)))
-        pg.goto(url + "/")
-        pg.fill("#signin-token", ADMIN)
-        pg.click("#signin-submit")
-        pg.wait_for_selector("#shell:not([hidden])")
+    with signed_in_page(srv[0], ADMIN) as pg:
         yield pg
-        ctx.close()
-        b.close()
-
-
-def goto(page, url: str, view: str) -> None:
-    page.goto(f"{url}/#/{view}")
-    page.wait_for_selector(f"#view[data-view='{view}']")
 
 
 def state(client) -> dict:
@@ -58,7 +41,7 @@ def state(client) -> dict:
 
 def test_missions_view_follows_pushes_without_polling(page, srv):
     url, client = srv
-    goto(page, url, "missions")
+    open_view(page, url, "missions")
     first = client.post("/api/missions", json={"steps": [{"type": "wait", "seconds": 1}]}).json()["id"]
     done = f"#mission-list .mission[data-id='{first}'][data-status='succeeded']"
     page.wait_for_selector(done, timeout=15000)
@@ -90,7 +73,7 @@ def test_history_uses_the_runs_map(page, srv):
     run_map = client.get(f"/api/runs/{run_id}").json()["map"]
     version_reads: list[str] = []
     page.on("request", lambda r: "/versions" in r.url and version_reads.append(r.url))
-    goto(page, url, "history")
+    open_view(page, url, "history")
     page.wait_for_selector(f"#runs-table tr[data-id='{run_id}']")
     page.click(f"#runs-table tr[data-id='{run_id}']")
     wait_until(
@@ -110,7 +93,7 @@ def test_history_uses_the_runs_map(page, srv):
 
 def test_a_pose_that_cannot_be_matched_offers_global_localization(page, srv):
     url, client = srv
-    goto(page, url, "map")
+    open_view(page, url, "map")
     page.wait_for_selector("#loc-help", state="attached")
     assert page.is_hidden("#loc-help")
     good = state(client)["pose"]

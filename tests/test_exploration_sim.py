@@ -107,7 +107,7 @@ def test_exploration_commands_refusals_and_status(explored):
             stack.tick()
         st = stack.state().mapping
         assert st.exploring and st.explore_outcome == "" and st.explore_reason
-        assert stack.nav_state in ("planning", "following", "succeeded")
+        assert stack.nav_state in ("planning", "following", "succeeded"), (stack.nav_state, stack.nav_reason)
         with pytest.raises(ValueError, match="already active"):
             stack.handle(ri.StartExploration(command_id=8))
         stack.handle(ri.StopExploration(command_id=9))

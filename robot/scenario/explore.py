@@ -226,7 +226,7 @@ def plot_exploration(record: ExploreRecord, path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from robot.scenario.plots import _extent, _map_image
+    from robot.scenario.plots import _extent, _map_image, save_figure
 
     r = record.result
     fig, axes = plt.subplots(1, 2, figsize=(14, 6), dpi=100)
@@ -249,9 +249,4 @@ def plot_exploration(record: ExploreRecord, path: str | Path) -> Path:
         ax.set_aspect("equal")
     fig.suptitle(f"{r.scenario}: {r.outcome}, {r.duration_s:.0f} s, {r.goals} goals, ATE "
                  f"{r.ate_rmse_m * 100:.1f} cm, {r.collisions} collisions")
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)

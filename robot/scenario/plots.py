@@ -9,6 +9,7 @@ map orange. The box in the corner prints the 2x2 covariance of the estimate abou
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -99,6 +100,11 @@ def plot_trial(record: TrialRecord, path: str | Path, grid: OccupancyGrid | None
                 transform=ax.transAxes, ha="right", va="top", fontsize=7, family="monospace",
                 bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "0.6"})
     ax.legend(loc="lower left", fontsize=7, framealpha=0.85)
+    return save_figure(fig, path)
+
+
+def save_figure(fig: Any, path: str | Path) -> Path:
+    """Lay ``fig`` out, write it to ``path`` (creating its folder) and release it."""
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)

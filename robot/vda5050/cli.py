@@ -9,30 +9,17 @@ SIGTERM stops it cleanly: the drives are stopped, ``OFFLINE`` is published, the 
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import queue
 import signal
 import sys
 from pathlib import Path
 
-from robot.geometry import Pose2D
-from robot.mapfile import load_map
+from robot.mapfile import load_map, station_or_pose
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
-def _pose_or_station(text: str, stations: dict[str, Pose2D]) -> Pose2D:
-    if text in stations:
-        return stations[text]
-    try:
-        x, y, yaw = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"--start must be a station of the map ({', '.join(sorted(stations))}) or x,y,yaw; "
-                         f"got {text!r}") from None
-    if not all(math.isfinite(v) for v in (x, y, yaw)):
-        raise ValueError(f"--start must be finite, got {text!r}")
-    return Pose2D(x, y, yaw)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,7 +63,7 @@ def main(argv: list[str]) -> int:
                         version=args.version, interface_name=args.interface, tls_ca_file=args.tls_ca_file,
                         tls_insecure=args.tls_insecure)
         bundle = load_map(args.map)
-        start = _pose_or_station(args.start, bundle.stations) if args.start else None
+        start = station_or_pose(args.start, bundle.stations, "--start") if args.start else None
         channel = args.can_channel or f"forklift-{args.serial}"  # one virtual bus per forklift
         world = None
         if args.world:
