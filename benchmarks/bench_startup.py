@@ -31,8 +31,10 @@ TOKEN = "bench-admin-token-0123456789"
 
 
 def clear_numba_cache() -> int:
-    """Delete numba's cache files beside the robot's modules; returns how many."""
-    files = [p for ext in ("*.nbi", "*.nbc") for p in (REPO / "robot").rglob(ext)]
+    """Delete numba's cache files of this code (``robot.numba_cache_dir``); returns how many."""
+    import robot
+
+    files = [p for ext in ("*.nbi", "*.nbc") for p in robot.numba_cache_dir().rglob(ext)]
     for p in files:
         p.unlink()
     return len(files)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import pytest
 
+import robot  # noqa: F401  (first: it points numba's cache at this code's version before numba loads)
+
 
 def _weight(item: pytest.Item) -> int:
     if item.get_closest_marker("slow"):

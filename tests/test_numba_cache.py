@@ -5,6 +5,7 @@ compiling them for half a minute. A kernel added without ``cache=True`` fails th
 from __future__ import annotations
 
 import importlib
+import os
 import pkgutil
 
 import numba
@@ -38,3 +39,11 @@ def test_the_robot_has_numba_kernels():
 @pytest.mark.parametrize("name,dispatcher", KERNELS, ids=[k for k, _ in KERNELS])
 def test_every_numba_kernel_is_cached_on_disk(name, dispatcher):
     assert not isinstance(dispatcher._cache, NullCache), f"{name} is not declared with cache=True"
+
+
+def test_the_cache_is_kept_per_version_of_the_sources():
+    """numba would keep a kernel whose callee in another module changed: the cache directory is
+    keyed by a hash of the robot's sources, and numba (loaded after ``robot``) uses it."""
+    assert numba.config.CACHE_DIR == os.environ["NUMBA_CACHE_DIR"] == str(robot.numba_cache_dir())
+    assert robot.numba_cache_dir().name == robot.source_fingerprint()
+    assert len(robot.source_fingerprint()) == 16
