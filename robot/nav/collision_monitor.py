@@ -67,6 +67,16 @@ class MonitorAction(str):
         return obj
 
 
+def twist_scale(v: float, w: float, v_max: float, w_max: float) -> float:
+    """The share (0..1] of the twist (v, w) that keeps both within v_max and w_max."""
+    f = 1.0
+    if abs(v) > v_max:
+        f = min(f, v_max / abs(v))
+    if abs(w) > w_max:
+        f = min(f, w_max / abs(w))
+    return f
+
+
 class Limit(NamedTuple):
     v: float
     w: float
@@ -300,21 +310,10 @@ class CollisionMonitor:
                                (poses[:, 1, None] + sn[:, None] * ox + cs[:, None] * oy).ravel()])
         if not m.unobserved(pts).any():
             return 1.0
-        f = 1.0
-        if abs(v) > c.unobserved_speed_mps:
-            f = min(f, c.unobserved_speed_mps / abs(v))
-        if abs(w) > c.unobserved_yaw_rate_rad_s:
-            f = min(f, c.unobserved_yaw_rate_rad_s / abs(w))
-        return f
+        return twist_scale(v, w, c.unobserved_speed_mps, c.unobserved_yaw_rate_rad_s)
 
     def _slow_scale(self, v: float, w: float) -> float:
-        c = self.config
-        f = 1.0
-        if abs(v) > c.slow_speed_mps:
-            f = min(f, c.slow_speed_mps / abs(v))
-        if abs(w) > c.slow_yaw_rate_rad_s:
-            f = min(f, c.slow_yaw_rate_rad_s / abs(w))
-        return f
+        return twist_scale(v, w, self.config.slow_speed_mps, self.config.slow_yaw_rate_rad_s)
 
     def _sees_behind(self, scans: list[LaserScan]) -> bool:
         """Does any scan have a beam pointing straight back past the chassis' rear edge?"""
